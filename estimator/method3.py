@@ -1,0 +1,201 @@
+"""Method 3: force from the target's central projection (SPEC section 4).
+
+Contours live on the projection plane z_T = f: ``xy_f`` is (n, 2) float, metres, in
+T's x and y. A contour's orientation says what it is: counter-clockwise (positive
+signed area) bounds material, clockwise bounds a hole. Several contours add up.
+
+Under the conical beam the force on the projected element ds at (x, y, f) is
+dF = m n U u0 ds with n the conical density at the plane and U = u0 [x/f, y/f, 1].
+In normalised plane coordinates xi = xy_f / (f tan a0) this is
+F = K * Int exp(-(C/2) r^2) [tan a0 xi, tan a0 eta, 1] dA,  K = m n0 u0^2 R0^2,
+and the cut at alpha0 is the unit disc r <= 1.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+from scipy.special import erf, owens_t
+
+from estimator.thruster import Thruster
+
+Contours = Sequence[np.ndarray]
+
+
+def signed_area(xy: np.ndarray) -> float:
+    """Signed area (shoelace) of a closed polygon xy (n, 2); > 0 if counter-clockwise."""
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def orient(xy: np.ndarray, hole: bool = False) -> np.ndarray:
+    """Return xy (n, 2) counter-clockwise (material) or clockwise (``hole=True``)."""
+    xy = np.asarray(xy, float)
+    return xy[::-1].copy() if (signed_area(xy) > 0) == hole else xy
+
+
+def normalise(th: Thruster, xy_f: np.ndarray) -> np.ndarray:
+    """f-plane metres (n, 2) -> normalised plane coordinates xi = xy_f / (f tan a0)."""
+    return np.asarray(xy_f, float) / (th.f * th.tan_a0)
+
+
+def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
+    """Split segments P->Q (n, 2) where they cross the unit circle.
+
+    Returns start and end points (3n, 2) of the pieces (some of zero length); every piece
+    lies wholly inside or wholly outside the circle.
+    """
+    d = Q - P
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", P, d)
+    c = np.einsum("ij,ij->i", P, P) - 1.0
+    disc = b * b - a * c
+    ok = (disc > 0) & (a > 0)
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    a_safe = np.where(a > 0, a, 1.0)
+    s1 = np.where(ok, np.clip((-b - sq) / a_safe, 0.0, 1.0), 1.0)
+    s2 = np.where(ok, np.clip((-b + sq) / a_safe, 0.0, 1.0), 1.0)
+    s = np.stack([np.zeros_like(s1), s1, s2, np.ones_like(s1)], axis=1)  # (n, 4)
+    pts = P[:, None, :] + s[:, :, None] * d[:, None, :]
+    return pts[:, :-1].reshape(-1, 2), pts[:, 1:].reshape(-1, 2)
+
+
+def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """erf(x1) - erf(x0) without cancellation far out in the tails."""
+    from scipy.special import erfc
+
+    pos = x0 > 0
+    neg = x1 < 0
+    out = erf(x1) - erf(x0)
+    out = np.where(pos, erfc(x0) - erfc(x1), out)
+    return np.where(neg, erfc(-x1) - erfc(-x0), out)
+
+
+def _segment_integrals(P: np.ndarray, Q: np.ndarray, a: float, outside: np.ndarray | None):
+    """Line integrals of straight pieces P->Q (n, 2), normalised coordinates.
+
+    For g = exp(-a r^2) they return the pieces' shares (n, 3) of
+    [Int xi g dA, Int eta g dA, Int g dA] over the region the closed contour bounds:
+    Int g dA = Oint G(r) dtheta with G = (1 - e^{-a r^2}) / (2a), and
+    Int xi g dA = Oint Gt dy, Int eta g dA = -Oint Gt dx with Gt = -e^{-a r^2} / (2a).
+    Pieces flagged ``outside`` see the cut integrand (G, Gt frozen at r = 1).
+    """
+    d = Q - P
+    L = np.hypot(d[:, 0], d[:, 1])
+    nz = L > 0
+    Ls = np.where(nz, L, 1.0)
+    dh = np.where(nz[:, None], d / Ls[:, None], 0.0)
+    u0 = np.einsum("ij,ij->i", P, dh)
+    u1 = np.einsum("ij,ij->i", Q, dh)
+    h = P[:, 0] * dh[:, 1] - P[:, 1] * dh[:, 0]  # signed distance of the line to the origin
+    dtheta = np.arctan2(P[:, 0] * Q[:, 1] - P[:, 1] * Q[:, 0], np.einsum("ij,ij->i", P, Q))
+
+    sa = np.sqrt(a)
+    ah = np.abs(h)
+    hs = np.where(ah > 0, ah, 1.0)
+    H = np.sqrt(2.0 * a) * ah
+    dT = owens_t(H, u1 / hs) - owens_t(H, u0 / hs)
+    Iz = np.where(ah > 0, (dtheta - np.sign(h) * 2.0 * np.pi * dT) / (2.0 * a), 0.0)
+    S = np.exp(-a * h * h) * np.sqrt(np.pi) / (2.0 * sa) * _erf_diff(sa * u0, sa * u1)
+    Ix = -dh[:, 1] * S / (2.0 * a)
+    Iy = dh[:, 0] * S / (2.0 * a)
+    if outside is not None:
+        ea = np.exp(-a)
+        Iz = np.where(outside, (1.0 - ea) / (2.0 * a) * dtheta, Iz)
+        Ix = np.where(outside, -ea / (2.0 * a) * d[:, 1], Ix)
+        Iy = np.where(outside, ea / (2.0 * a) * d[:, 0], Iy)
+    return np.stack([Ix, Iy, Iz], axis=1)
+
+
+def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> np.ndarray:
+    """[Int xi g, Int eta g, Int g] over the oriented contours, g = exp(-a r^2).
+
+    xi_contours : oriented closed polygons (n_k, 2) in normalised plane coordinates
+    (closing edge implied). ``cut`` restricts the integral to the unit disc. Exact up to
+    floating point (Green's theorem, closed forms in exp, erf and Owen's T).
+    """
+    polys = [np.asarray(c, float) for c in xi_contours if len(c) >= 3]
+    if not polys:
+        return np.zeros(3)
+    P = np.concatenate(polys)
+    Q = np.concatenate([np.roll(c, -1, axis=0) for c in polys])
+    outside = None
+    if cut:
+        P, Q = _split_at_unit_circle(P, Q)
+        mid = 0.5 * (P + Q)
+        outside = np.einsum("ij,ij->i", mid, mid) > 1.0
+    return _segment_integrals(P, Q, a, outside).sum(axis=0)
+
+
+def force_exact(th: Thruster, contours_xy_f: Contours, cut: bool = True) -> np.ndarray:
+    """Exact method 3: force (3,) in N, frame T, from oriented f-plane contours (metres).
+
+    Conical beam (SPEC section 4, boundary-integral variant): O(number of vertices),
+    no grid. ``cut`` counts only ions inside the cone of half-angle alpha0.
+    """
+    xi = [normalise(th, c) for c in contours_xy_f]
+    Mx, My, M0 = gaussian_moments(xi, th.C / 2.0, cut)
+    return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
+
+
+def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):
+    """The study's grid: I rings of equal angle step alpha0/I, J = 2I sectors.
+
+    Returns element centres (N, 2) in normalised plane coordinates and their areas (N,).
+    Without the cut the same angle step continues out to where the Gaussian is below
+    e^-27 (r = 3).
+    """
+    if rings < 1 or (sectors is not None and sectors < 1):
+        raise ValueError(f"rings and sectors must be positive, got I={rings}, J={sectors}")
+    J = 2 * rings if sectors is None else sectors
+    a0 = np.radians(th.alpha0_deg)
+    step = a0 / rings
+    n_rings = rings if cut else int(np.ceil(np.arctan(3.0 * th.tan_a0) / step))
+    gam = step * np.arange(n_rings + 1)
+    r_edge = np.tan(gam) / th.tan_a0
+    r_c = np.tan(0.5 * (gam[1:] + gam[:-1])) / th.tan_a0
+    phi = 2.0 * np.pi * (np.arange(J) + 0.5) / J
+    area = (np.pi / J) * (r_edge[1:] ** 2 - r_edge[:-1] ** 2)
+    R, PHI = np.meshgrid(r_c, phi, indexing="ij")
+    centres = np.stack([R * np.cos(PHI), R * np.sin(PHI)], axis=-1).reshape(-1, 2)
+    return centres, np.repeat(area, J)
+
+
+def winding_inside(points: np.ndarray, contours: Contours) -> np.ndarray:
+    """True where points (N, 2) lie in the region bounded by the oriented contours."""
+    from matplotlib.path import Path
+
+    count = np.zeros(len(points))
+    for c in contours:
+        if len(c) < 3:
+            continue
+        sign = 1.0 if signed_area(c) > 0 else -1.0
+        count += sign * Path(c).contains_points(points)
+    return count > 0.5
+
+
+def force_grid(th: Thruster, contours_xy_f: Contours, rings: int = 20,
+               sectors: int | None = None, cut: bool = True) -> np.ndarray:
+    """The study's method 3 on the I x J grid: force (3,) in N, frame T.
+
+    Elements whose centre lies inside the contours count, each with the density and
+    velocity at its centre (SPEC section 4).
+    """
+    centres, area = grid_elements(th, rings, sectors, cut)
+    xi = [normalise(th, c) for c in contours_xy_f]
+    w = area * np.exp(-th.C / 2.0 * np.einsum("ij,ij->i", centres, centres))
+    w = w * winding_inside(centres, xi)
+    return th.K * np.array([th.tan_a0 * w @ centres[:, 0], th.tan_a0 * w @ centres[:, 1], w.sum()])
+
+
+def torque_from_force(com_T: np.ndarray, force_T: np.ndarray) -> np.ndarray:
+    """Torque about the CoM, N m, frame T: -B x F (every dF acts through the apex)."""
+    return -np.cross(np.asarray(com_T, float), np.asarray(force_T, float))
+
+
+def project_to_f_plane(th: Thruster, p_T: np.ndarray) -> np.ndarray:
+    """Central projection of points p_T (n, 3), metres, onto z_T = f: (n, 2) metres."""
+    p_T = np.asarray(p_T, float)
+    if np.any(p_T[:, 2] <= 0):
+        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0): no central projection")
+    return th.f * p_T[:, :2] / p_T[:, 2:3]
