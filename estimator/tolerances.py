@@ -23,3 +23,7 @@ FORCE_REL_CALIBRATED = 5e-4
 #: Relative accuracy to which SPEC prints its reference values (6 significant digits,
 #: half a unit in the last place of the smallest component printed is below this).
 SPEC_PRINT_REL = 5e-6
+
+#: Floor of the norm in relative errors, as a fraction of the beam's total thrust: a target
+#: the cut beam misses (sphere case 12) is compared in absolute terms (3e-8 N).
+FORCE_FLOOR_REL_THRUST = 1e-6

@@ -1,0 +1,58 @@
+"""``ibs-force bench``: timings, each set against a baseline measured in the same run."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def _median_time(fn, repeat: int) -> float:
+    fn()  # warm up (imports, caches)
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def resample_closed(xy: np.ndarray, n: int) -> np.ndarray:
+    """n points evenly spaced by arc length on the closed polygon xy (m, 2)."""
+    seg = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], n, endpoint=False)
+    closed = np.vstack([xy, xy[:1]])
+    return np.c_[np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])]
+
+
+def run_bench(repeat: int = 200, quick: bool = False) -> dict:
+    from estimator.method3 import force_exact, force_grid
+    from estimator.study import get_case, study_silhouette_f
+    from estimator.thruster import Thruster
+    from ibs_force.paper import rel_error
+    from render.targets import method1, study_target
+
+    if quick:
+        repeat = max(5, repeat // 20)
+    th = Thruster()
+    case = get_case("cylinder", 9)
+    contour = resample_closed(study_silhouette_f(case, th.f), 1000)
+    out: dict = {}
+    out["method3_exact_us"] = 1e6 * _median_time(lambda: force_exact(th, [contour]), repeat)
+    out["method3_grid_I20_us"] = 1e6 * _median_time(lambda: force_grid(th, [contour], 20), repeat)
+    out["method3_exact_over_grid"] = out["method3_exact_us"] / out["method3_grid_I20_us"]
+
+    def m1():
+        return method1(th, study_target("cylinder"), case.pose)
+
+    out["method1_cylinder_s"] = _median_time(m1, 1 if quick else 3)
+    ref = force_exact(th, [study_silhouette_f(case, th.f)])
+    out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
+    out["_rows"] = [
+        ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
+        ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
+        ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
+        ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
+        ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
+    ]
+    return out

@@ -1,0 +1,99 @@
+"""The command line as its user runs it: JSON for scripts, one-line errors, exit status 2."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import rel_err
+from estimator.tolerances import FORCE_REL_CONVERGED
+from ibs_force.cli import main
+from test_method3 import SPEC_REF
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def paper_json():
+    proc = subprocess.run([sys.executable, "-m", "ibs_force.cli", "paper", "--json"],
+                          capture_output=True, text=True, check=True)
+    return json.loads(proc.stdout)
+
+
+def test_paper_json_has_all_cases_and_methods(paper_json):
+    cases = paper_json["cases"]
+    assert len(cases) == 27
+    assert sum(c["target"] == "cylinder" for c in cases) == 15
+    for c in cases:
+        keys = {"method1", "method3", "method3_exact"} | ({"method2"} if c["target"] == "sphere" else set())
+        assert set(c["force_N"]) == keys and set(c["torque_Nm"]) == keys
+        assert len(c["com_m"]) == 3 and len(c["angles_deg"]) == 3
+    by = {(c["target"], c["case"]): c for c in cases}
+    for key, (ref_cut, ref_nocut) in SPEC_REF.items():
+        for m in ("method1", "method3_exact"):
+            assert rel_err(by[key]["force_N"][m], ref_cut) < FORCE_REL_CONVERGED
+    # method 2 is never cut (the study's convention): it matches the no-cut reference
+    assert rel_err(by[("sphere", 10)]["force_N"]["method2"], SPEC_REF[("sphere", 10)][1]) < 1e-5
+
+
+def test_paper_convergence_json(capsys):
+    code, out, _ = run(capsys, "paper", "--convergence", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["target"] == "sphere" and d["case"] == 11
+    errs = [r["rel_error"] for r in d["rows"]]
+    assert errs[-1] < errs[0]
+
+
+def test_paper_tables_print(capsys):
+    code, out, _ = run(capsys, "paper", "--convergence")
+    assert code == 0 and "Tables 7, 9" in out
+
+
+def test_truth_json_for_a_mesh_file(capsys, tmp_path):
+    import trimesh
+
+    trimesh.creation.box([1.0, 0.8, 0.6]).export(tmp_path / "box.stl")
+    code, out, _ = run(capsys, "truth", "--target", str(tmp_path / "box.stl"), "--com", "0.1,0,5",
+                       "--angles", "10,20,30", "--json")
+    d = json.loads(out)
+    assert code == 0
+    assert rel_err(d["force_N"]["method1"], d["force_N"]["method3_exact"]) < FORCE_REL_CONVERGED
+    assert d["force_N"]["method1"][2] > 0
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["paper", "--rings", "0"], "positive"),
+    (["paper", "--set", "alpha0_deg=-3"], "alpha0_deg"),
+    (["paper", "--set", "colour=3"], "NAME=VALUE"),
+    (["paper", "--te", "-1", "--convergence"], "--te"),
+    (["truth", "--com", "0,0,0.5"], "behind"),
+    (["truth", "--com", "0,0"], "3 comma-separated"),
+    (["truth", "--target", "sphere", "--case", "13"], "sphere cases 1-12"),
+    (["truth", "--target", "/nonexistent/x.stl", "--com", "0,0,5"], "not found"),
+])
+def test_bad_input_is_one_line_and_status_2(capsys, argv, msg):
+    code, out, err = run(capsys, *argv)
+    assert code == 2
+    assert msg in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert out == ""
+
+
+def test_corrupt_mesh_file_status_2(capsys, tmp_path):
+    p = tmp_path / "junk.obj"
+    p.write_bytes(b"\x00\x01garbage")
+    code, _, err = run(capsys, "truth", "--target", str(p), "--com", "0,0,5")
+    assert code == 2 and "cannot load" in err
+
+
+def test_bench_json_quick(capsys):
+    code, out, _ = run(capsys, "bench", "--json", "--quick")
+    d = json.loads(out)
+    assert code == 0
+    for k in ("method3_exact_us", "method3_grid_I20_us", "method1_cylinder_s"):
+        assert np.isfinite(d[k]) and d[k] > 0
+    assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED

@@ -1,0 +1,158 @@
+"""Method 1 (mesh truth) and method 2 (spherical cap) against method 3 and SPEC;
+self-shadowing, mesh files, the self-similar beam."""
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import rel_err
+from estimator.frames import Rz
+from estimator.method2 import force_sphere_cap
+from estimator.method3 import force_exact, torque_from_force
+from estimator.study import CASES, SPHERE, Pose, get_case, study_silhouette_f
+from estimator.thruster import h_profile
+from estimator.tolerances import FORCE_REL_CONVERGED, FORCE_REL_METHOD2
+from ibs_force.paper import rel_error
+from render.targets import Target, combine, load_target, mesh_silhouette_f, method1, study_target
+from test_method3 import SPEC_REF
+
+
+@pytest.mark.parametrize("key", list(SPEC_REF))
+@pytest.mark.parametrize("cut", [True, False])
+def test_method1_reproduces_spec_reference(th, key, cut):
+    c = get_case(*key)
+    F = method1(th, study_target(c.target), c.pose, cut=cut).force_N
+    assert rel_err(F, SPEC_REF[key][0 if cut else 1]) < FORCE_REL_CONVERGED
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.target}{c.case}")
+def test_all_27_cases_method1_and_exact_method3_agree(th, case):
+    """Two independent integrals: over the mesh's faces in 3-D and along the analytic
+    silhouette. Both are within 1e-4 of |F| of the converged value, so of each other."""
+    ref = force_exact(th, [study_silhouette_f(case, th.f)])
+    r1 = method1(th, study_target(case.target), case.pose)
+    assert rel_error(r1.force_N, ref, th) < FORCE_REL_CONVERGED
+    # torque: method 1 integrates (p - B) x dF over the faces, method 3 uses -B x F
+    T3 = torque_from_force(case.pose.com_T, ref)
+    scale = max(np.linalg.norm(T3), 1e-6 * th.total_thrust() * np.linalg.norm(case.pose.com_T))
+    assert np.abs(r1.torque_Nm - T3).max() / scale < FORCE_REL_CONVERGED
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c.target == "sphere"], ids=lambda c: f"sphere{c.case}")
+def test_method2_agrees_with_method1_without_cut(th, case):
+    centre = case.pose.to_T(np.array([SPHERE.centre_M]))[0]
+    F2 = force_sphere_cap(th, centre, SPHERE.radius)
+    F1 = method1(th, study_target("sphere"), case.pose, cut=False).force_N
+    assert rel_err(F2, F1) < FORCE_REL_METHOD2
+
+
+def test_method1_rotation_about_beam_axis(th):
+    """Target and beam rotated together about z_T: the force rotates with them."""
+    c = get_case("cylinder", 9)
+    tgt = study_target("cylinder", 256)
+    F = method1(th, tgt, c.pose).force_N
+    g = 1.1
+    R = Rz(g)
+    pose = Pose(tuple(R @ np.asarray(c.pose.com_T)), c.pose.angles_deg)
+    # rotate the mesh in M so that R_T_from_M' = R @ R_T_from_M
+    V_rot = (np.linalg.inv(pose.R_T_from_M) @ R @ c.pose.R_T_from_M @ tgt.V_M.T).T
+    F_rot = method1(th, Target("rot", V_rot, tgt.faces, True), pose).force_N
+    np.testing.assert_allclose(F_rot, R @ F, atol=1e-10 * np.linalg.norm(F))
+
+
+def _box(size, centre):
+    b = trimesh.creation.box(size)
+    b.apply_translation(centre)
+    return Target("box", b.vertices, b.faces, True)
+
+
+def test_self_shadowing_panel_in_front_of_box(th):
+    """A panel in front of a box takes the ions that would have hit the box behind it.
+
+    Independent check: under the conical beam the total force is exact method 3 on the
+    union of the projected faces (shapely)."""
+    box = _box([1.0, 1.0, 1.0], [0, 0, 0])
+    panel = _box([0.5, 0.5, 0.02], [-0.1, 0.1, -0.8])
+    both = combine(box, panel)
+    pose = Pose((0.1, 0.1, 6.0))
+    F_both = method1(th, both, pose).force_N
+    F_union = force_exact(th, mesh_silhouette_f(th, both, pose))
+    assert rel_err(F_both, F_union) < FORCE_REL_CONVERGED
+    F_sum = method1(th, box, pose).force_N + method1(th, panel, pose).force_N
+    assert rel_err(F_sum, F_union) > 0.05  # counting the shadowed faces too is far off
+
+
+def test_beam_through_a_hole(th, tmp_path):
+    """A ring (annulus) lets the beam's core pass: a mesh file with a hole, loaded from STL."""
+    ring = trimesh.creation.annulus(r_min=0.3, r_max=1.0, height=0.5, sections=512)
+    path = tmp_path / "ring.stl"
+    ring.export(path)
+    tgt = load_target(path)
+    assert not tgt.convex
+    pose = Pose((0.05, -0.02, 6.0), (8.0, 0.0, 0.0))
+    sil = mesh_silhouette_f(th, tgt, pose)
+    assert len(sil) == 2  # outline and hole
+    F1 = method1(th, tgt, pose).force_N
+    assert rel_err(F1, force_exact(th, sil)) < FORCE_REL_CONVERGED
+    solid = trimesh.creation.cylinder(radius=1.0, height=0.5, sections=512)
+    solid.export(tmp_path / "disc.obj")
+    F_solid = method1(th, load_target(tmp_path / "disc.obj"), pose).force_N
+    assert F1[2] < 0.8 * F_solid[2]  # the hole lets a good part of the beam through
+
+
+def test_mesh_file_formats_load_the_same(th, tmp_path):
+    tgt = study_target("cylinder", 128)
+    tm = trimesh.Trimesh(tgt.V_M, tgt.faces)
+    pose = get_case("cylinder", 9).pose
+    F = method1(th, tgt, pose).force_N
+    for ext in ("stl", "obj", "glb", "ply"):
+        p = tmp_path / f"cyl.{ext}"
+        tm.export(p)
+        F_file = method1(th, load_target(p, com_M=(0, 0, 0)), pose).force_N
+        assert rel_err(F_file, F) < 1e-6, ext
+
+
+def test_bad_mesh_file(tmp_path):
+    bad = tmp_path / "bad.stl"
+    bad.write_text("not a mesh")
+    with pytest.raises(ValueError, match="cannot load"):
+        load_target(bad)
+    with pytest.raises(ValueError, match="not found"):
+        load_target(tmp_path / "missing.obj")
+
+
+def test_target_behind_apex(th):
+    with pytest.raises(ValueError, match="behind"):
+        method1(th, study_target("cylinder", 64), Pose((0.0, 0.0, 1.0)))
+
+
+def test_selfsimilar_beam_tends_to_conical(th):
+    """Te -> 0: M0 -> infinity and the self-similar beam is the conical one."""
+    z = np.array([1.0, 3.0, 7.0, 20.0])
+    cold = th.with_(model="selfsimilar", Te_eV=1e-6)
+    h_c, dh_c = h_profile(th, z)
+    h_s, dh_s = h_profile(cold, z)
+    np.testing.assert_allclose(h_s, h_c, rtol=1e-6)
+    c = get_case("cylinder", 9)
+    tgt = study_target("cylinder", 256)
+    F_con = method1(th, tgt, c.pose).force_N
+    assert rel_err(method1(cold, tgt, c.pose).force_N, F_con) < 1e-5
+    # at Te = 3 eV the beam spreads more: h' grows with z, less of the beam hits the target
+    hot = th.with_(model="selfsimilar", Te_eV=3.0)
+    h_h, dh_h = h_profile(hot, z)
+    assert np.all(dh_h > th.tan_a0) and np.all(np.diff(dh_h) > 0) and np.all(h_h > h_c)
+    # cylinder case 1 swallows the whole cut cone of the conical beam; the wider hot beam
+    # loses more than 1 % of it (far above the quadrature's 1e-5)
+    pose1 = get_case("cylinder", 1).pose
+    assert method1(hot, tgt, pose1).force_N[2] < 0.99 * method1(th, tgt, pose1).force_N[2]
+
+
+def test_selfsimilar_h_solves_its_ode(th):
+    hot = th.with_(model="selfsimilar", Te_eV=3.0)
+    z = np.linspace(1.0, 10.0, 50)
+    h, dh = h_profile(hot, z)
+    k = 2 * hot.C / hot.M0**2
+    np.testing.assert_allclose(dh, np.sqrt(hot.tan_a0**2 + k * np.log(h)), rtol=1e-9)
+    eps = 1e-4
+    fd = (h_profile(hot, z + eps)[0] - h_profile(hot, z - eps)[0]) / (2 * eps) * hot.R0
+    np.testing.assert_allclose(fd, dh, rtol=1e-6)
+    assert h_profile(hot, np.array([hot.zN]))[0][0] == pytest.approx(1.0, abs=1e-12)
