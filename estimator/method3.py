@@ -42,89 +42,108 @@ def normalise(th: Thruster, xy_f: np.ndarray) -> np.ndarray:
 def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
     """Split segments P->Q (n, 2) where they cross the unit circle.
 
-    Returns start and end points (3n, 2) of the pieces (some of zero length); every piece
-    lies wholly inside or wholly outside the circle.
+    Returns the pieces' start and end points (m, 2) and whether each lies outside the
+    circle; only the segments that cross it are split (each piece then lies wholly inside
+    or wholly outside).
     """
     d = Q - P
     a = np.einsum("ij,ij->i", d, d)
     b = np.einsum("ij,ij->i", P, d)
     c = np.einsum("ij,ij->i", P, P) - 1.0
     disc = b * b - a * c
-    ok = (disc > 0) & (a > 0)
-    sq = np.sqrt(np.where(ok, disc, 0.0))
+    sq = np.sqrt(np.where(disc > 0, disc, 0.0))
     a_safe = np.where(a > 0, a, 1.0)
-    s1 = np.where(ok, np.clip((-b - sq) / a_safe, 0.0, 1.0), 1.0)
-    s2 = np.where(ok, np.clip((-b + sq) / a_safe, 0.0, 1.0), 1.0)
-    s = np.stack([np.zeros_like(s1), s1, s2, np.ones_like(s1)], axis=1)  # (n, 4)
-    pts = P[:, None, :] + s[:, :, None] * d[:, None, :]
-    return pts[:, :-1].reshape(-1, 2), pts[:, 1:].reshape(-1, 2)
+    s1, s2 = (-b - sq) / a_safe, (-b + sq) / a_safe
+    crosses = (disc > 0) & (a > 0) & (((s1 > 0) & (s1 < 1)) | ((s2 > 0) & (s2 < 1)))
+    whole_out = ~crosses & (np.einsum("ij,ij->i", P + 0.5 * d, P + 0.5 * d) > 1.0)
+    if not crosses.any():
+        return P, Q, whole_out
+    k = np.nonzero(crosses)[0]
+    s = np.stack([np.zeros(len(k)), np.clip(s1[k], 0, 1), np.clip(s2[k], 0, 1), np.ones(len(k))], axis=1)
+    pts = P[k, None, :] + s[:, :, None] * d[k, None, :]
+    P2, Q2 = pts[:, :-1].reshape(-1, 2), pts[:, 1:].reshape(-1, 2)
+    mid = 0.5 * (P2 + Q2)
+    out2 = np.einsum("ij,ij->i", mid, mid) > 1.0
+    keep = ~crosses
+    return (np.concatenate([P[keep], P2]), np.concatenate([Q[keep], Q2]),
+            np.concatenate([whole_out[keep], out2]))
 
 
 def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     """erf(x1) - erf(x0) without cancellation far out in the tails."""
     from scipy.special import erfc
 
-    pos = x0 > 0
-    neg = x1 < 0
     out = erf(x1) - erf(x0)
-    out = np.where(pos, erfc(x0) - erfc(x1), out)
-    return np.where(neg, erfc(-x1) - erfc(-x0), out)
+    pos, neg = x0 > 0, x1 < 0
+    if pos.any():
+        out[pos] = erfc(x0[pos]) - erfc(x1[pos])
+    if neg.any():
+        out[neg] = erfc(-x1[neg]) - erfc(-x0[neg])
+    return out
 
 
-def _segment_integrals(P: np.ndarray, Q: np.ndarray, a: float, outside: np.ndarray | None):
-    """Line integrals of straight pieces P->Q (n, 2), normalised coordinates.
+def _inside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
+    """Line integrals of straight pieces P->Q (n, 2) (normalised coordinates) for the
+    whole Gaussian g = exp(-a r^2): each piece's share (n, 3) of
+    [Int xi g dA, Int eta g dA, Int g dA] over the region the closed contour bounds.
 
-    For g = exp(-a r^2) they return the pieces' shares (n, 3) of
-    [Int xi g dA, Int eta g dA, Int g dA] over the region the closed contour bounds:
-    Int g dA = Oint G(r) dtheta with G = (1 - e^{-a r^2}) / (2a), and
-    Int xi g dA = Oint Gt dy, Int eta g dA = -Oint Gt dx with Gt = -e^{-a r^2} / (2a).
-    Pieces flagged ``outside`` see the cut integrand (G, Gt frozen at r = 1).
+    Int g dA = Oint G(r) dtheta with G = (1 - e^{-a r^2}) / (2a): along a line at signed
+    distance h from the origin, Int e^{-a r^2} dtheta = sign(h) 2 pi [T(sqrt(2a)|h|, u/|h|)]
+    (Owen's T, u the abscissa along the line). Int xi g dA = Oint Gt dy and
+    Int eta g dA = -Oint Gt dx with Gt = -e^{-a r^2} / (2a): erf along the line.
     """
     d = Q - P
     L = np.hypot(d[:, 0], d[:, 1])
     nz = L > 0
-    Ls = np.where(nz, L, 1.0)
-    dh = np.where(nz[:, None], d / Ls[:, None], 0.0)
+    dh = d / np.where(nz, L, 1.0)[:, None]
     u0 = np.einsum("ij,ij->i", P, dh)
     u1 = np.einsum("ij,ij->i", Q, dh)
-    h = P[:, 0] * dh[:, 1] - P[:, 1] * dh[:, 0]  # signed distance of the line to the origin
-    dtheta = np.arctan2(P[:, 0] * Q[:, 1] - P[:, 1] * Q[:, 0], np.einsum("ij,ij->i", P, Q))
-
-    sa = np.sqrt(a)
+    h = P[:, 0] * dh[:, 1] - P[:, 1] * dh[:, 0]
+    dtheta = _dtheta(P, Q)
     ah = np.abs(h)
     hs = np.where(ah > 0, ah, 1.0)
     H = np.sqrt(2.0 * a) * ah
     dT = owens_t(H, u1 / hs) - owens_t(H, u0 / hs)
     Iz = np.where(ah > 0, (dtheta - np.sign(h) * 2.0 * np.pi * dT) / (2.0 * a), 0.0)
-    S = np.exp(-a * h * h) * np.sqrt(np.pi) / (2.0 * sa) * _erf_diff(sa * u0, sa * u1)
-    Ix = -dh[:, 1] * S / (2.0 * a)
-    Iy = dh[:, 0] * S / (2.0 * a)
-    if outside is not None:
-        ea = np.exp(-a)
-        Iz = np.where(outside, (1.0 - ea) / (2.0 * a) * dtheta, Iz)
-        Ix = np.where(outside, -ea / (2.0 * a) * d[:, 1], Ix)
-        Iy = np.where(outside, ea / (2.0 * a) * d[:, 0], Iy)
-    return np.stack([Ix, Iy, Iz], axis=1)
+    sa = np.sqrt(a)
+    S = np.exp(-a * h * h) * (np.sqrt(np.pi) / (4.0 * a * sa)) * _erf_diff(sa * u0, sa * u1)
+    S = np.where(nz, S, 0.0)
+    return np.stack([-dh[:, 1] * S, dh[:, 0] * S, Iz], axis=1)
+
+
+def _dtheta(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Angle (n,) that each piece P->Q subtends at the origin, in (-pi, pi]."""
+    return np.arctan2(P[:, 0] * Q[:, 1] - P[:, 1] * Q[:, 0], np.einsum("ij,ij->i", P, Q))
+
+
+def _outside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
+    """As _inside_integrals, for pieces outside the cut circle: G and Gt frozen at r = 1."""
+    ea = np.exp(-a)
+    d = Q - P
+    return np.stack([-ea / (2 * a) * d[:, 1], ea / (2 * a) * d[:, 0],
+                     (1.0 - ea) / (2 * a) * _dtheta(P, Q)], axis=1)
 
 
 def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> np.ndarray:
     """[Int xi g, Int eta g, Int g] over the oriented contours, g = exp(-a r^2).
 
     xi_contours : oriented closed polygons (n_k, 2) in normalised plane coordinates
-    (closing edge implied). ``cut`` restricts the integral to the unit disc. Exact up to
-    floating point (Green's theorem, closed forms in exp, erf and Owen's T).
+    (closing edge implied). ``cut`` restricts the integral to the unit disc: the cut
+    integrand's G is continuous with a kink at r = 1, so Green's theorem holds piecewise
+    once every edge is split there. Exact up to floating point (exp, erf, Owen's T).
     """
     polys = [np.asarray(c, float) for c in xi_contours if len(c) >= 3]
     if not polys:
         return np.zeros(3)
     P = np.concatenate(polys)
     Q = np.concatenate([np.roll(c, -1, axis=0) for c in polys])
-    outside = None
-    if cut:
-        P, Q = _split_at_unit_circle(P, Q)
-        mid = 0.5 * (P + Q)
-        outside = np.einsum("ij,ij->i", mid, mid) > 1.0
-    return _segment_integrals(P, Q, a, outside).sum(axis=0)
+    if not cut:
+        return _inside_integrals(P, Q, a).sum(axis=0)
+    P, Q, outside = _split_at_unit_circle(P, Q)
+    total = _inside_integrals(P[~outside], Q[~outside], a).sum(axis=0)
+    if outside.any():
+        total += _outside_integrals(P[outside], Q[outside], a).sum(axis=0)
+    return total
 
 
 def force_exact(th: Thruster, contours_xy_f: Contours, cut: bool = True) -> np.ndarray:
