@@ -137,6 +137,14 @@ def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> 
         return np.zeros(3)
     P = np.concatenate(polys)
     Q = np.concatenate([np.roll(c, -1, axis=0) for c in polys])
+    return segment_moments(P, Q, a, cut)
+
+
+def segment_moments(P: np.ndarray, Q: np.ndarray, a: float, cut: bool) -> np.ndarray:
+    """As gaussian_moments, for oriented segments P->Q (n, 2) that together bound the
+    region (material on their left); they need not be chained into polygons."""
+    if len(P) == 0:
+        return np.zeros(3)
     if not cut:
         return _inside_integrals(P, Q, a).sum(axis=0)
     P, Q, outside = _split_at_unit_circle(P, Q)
@@ -152,9 +160,18 @@ def force_exact(th: Thruster, contours_xy_f: Contours, cut: bool = True) -> np.n
     Conical beam (SPEC section 4, boundary-integral variant): O(number of vertices),
     no grid. ``cut`` counts only ions inside the cone of half-angle alpha0.
     """
-    xi = [normalise(th, c) for c in contours_xy_f]
-    Mx, My, M0 = gaussian_moments(xi, th.C / 2.0, cut)
+    return _force(th, gaussian_moments([normalise(th, c) for c in contours_xy_f], th.C / 2.0, cut))
+
+
+def _force(th: Thruster, moments: np.ndarray) -> np.ndarray:
+    """Force (3,), N, from [Int xi g, Int eta g, Int g] on the normalised plane."""
+    Mx, My, M0 = moments
     return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
+
+
+def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True) -> np.ndarray:
+    """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N."""
+    return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut))
 
 
 def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):

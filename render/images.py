@@ -1,0 +1,176 @@
+"""Off-screen pinhole images with pyrender, headless on the CPU (Mesa EGL).
+
+The image is what a camera would see: a grey target on black space, rendered at
+``supersample`` times the resolution and box-filtered so that edge pixels carry their
+partial coverage; pyrender's 4-sample multisampling adds to it. Camera axes meet OpenGL's
+only in ``estimator.frames.pose_gl_from_cv``; the half pixel between OpenCV's pixel-centre
+principal point and pyrender's pixel-corner one only in ``gl_intrinsics``.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Optional
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np
+
+from estimator.camera import Camera
+from estimator.frames import pose_gl_from_cv
+from estimator.study import Pose
+
+#: pyrender 0.1.45 still uses np.infty on some paths; numpy 2 removed it
+if not hasattr(np, "infty"):
+    np.infty = np.inf
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """uniform: every lit pixel at ``level`` (default). sun: Lambertian under a sun along
+    ``sun_dir_T`` (the direction the light travels, frame T), the dark side at ``ambient``
+    of full scale. noise: Gaussian sensor noise, standard deviation as a fraction of full
+    scale."""
+
+    mode: str = "uniform"
+    level: float = 0.8
+    sun_dir_T: tuple = (1.0, -0.5, 1.0)
+    ambient: float = 0.12
+    noise: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.mode not in ("uniform", "sun"):
+            raise ValueError(f"lighting must be uniform or sun, got {self.mode!r}")
+        if not (0 < self.level <= 1 and 0 <= self.ambient < 1 and 0 <= self.noise < 1):
+            raise ValueError("lighting level in (0, 1], ambient and noise in [0, 1)")
+
+
+def gl_intrinsics(K: np.ndarray, scale: int = 1):
+    """pyrender IntrinsicsCamera parameters (fx, fy, cx, cy) for an OpenCV K at ``scale``
+    times its resolution. pyrender measures cx, cy from pixel corners, OpenCV from pixel
+    centres: cx_gl = cx + 1/2 (SPEC section 6)."""
+    return (K[0, 0] * scale, K[1, 1] * scale, (K[0, 2] + 0.5) * scale, (K[1, 2] + 0.5) * scale)
+
+
+_RENDERERS: dict = {}
+
+
+def _renderer(w: int, h: int):
+    import pyrender
+
+    key = (w, h)
+    if key not in _RENDERERS:
+        _RENDERERS.clear()  # one at a time: they hold large framebuffers
+        _RENDERERS[key] = pyrender.OffscreenRenderer(w, h)
+    return _RENDERERS[key]
+
+
+def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
+                    lighting: Lighting = Lighting()) -> np.ndarray:
+    """Render a mesh placed in T through ``cam`` (pinhole part), (h, w) float in [0, 1].
+
+    Distortion, if the camera has any, is applied afterwards by ``distort``.
+    """
+    import pyrender
+    import trimesh
+
+    s = int(supersample)
+    if s < 1 or s * max(cam.image_size) > 16384:
+        raise ValueError(f"supersample must be >= 1 with size x supersample <= 16384, got {s}")
+    w, h = cam.image_size
+    depth = (np.asarray(V_T) - cam.t_T_cam) @ cam.R_T_from_cam[:, 2]
+    znear = max(1e-3, 0.5 * depth.min()) if depth.max() > 0 else 1e-3
+    zfar = max(10.0, 2.0 * depth.max())
+    tm = trimesh.Trimesh(V_T, faces, process=False)
+    if lighting.mode == "uniform":
+        tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=np.full((len(faces), 4), 255, np.uint8))
+        scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
+        scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
+        flags = pyrender.RenderFlags.FLAT
+        gain = lighting.level
+    else:
+        mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0,
+                                                 roughnessFactor=1.0)
+        amb = lighting.ambient / lighting.level
+        scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[amb] * 3)
+        scene.add(pyrender.Mesh.from_trimesh(tm, material=mat, smooth=False))
+        d = -np.asarray(lighting.sun_dir_T, float)
+        d /= np.linalg.norm(d)
+        z = -d  # the light looks along -z of its node
+        x = np.cross([0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        light_pose = np.eye(4)
+        light_pose[:3, :3] = np.c_[x, np.cross(z, x), z]
+        scene.add(pyrender.DirectionalLight(color=[1, 1, 1], intensity=3.0), pose=light_pose)
+        flags = pyrender.RenderFlags.NONE
+        gain = lighting.level
+    fx, fy, cx, cy = gl_intrinsics(cam.K, s)
+    scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
+              pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
+    col, _ = _renderer(w * s, h * s).render(scene, flags=flags)
+    img = col[..., 0].astype(np.float32) / 255.0
+    if s > 1:
+        img = img.reshape(h, s, w, s).mean(axis=(1, 3))
+    return np.clip(img * gain, 0.0, 1.0)
+
+
+def distort(img_pinhole_fn, cam: Camera, supersample: int):
+    """Apply the camera's lens distortion: render the pinhole image at ``supersample``
+    times the resolution through ``img_pinhole_fn(cam_pinhole_hi)`` and resample it at the
+    distorted pixel positions, then box-filter. Returns (h, w) float."""
+    import cv2
+
+    s = supersample
+    w, h = cam.image_size
+    K_hi = cam.K.copy()
+    K_hi[:2] *= s
+    K_hi[0, 2] = (cam.K[0, 2] + 0.5) * s - 0.5
+    K_hi[1, 2] = (cam.K[1, 2] + 0.5) * s - 0.5
+    # the pinhole image is rendered with some margin so that the distorted view's corners
+    # have something to sample
+    pad = int(0.25 * max(w, h) * s)
+    K_src = K_hi.copy()
+    K_src[0, 2] += pad
+    K_src[1, 2] += pad
+    src_cam = Camera((w * s + 2 * pad, h * s + 2 * pad), K_src, np.zeros(5), cam.R_T_from_cam, cam.t_T_cam)
+    src = img_pinhole_fn(src_cam).astype(np.float32)
+    mx, my = cv2.initUndistortRectifyMap(K_hi, cam.dist, None, K_src, (w * s, h * s), cv2.CV_32FC1)
+    hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return hi.reshape(h, s, w, s).mean(axis=(1, 3))
+
+
+def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
+                 lighting: Lighting = Lighting(), bit_depth: int = 8) -> np.ndarray:
+    """The camera's image of a mesh placed in T: (h, w) uint8 or uint16.
+
+    Lens distortion of ``cam`` is applied; sensor noise of ``lighting`` is added last.
+    """
+    if bit_depth not in (8, 16):
+        raise ValueError(f"bit depth must be 8 or 16, got {bit_depth}")
+    if cam.distorted:
+        img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting), cam, supersample)
+    else:
+        img = render_coverage(V_T, faces, cam, supersample, lighting)
+    if lighting.noise > 0:
+        rng = np.random.default_rng(lighting.seed)
+        img = img + rng.normal(0.0, lighting.noise, img.shape)
+    full = 255 if bit_depth == 8 else 65535
+    return np.clip(np.rint(img * full), 0, full).astype(np.uint8 if bit_depth == 8 else np.uint16)
+
+
+def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
+    """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
+    return render_image(pose.to_T(target.V_M), target.faces, cam, **kw)
+
+
+def write_png(path, img: np.ndarray) -> None:
+    """Write an 8- or 16-bit grey PNG whole or not at all."""
+    import cv2
+
+    from estimator.camera import atomic_write
+
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise ValueError(f"cannot encode {path} as PNG")
+    atomic_write(path, buf.tobytes())
