@@ -55,14 +55,8 @@ def _cut_cone_in_view(cam: Camera, th: Thruster) -> bool:
 
 
 def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
-    """True if target pixels on the image border lie inside the beam's cut cone."""
-    m = sil.mask
-    h, w = m.shape
-    rows = [np.c_[np.nonzero(m[0])[0], np.zeros_like(np.nonzero(m[0])[0])],
-            np.c_[np.nonzero(m[-1])[0], np.full_like(np.nonzero(m[-1])[0], h - 1)],
-            np.c_[np.zeros_like(np.nonzero(m[:, 0])[0]), np.nonzero(m[:, 0])[0]],
-            np.c_[np.full_like(np.nonzero(m[:, -1])[0], w - 1), np.nonzero(m[:, -1])[0]]]
-    uv = np.concatenate(rows).astype(float)
+    """True if the silhouette's closure along the image border enters the beam's cut cone."""
+    uv = sil.border_points_px()
     if len(uv) == 0:
         return False
     xy = pixels_to_f_plane(cam, uv, th.f) / (th.f * th.tan_a0)
@@ -98,7 +92,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         xy = pixels_to_f_plane(cam, uv, th.f)
         n = len(sil.P_px)
         t3 = time.perf_counter()
-        F = force_from_segments(th, xy[:n], xy[n:], cut=cut)
+        F = force_from_segments(th, xy[:n], xy[n:], cut=cut, fast=True)
         t4 = time.perf_counter()
         if _border_inside_cut(sil, cam, th):
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "

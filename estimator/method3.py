@@ -140,11 +140,30 @@ def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> 
     return segment_moments(P, Q, a, cut)
 
 
-def segment_moments(P: np.ndarray, Q: np.ndarray, a: float, cut: bool) -> np.ndarray:
+#: with ``fast``, pieces shorter than this times their distance to the beam axis are
+#: integrated by 3-point Gauss-Legendre: relative error about FAST_RATIO^6 = 1.6e-8 each
+FAST_RATIO = 0.05
+
+
+def segment_moments(P: np.ndarray, Q: np.ndarray, a: float, cut: bool, fast: bool = False) -> np.ndarray:
     """As gaussian_moments, for oriented segments P->Q (n, 2) that together bound the
-    region (material on their left); they need not be chained into polygons."""
+    region (material on their left); they need not be chained into polygons.
+
+    ``fast`` (for the many pixel-size segments of an image): pieces short against their
+    distance to the axis take 3-point Gauss-Legendre in a compiled loop, the others the
+    closed forms.
+    """
     if len(P) == 0:
         return np.zeros(3)
+    if fast:
+        from estimator._kernels import segment_moments_fast
+
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        Q = np.ascontiguousarray(Q, dtype=np.float64)
+        total, near = segment_moments_fast(P, Q, a, cut, FAST_RATIO)
+        if len(near):
+            total = total + segment_moments(P[near], Q[near], a, cut)
+        return total
     if not cut:
         return _inside_integrals(P, Q, a).sum(axis=0)
     P, Q, outside = _split_at_unit_circle(P, Q)
@@ -169,9 +188,11 @@ def _force(th: Thruster, moments: np.ndarray) -> np.ndarray:
     return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
 
 
-def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True) -> np.ndarray:
-    """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N."""
-    return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut))
+def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True,
+                        fast: bool = False) -> np.ndarray:
+    """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N.
+    ``fast``: see segment_moments."""
+    return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
 
 
 def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):
