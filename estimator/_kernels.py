@@ -29,26 +29,36 @@ def _bit(mask, r, c):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _area_edge(img, r, c, dr, dc, half, bg, thr):
-    """Edge position on the line through pixel (r, c) with step (dr, dc): the normalised
-    sum over 2 half + 1 pixels, target level from the brighter end pixel. (offset, ok)."""
+def _area_edge(img, r, c, dr, dc, half, bg, thr, slope_floor):
+    """Edge position on the line through pixel (r, c) with step (dr, dc): the sum over
+    2 half + 1 pixels of each pixel's coverage, the target's level modelled as linear along
+    the line from the two pixels at the window's bright end (shading) where their difference
+    exceeds slope_floor (noise). (offset, ok)."""
     v0 = _px(img, r - (half + 1) * dr, c - (half + 1) * dc, bg)
     v1 = _px(img, r + (half + 1) * dr, c + (half + 1) * dc, bg)
     lo_fg = v0 >= v1
+    sgn = 1 if lo_fg else -1  # from the bright end towards the edge
     fg = v0 if lo_fg else v1
     far = v1 if lo_fg else v0
     contrast = fg - bg
-    if not (contrast > 2.0 * (thr - bg) and far - bg < 0.5 * contrast):
+    if not (fg > thr and far < thr and far - bg < 0.5 * contrast):
         return 0.0, False
+    nxt = _px(img, r - half * sgn * dr, c - half * sgn * dc, bg)
+    slope = nxt - fg  # change of the target's level per pixel towards the edge
+    if abs(slope) > 0.25 * contrast or abs(slope) < 3.0 * slope_floor:
+        slope = 0.0  # not a plateau (second edge, thin part), or within the slope_floor
     s = 0.0
-    for k in range(-half, half + 1):
-        s += _px(img, r + k * dr, c + k * dc, bg)
-    e = (s - (2 * half + 1) * bg) / contrast - (half + 0.5)
+    for k in range(-half, half + 1):  # k counts from the bright end's side
+        level = contrast + (k + half + 1) * slope
+        if level <= 0.0:
+            return 0.0, False
+        s += (_px(img, r + sgn * k * dr, c + sgn * k * dc, bg) - bg) / level
+    e = s - (half + 0.5)
     return (e if lo_fg else -e), True
 
 
 @njit(cache=True, error_model="numpy")
-def _crossing(img, r, c, dr, dc, half, slide, bg, thr):
+def _crossing(img, r, c, dr, dc, half, slide, bg, thr, slope_floor):
     """Offset along (dr, dc) from pixel (r, c) where the edge crosses the line of pixel
     centres between (r, c) and (r + dr, c + dc) (see estimator.contour)."""
     ar, ac = dc, dr  # across the line
@@ -61,12 +71,12 @@ def _crossing(img, r, c, dr, dc, half, slide, bg, thr):
                           + _px(img, r + dr + ar, c + dc + ac, bg) - _px(img, r + dr - ar, c + dc - ac, bg))
     if step >= g_across:
         if a1:
-            e, ok = _area_edge(img, r, c, dr, dc, half, bg, thr)
+            e, ok = _area_edge(img, r, c, dr, dc, half, bg, thr, slope_floor)
             return e if ok else lin
-        e, ok = _area_edge(img, r + dr, c + dc, dr, dc, half, bg, thr)
+        e, ok = _area_edge(img, r + dr, c + dc, dr, dc, half, bg, thr, slope_floor)
         return e + 1.0 if ok else lin
-    x1, ok1 = _area_edge(img, r, c, ar, ac, half, bg, thr)
-    x2, ok2 = _area_edge(img, r + dr, c + dc, ar, ac, half, bg, thr)
+    x1, ok1 = _area_edge(img, r, c, ar, ac, half, bg, thr, slope_floor)
+    x2, ok2 = _area_edge(img, r + dr, c + dc, ar, ac, half, bg, thr, slope_floor)
     if ok1 and ok2 and x2 != x1:
         t = -x1 / (x2 - x1)
         return min(max(t, -slide), 1.0 + slide)
@@ -74,7 +84,7 @@ def _crossing(img, r, c, dr, dc, half, slide, bg, thr):
 
 
 @njit(cache=True, error_model="numpy")
-def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, visited):
+def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, slope_floor, visited):
     """Oriented boundary segments (target on the left) of marching squares over the cells
     around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once.
 
@@ -107,17 +117,17 @@ def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, visi
                 if code == 0 or code == 15:
                     continue
                 if b0 != b1:
-                    pts[0, 0] = j + _crossing(img, i, j, 0, 1, half, slide, bg, thr)
+                    pts[0, 0] = j + _crossing(img, i, j, 0, 1, half, slide, bg, thr, slope_floor)
                     pts[0, 1] = i
                 if b1 != b2:
                     pts[1, 0] = j + 1
-                    pts[1, 1] = i + _crossing(img, i, j + 1, 1, 0, half, slide, bg, thr)
+                    pts[1, 1] = i + _crossing(img, i, j + 1, 1, 0, half, slide, bg, thr, slope_floor)
                 if b3 != b2:
-                    pts[2, 0] = j + _crossing(img, i + 1, j, 0, 1, half, slide, bg, thr)
+                    pts[2, 0] = j + _crossing(img, i + 1, j, 0, 1, half, slide, bg, thr, slope_floor)
                     pts[2, 1] = i + 1
                 if b0 != b3:
                     pts[3, 0] = j
-                    pts[3, 1] = i + _crossing(img, i, j, 1, 0, half, slide, bg, thr)
+                    pts[3, 1] = i + _crossing(img, i, j, 1, 0, half, slide, bg, thr, slope_floor)
                 tab = table
                 if code == 5 or code == 10:
                     centre = 0.25 * (_px(img, i, j, bg) + _px(img, i, j + 1, bg) + _px(img, i + 1, j, bg)

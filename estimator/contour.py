@@ -19,7 +19,9 @@ import numpy as np
 
 from estimator._kernels import boundary_segments
 
+SPACE_MAX = 0.06  # space (black level and noise) lies below this fraction of full scale
 HALF = 2  # the area sums run over 2 HALF + 1 pixels, with one more at each end for levels
+SLOPE_NOISE = 1.5  # shading slopes below this many noise deviations per pixel count as flat
 SLIDE = 4.0  # pixels a crossing may slide along the edge, beyond its cell
 
 
@@ -51,34 +53,58 @@ def as_gray(img: np.ndarray) -> np.ndarray:
 def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     """Background, noise and threshold of a grey image of a target against space.
 
-    Background: median of the pixels below Otsu's threshold; noise: their MAD (both from
-    a histogram of every 8th pixel in each direction). The threshold sits 6 noise deviations
-    above the background and at least 4 % of the way to the bright end (99.9th percentile):
-    low enough to keep a target's dark side. The sub-pixel positions do not depend on it.
+    Space is the histogram's dark mode, below SPACE_MAX of full scale; where the darkest
+    pixels are brighter than that, the target fills the view. Noise: MAD of the pixels
+    below the background (the target cannot reach them). The threshold sits 6 noise
+    deviations above the background and at least 4 % of the way to the bright end (99.9th
+    percentile): low enough to keep a target's dark side; the sub-pixel positions do not
+    depend on it. The background: the median of the pixels below the threshold (twice
+    over). Statistics come from every 8th pixel in each direction.
     """
-    import cv2
-
-    scale = _full_scale(gray) / 255.0 if gray.dtype != np.uint8 else 1.0
-    sub = np.ascontiguousarray(gray[::8, ::8])
-    if gray.dtype == np.uint8:
-        sub8, nbins, width = sub, 256, 1.0
-    else:  # fine bins on the real values keep the noise of a 16-bit image measurable
-        sub8 = _to8(sub)
-        nbins, width = 4096, _full_scale(gray) / 4096.0
-    t_otsu, _ = cv2.threshold(sub8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    vals = sub.astype(np.float32).ravel() if gray.dtype != np.uint8 else sub.ravel()
-    hist = np.bincount(np.minimum((vals / width).astype(np.int64), nbins - 1), minlength=nbins).astype(float)
-    centres = (np.arange(nbins) + (0.0 if gray.dtype == np.uint8 else 0.5)) * width
-    low = centres <= t_otsu * scale + 0.5 * width
-    bg = _weighted_median(centres[low], hist[low])
-    noise = 1.4826 * _weighted_median(np.abs(centres[low] - bg), hist[low])
+    full = _full_scale(gray)
+    scale = full / 255.0 if gray.dtype != np.uint8 else 1.0
+    sub = gray[::8, ::8]
+    nbins = 256 if gray.dtype == np.uint8 else 4096
+    width = 1.0 if gray.dtype == np.uint8 else full / nbins
+    idx = np.minimum((sub.ravel() / width).astype(np.int64), nbins - 1)
+    hist = np.bincount(idx, minlength=nbins).astype(float)
+    centres = np.arange(nbins) * width + (0.0 if gray.dtype == np.uint8 else 0.5 * width)
     cum = np.cumsum(hist)
+    lo = centres[np.searchsorted(cum, 0.01 * cum[-1])]
     hi = float(centres[np.searchsorted(cum, 0.999 * cum[-1])])
-    if threshold is None:
-        threshold = bg + max(6.0 * noise, 0.04 * (hi - bg), 0.5 * scale)
-    elif not np.isfinite(threshold):
-        raise ValueError("threshold must be a finite grey level")
-    return Levels(float(bg), float(threshold), float(noise))
+    if threshold is not None:
+        if not np.isfinite(threshold):
+            raise ValueError("threshold must be a finite grey level")
+        below = centres < threshold
+        bg = _weighted_median(centres[below], hist[below]) if hist[below].sum() else 0.0
+        return Levels(float(bg), float(threshold), 0.0)
+    if lo > SPACE_MAX * full:  # no space in view: all target
+        return Levels(0.0, float(0.5 * lo), 0.0)
+    dark = centres <= SPACE_MAX * full
+    bg = float(centres[np.argmax(np.where(dark, hist, -1.0))])  # first guess: the mode
+    for _ in range(2):  # noise from the left of the background, then the background again
+        noise = _left_sigma(centres, hist, bg, width)
+        thr = bg + max(6.0 * noise, 0.04 * (hi - bg), 0.5 * scale)
+        below = centres < thr
+        bg = _weighted_median(centres[below], hist[below])
+        if gray.dtype != np.uint8:  # finer than the bins: the values themselves
+            v = sub[sub < thr]
+            bg = float(np.median(v)) if v.size else bg
+    thr = bg + max(6.0 * noise, 0.04 * (hi - bg), 0.5 * scale)
+    return Levels(float(bg), float(thr), float(noise))
+
+
+def _left_sigma(centres: np.ndarray, hist: np.ndarray, bg: float, width: float) -> float:
+    """Standard deviation of the background from the pixels darker than it (the target
+    never reaches them): second moment of the half-normal, the bin at bg split in half,
+    less the quantisation's width^2 / 12."""
+    left = centres < bg - 0.5 * width
+    at = np.abs(centres - bg) <= 0.5 * width
+    n = hist[left].sum() + 0.5 * hist[at].sum()
+    if n <= 0:
+        return 0.0
+    var = float((hist[left] * (bg - centres[left]) ** 2).sum() / n) - width**2 / 12
+    return float(np.sqrt(max(var, 0.0)))
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -169,5 +195,5 @@ def silhouette(gray: np.ndarray, levels: Levels) -> Silhouette:
         scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8),)
     table, saddle = _case_table()
     P, Q = boundary_segments(gray, mask, bpix, table, saddle, HALF, SLIDE, float(levels.background),
-                             float(levels.threshold), *scratch)
+                             float(levels.threshold), SLOPE_NOISE * float(levels.noise), *scratch)
     return Silhouette(P, Q, mask, len(contours), levels)

@@ -27,23 +27,30 @@ if not hasattr(np, "infty"):
 
 @dataclass(frozen=True)
 class Lighting:
-    """uniform: every lit pixel at ``level`` (default). sun: Lambertian under a sun along
-    ``sun_dir_T`` (the direction the light travels, frame T), the dark side at ``ambient``
-    of full scale. noise: Gaussian sensor noise, standard deviation as a fraction of full
-    scale."""
+    """uniform: every pixel of the target at ``level`` of full scale (default). sun:
+    Lambertian, flat per face, under a sun along ``sun_dir_T`` (the direction the light
+    travels, frame T), the dark side at ``ambient`` of ``level`` (no cast shadows). noise: Gaussian sensor noise, standard deviation as a fraction of full
+    scale. black_level: the sensor's offset, fraction of full scale; default
+    max(0.02, 4 noise), which keeps the noise of space unclipped, as a real sensor's."""
 
     mode: str = "uniform"
     level: float = 0.8
     sun_dir_T: tuple = (1.0, -0.5, 1.0)
-    ambient: float = 0.12
+    ambient: float = 0.15
     noise: float = 0.0
+    black_level: float | None = None
     seed: int = 0
+
+    @property
+    def offset(self) -> float:
+        return max(0.02, 4 * self.noise) if self.black_level is None else self.black_level
 
     def __post_init__(self):
         if self.mode not in ("uniform", "sun"):
             raise ValueError(f"lighting must be uniform or sun, got {self.mode!r}")
-        if not (0 < self.level <= 1 and 0 <= self.ambient < 1 and 0 <= self.noise < 1):
-            raise ValueError("lighting level in (0, 1], ambient and noise in [0, 1)")
+        if not (0 < self.level <= 1 and 0 <= self.ambient < 1 and 0 <= self.noise < 1
+                and 0 <= self.offset < 0.5):
+            raise ValueError("lighting level in (0, 1], ambient and noise in [0, 1), black level in [0, 0.5)")
 
 
 def gl_intrinsics(K: np.ndarray, scale: int = 1):
@@ -83,28 +90,22 @@ def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample
     znear = max(1e-3, 0.5 * depth.min()) if depth.max() > 0 else 1e-3
     zfar = max(10.0, 2.0 * depth.max())
     tm = trimesh.Trimesh(V_T, faces, process=False)
-    if lighting.mode == "uniform":
-        tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=np.full((len(faces), 4), 255, np.uint8))
-        scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
-        scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
-        flags = pyrender.RenderFlags.FLAT
-        gain = lighting.level
-    else:
-        mat = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1], metallicFactor=0.0,
-                                                 roughnessFactor=1.0)
-        amb = lighting.ambient / lighting.level
-        scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[amb] * 3)
-        scene.add(pyrender.Mesh.from_trimesh(tm, material=mat, smooth=False))
-        d = -np.asarray(lighting.sun_dir_T, float)
-        d /= np.linalg.norm(d)
-        z = -d  # the light looks along -z of its node
-        x = np.cross([0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0], z)
-        x /= np.linalg.norm(x)
-        light_pose = np.eye(4)
-        light_pose[:3, :3] = np.c_[x, np.cross(z, x), z]
-        scene.add(pyrender.DirectionalLight(color=[1, 1, 1], intensity=3.0), pose=light_pose)
-        flags = pyrender.RenderFlags.NONE
-        gain = lighting.level
+    # flat face colours (pyrender's FLAT mode): uniform white, or Lambert under the sun
+    # with the dark side at the ambient level, shaded here per face
+    shade = np.ones(len(faces))
+    if lighting.mode == "sun":
+        sun = np.asarray(lighting.sun_dir_T, float)
+        sun = sun / np.linalg.norm(sun)
+        lambert = np.clip(-tm.face_normals @ sun, 0.0, 1.0)
+        shade = lighting.ambient + (1.0 - lighting.ambient) * lambert
+    colours = np.empty((len(faces), 4), np.uint8)
+    colours[:, :3] = np.rint(255 * shade)[:, None]
+    colours[:, 3] = 255
+    tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=colours)
+    scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
+    scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
+    flags = pyrender.RenderFlags.FLAT
+    gain = lighting.level
     fx, fy, cx, cy = gl_intrinsics(cam.K, s)
     scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
               pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
@@ -152,6 +153,7 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
         img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting), cam, supersample)
     else:
         img = render_coverage(V_T, faces, cam, supersample, lighting)
+    img = lighting.offset + (1.0 - lighting.offset) * img
     if lighting.noise > 0:
         rng = np.random.default_rng(lighting.seed)
         img = img + rng.normal(0.0, lighting.noise, img.shape)
