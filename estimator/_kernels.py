@@ -45,8 +45,8 @@ def _area_edge(img, r, c, dr, dc, half, bg, thr, slope_floor):
         return 0.0, False
     nxt = _px(img, r - half * sgn * dr, c - half * sgn * dc, bg)
     slope = nxt - fg  # change of the target's level per pixel towards the edge
-    if abs(slope) > 0.25 * contrast or abs(slope) < 3.0 * slope_floor:
-        slope = 0.0  # not a plateau (second edge, thin part), or within the slope_floor
+    if abs(slope) > 0.25 * contrast or abs(slope) < slope_floor:
+        slope = 0.0  # not a plateau (second edge, thin part), or within the noise
     s = 0.0
     for k in range(-half, half + 1):  # k counts from the bright end's side
         level = contrast + (k + half + 1) * slope
