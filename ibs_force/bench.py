@@ -48,11 +48,56 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     out["method1_cylinder_s"] = _median_time(m1, 1 if quick else 3)
     ref = force_exact(th, [study_silhouette_f(case, th.f)])
     out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
+    out.update(bench_estimate(th, repeat))
     out["_rows"] = [
         ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
         ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
         ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
         ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
         ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
+        ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
+        ("estimate_1024_segmentation_ms", "  segmentation (levels)", "ms", ""),
+        ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
+        ("estimate_1024_projection_ms", "  projection onto the f-plane", "ms", ""),
+        ("estimate_1024_integration_ms", "  integration (method 3 on the segments)", "ms", ""),
+        ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
+        ("estimate_over_naive", "estimate / baseline", "", ""),
     ]
+    return out
+
+
+def bench_estimate(th, repeat: int) -> dict:
+    """Image array to force on a rendered 1024 x 1024 frame; stage medians; the bare
+    OpenCV contour on the same frame as the baseline."""
+    import cv2
+
+    from estimator.camera import validation_camera
+    from estimator.estimate import estimate_force
+    from estimator.study import get_case
+    from render.images import render_target
+    from render.targets import study_target
+
+    cam = validation_camera(1024)
+    case = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), case.pose, cam)
+    estimate_force(img, cam, th)  # compile / load the kernels
+    stages: dict = {}
+    totals = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        est = estimate_force(img, cam, th)
+        totals.append(time.perf_counter() - t0)
+        for k, v in est.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    out = {"estimate_1024_ms": 1e3 * float(np.median(totals))}
+    for k, v in stages.items():
+        out[f"estimate_1024_{k}_ms"] = float(np.median(v))
+    thr = est.sil.levels.threshold
+
+    def naive():
+        _, m = cv2.threshold(img, thr, 1, cv2.THRESH_BINARY)
+        cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+
+    out["naive_contour_1024_ms"] = 1e3 * _median_time(naive, repeat)
+    out["estimate_over_naive"] = out["estimate_1024_ms"] / out["naive_contour_1024_ms"]
     return out

@@ -163,7 +163,10 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
 
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
     """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
-    return render_image(pose.to_T(target.V_M), target.faces, cam, **kw)
+    V_T = pose.to_T(target.V_M)
+    if np.any(V_T[:, 2] <= 0):
+        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
+    return render_image(V_T, target.faces, cam, **kw)
 
 
 def write_png(path, img: np.ndarray) -> None:

@@ -1,0 +1,130 @@
+"""render, estimate and validate as a user runs them; bad input is one line and status 2."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import rel_err
+from estimator.tolerances import FORCE_REL_IMAGE_1024
+from ibs_force.cli import main
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    d = tmp_path_factory.mktemp("r")
+    code = main(["render", "--target", "sphere", "--case", "10", "--out", str(d / "s10.png"),
+                 "--camera-out", str(d / "cam.json"), "--quiet"])
+    assert code == 0
+    return d
+
+
+def test_render_writes_image_and_camera_file(rendered):
+    import cv2
+
+    img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
+    cam = json.loads((rendered / "cam.json").read_text())
+    assert img.shape == (1024, 1024) and img.dtype == np.uint8
+    assert cam["image_size"] == [1024, 1024] and len(cam["dist"]) == 5
+    assert img.max() > 150 and img.min() < 10
+
+
+def test_estimate_json_matches_truth(capsys, rendered, tmp_path):
+    code, out, _ = run(capsys, "truth", "--target", "sphere", "--case", "10", "--json")
+    truth = json.loads(out)["force_N"]["method1"]
+    code, out, err = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json",
+                         "--com", "1.7,0,7", "--json", "--overlay", tmp_path / "ov.png")
+    d = json.loads(out)
+    assert code == 0 and set(d) == {"force_N", "torque_Nm", "contours", "warnings"}
+    assert d["contours"] == 1 and d["warnings"] == []
+    assert rel_err(d["force_N"], truth) < FORCE_REL_IMAGE_1024
+    # torque about the CoM: -B x F
+    np.testing.assert_allclose(d["torque_Nm"], -np.cross([1.7, 0, 7], d["force_N"]), rtol=1e-12)
+    assert (tmp_path / "ov.png").stat().st_size > 1000
+
+
+def test_estimate_human_output(capsys, rendered):
+    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+    assert code == 0 and "force" in out and "contours: 1" in out
+
+
+def test_render_16_bit_and_lit(capsys, tmp_path):
+    import cv2
+
+    code, _, _ = run(capsys, "render", "--case", "9", "--size", "640x480", "--fov", "20", "--bits", "16",
+                     "--lighting", "sun", "--noise", "0.005", "--out", tmp_path / "c9.png",
+                     "--camera-out", tmp_path / "c.json", "--quiet")
+    img = cv2.imread(str(tmp_path / "c9.png"), cv2.IMREAD_UNCHANGED)
+    assert code == 0 and img.dtype == np.uint16 and img.shape == (480, 640)
+    code, out, _ = run(capsys, "estimate", tmp_path / "c9.png", "--camera", tmp_path / "c.json", "--json")
+    assert code == 0 and json.loads(out)["force_N"][2] > 0
+
+
+def test_validate_json_small(capsys):
+    code, out, _ = run(capsys, "validate", "--size", "256", "--json")
+    d = json.loads(out)
+    assert code == 0 and len(d["cases"]) == 27
+    c = d["cases"][0]
+    assert set(c) == {"target", "case", "size_px", "force_N"} and set(c["force_N"]) == {"image", "method1"}
+    assert c["size_px"] == 256
+
+
+def _bad_camera(tmp_path, name, **change):
+    d = {"image_size": [1024, 1024], "K": [[3600.0, 0, 511.5], [0, 3600.0, 511.5], [0, 0, 1]],
+         "dist": [0, 0, 0, 0, 0]}
+    d.update(change)
+    for k, v in list(d.items()):
+        if v is None:
+            del d[k]
+    p = tmp_path / name
+    p.write_text(json.dumps(d).replace('"NaN"', "NaN"))
+    return p
+
+
+@pytest.mark.parametrize("what,msg", [
+    ("corrupt", "cannot read image"), ("empty", "empty"), ("missing", "not found"), ("size", "camera file says"),
+    ("cam_noK", "missing K"), ("cam_nan", "finite"), ("cam_json", "not valid JSON"), ("cam_shape", "shape"),
+    ("cam_away", "away from the beam's apex"),
+])
+def test_estimate_bad_input(capsys, rendered, tmp_path, what, msg):
+    img, cam = rendered / "s10.png", rendered / "cam.json"
+    if what == "corrupt":
+        img = tmp_path / "bad.png"
+        img.write_bytes(b"\x89PNG\r\n\x1a\n garbage")
+    elif what == "empty":
+        img = tmp_path / "empty.png"
+        img.write_bytes(b"")
+    elif what == "missing":
+        img = tmp_path / "nope.png"
+    elif what == "size":
+        cam = _bad_camera(tmp_path, "c.json", image_size=[640, 480])
+    elif what == "cam_noK":
+        cam = _bad_camera(tmp_path, "c.json", K=None)
+    elif what == "cam_nan":
+        cam = _bad_camera(tmp_path, "c.json", dist=[0, "NaN", 0, 0, 0])
+    elif what == "cam_json":
+        cam = tmp_path / "c.json"
+        cam.write_text("{not json")
+    elif what == "cam_shape":
+        cam = _bad_camera(tmp_path, "c.json", dist=[0, 0, 0])
+    elif what == "cam_away":
+        cam = _bad_camera(tmp_path, "c.json", t_T_cam=[0.2, 0, 0])
+    code, out, err = run(capsys, "estimate", img, "--camera", cam, "--json")
+    assert code == 2 and out == ""
+    assert msg in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_render_bad_input_writes_nothing(capsys, tmp_path):
+    out = tmp_path / "x.png"
+    code, _, err = run(capsys, "render", "--case", "9", "--size", "10x10", "--out", out)
+    assert code == 2 and "--size" in err and not out.exists()
+    code, _, err = run(capsys, "render", "--com", "0,0,-3", "--out", out)
+    assert code == 2 and "behind" in err and not out.exists()
+    code, _, err = run(capsys, "render", "--case", "9", "--noise", "2", "--out", out)
+    assert code == 2 and "noise" in err and not out.exists()
+    assert list(tmp_path.iterdir()) == []
