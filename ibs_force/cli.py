@@ -182,9 +182,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.set_defaults(func=cmd_bench)
 
-    from ibs_force import cli_image
+    from ibs_force import cli_calib, cli_image
 
     cli_image.add_parsers(sub)
+    cli_calib.add_parsers(sub)
     return ap
 
 

@@ -74,9 +74,10 @@ def _renderer(w: int, h: int):
 
 
 def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                    lighting: Lighting = Lighting()) -> np.ndarray:
+                    lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
     """Render a mesh placed in T through ``cam`` (pinhole part), (h, w) float in [0, 1].
 
+    face_levels : (m,) optional albedo of each face in [0, 1] (a chessboard's squares).
     Distortion, if the camera has any, is applied afterwards by ``distort``.
     """
     import pyrender
@@ -98,6 +99,8 @@ def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample
         sun = sun / np.linalg.norm(sun)
         lambert = np.clip(-tm.face_normals @ sun, 0.0, 1.0)
         shade = lighting.ambient + (1.0 - lighting.ambient) * lambert
+    if face_levels is not None:
+        shade = shade * np.clip(np.asarray(face_levels, float), 0.0, 1.0)
     colours = np.empty((len(faces), 4), np.uint8)
     colours[:, :3] = np.rint(255 * shade)[:, None]
     colours[:, 3] = 255
@@ -128,21 +131,36 @@ def distort(img_pinhole_fn, cam: Camera, supersample: int):
     K_hi[:2] *= s
     K_hi[0, 2] = (cam.K[0, 2] + 0.5) * s - 0.5
     K_hi[1, 2] = (cam.K[1, 2] + 0.5) * s - 0.5
-    # the pinhole image is rendered with some margin so that the distorted view's corners
-    # have something to sample
-    pad = int(0.25 * max(w, h) * s)
+    # the pinhole image is rendered with the margin that the distorted view's border needs
+    t = np.linspace(0.0, 1.0, 64)
+    border = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1],
+                             np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]])
+    und = cv2.undistortPoints(border.reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K).reshape(-1, 2)
+    over = max(0.0, -und.min(), (und[:, 0] - (w - 1)).max(), (und[:, 1] - (h - 1)).max())
+    pad = int(np.ceil((over + 2.0) * s))
     K_src = K_hi.copy()
     K_src[0, 2] += pad
     K_src[1, 2] += pad
     src_cam = Camera((w * s + 2 * pad, h * s + 2 * pad), K_src, np.zeros(5), cam.R_T_from_cam, cam.t_T_cam)
     src = img_pinhole_fn(src_cam).astype(np.float32)
-    mx, my = cv2.initUndistortRectifyMap(K_hi, cam.dist, None, K_src, (w * s, h * s), cv2.CV_32FC1)
+    # for every pixel of the distorted view, where its ray meets the pinhole image: undo
+    # the distortion on a coarse grid (the map is smooth) and interpolate it up
+    step = 8
+    gu = np.arange(0, w * s + step, step, dtype=np.float64)
+    gv = np.arange(0, h * s + step, step, dtype=np.float64)
+    GU, GV = np.meshgrid(gu, gv)
+    und = cv2.undistortPoints(np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2), K_hi, cam.dist, P=K_src,
+                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+    und = und.reshape(len(gv), len(gu), 2).astype(np.float32)
+    X, Y = np.meshgrid(np.arange(w * s, dtype=np.float32) / step, np.arange(h * s, dtype=np.float32) / step)
+    mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
+    my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
     hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     return hi.reshape(h, s, w, s).mean(axis=(1, 3))
 
 
 def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                 lighting: Lighting = Lighting(), bit_depth: int = 8) -> np.ndarray:
+                 lighting: Lighting = Lighting(), bit_depth: int = 8, face_levels=None) -> np.ndarray:
     """The camera's image of a mesh placed in T: (h, w) uint8 or uint16.
 
     Lens distortion of ``cam`` is applied; sensor noise of ``lighting`` is added last.
@@ -150,9 +168,9 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
     if bit_depth not in (8, 16):
         raise ValueError(f"bit depth must be 8 or 16, got {bit_depth}")
     if cam.distorted:
-        img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting), cam, supersample)
+        img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting, face_levels), cam, supersample)
     else:
-        img = render_coverage(V_T, faces, cam, supersample, lighting)
+        img = render_coverage(V_T, faces, cam, supersample, lighting, face_levels)
     img = lighting.offset + (1.0 - lighting.offset) * img
     if lighting.noise > 0:
         rng = np.random.default_rng(lighting.seed)
