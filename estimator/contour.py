@@ -123,10 +123,6 @@ def _full_scale(gray: np.ndarray) -> float:
     return float(np.iinfo(gray.dtype).max)
 
 
-def _to8(gray: np.ndarray) -> np.ndarray:
-    return np.clip(gray.astype(np.float32) * (255.0 / _full_scale(gray)), 0, 255).astype(np.uint8)
-
-
 @lru_cache(maxsize=1)
 def _case_table():
     """Marching-squares segments per case: (16, 2, 2) edge pairs (-1 where none), and the

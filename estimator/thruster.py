@@ -131,9 +131,3 @@ def velocity(th: Thruster, p_T: np.ndarray) -> np.ndarray:
     s = dh / (h * th.R0)
     return th.u0 * np.stack([p_T[..., 0] * s, p_T[..., 1] * s, np.ones_like(s)], axis=-1)
 
-
-def inside_cut(th: Thruster, p_T: np.ndarray) -> np.ndarray:
-    """True where p_T (..., 3) lies inside the cone of half-angle alpha0 (the 95 % tube)."""
-    p_T = np.asarray(p_T, float)
-    rho = np.hypot(p_T[..., 0], p_T[..., 1])
-    return (p_T[..., 2] > 0) & (rho <= p_T[..., 2] * th.tan_a0)

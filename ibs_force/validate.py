@@ -58,6 +58,8 @@ def plot_errors(rows: list[dict], path, limit: float) -> None:
     ax.plot([], [], "o-", color="C0", label="cylinder cases")
     ax.plot([], [], "s-", color="C1", label="sphere cases")
     ax.set_xscale("log", base=2)
+    sizes = sorted({r["size_px"] for r in rows})
+    ax.set_xticks(sizes, [str(v) for v in sizes])
     ax.set_yscale("log")
     ax.set_xlabel("image size (px)")
     ax.set_ylabel("|F_image - F_method1|_max / |F|")

@@ -52,9 +52,9 @@ def test_half_pixel_convention_of_pyrender():
     u_ref = cam.K[0, 0] * centre[0] / z + cam.K[0, 2]
     v_ref = cam.K[1, 1] * centre[1] / z + cam.K[1, 2]
     assert abs(uc - u_ref) < 0.01 and abs(vc - v_ref) < 0.01
-    # and the coverage is the square's projected area (level 1 here)
+    # and the coverage, at the target's grey level, is the square's projected area
     area = cam.K[0, 0] * cam.K[1, 1] * 0.3 * 0.2 / z**2
-    assert m == pytest.approx(area, rel=2e-3)
+    assert m == pytest.approx(Lighting().level * area, rel=2e-3)
 
 
 def _ellipse_coverage(n, a, b, ang, off, ss=32):
