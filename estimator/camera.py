@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays inside: identity is the only equality that holds
 class Camera:
     """image_size: (w, h) pixels. K: (3, 3). dist: (5,) k1, k2, p1, p2, k3.
     R_T_from_cam: (3, 3). t_T_cam: (3,) camera centre in T, metres."""
@@ -33,12 +33,6 @@ class Camera:
         for name in ("K", "dist", "R_T_from_cam", "t_T_cam"):
             object.__setattr__(self, name, np.asarray(getattr(self, name), float))
         _check_camera(self)
-
-    # frozen dataclass with arrays: hash and compare by identity (used as a cache key)
-    __hash__ = object.__hash__
-
-    def __eq__(self, other) -> bool:
-        return self is other
 
     @property
     def width(self) -> int:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Optional
 
 import numpy as np
@@ -40,18 +41,13 @@ def cut_circle_px(cam: Camera, th: Thruster, r: float = 1.0, n: int = 720) -> np
     return f_plane_to_pixels(cam, xy_f, th.f)
 
 
-_FOV_CACHE: dict = {}
-
-
+@lru_cache(maxsize=64)
 def _cut_cone_in_view(cam: Camera, th: Thruster) -> bool:
-    key = (id(cam), th)
-    if key not in _FOV_CACHE:
-        uv = cut_circle_px(cam, th)
-        w, h = cam.image_size
-        _FOV_CACHE.clear() if len(_FOV_CACHE) > 64 else None
-        _FOV_CACHE[key] = (cam, bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
-                                            & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5))))
-    return _FOV_CACHE[key][1]
+    """True if the beam's cut cone lies wholly inside the camera's image (cached per
+    camera object and thruster)."""
+    uv = cut_circle_px(cam, th)
+    w, h = cam.image_size
+    return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)))
 
 
 def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
