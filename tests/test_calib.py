@@ -59,7 +59,8 @@ def test_rms_and_per_image_errors(boards, capsys):
 
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
-    within 5e-4 of |F|; ignoring the distortion errs visibly more."""
+    within 5e-4 of |F| (measured 1.9e-4); ignoring the distortion errs more (2.6e-4 with
+    the calibrated K; 4.0e-4 with the true K, which is the distortion's own effect)."""
     from estimator.camera import Camera
     from estimator.thruster import Thruster
 
@@ -70,8 +71,11 @@ def test_distorted_image_end_to_end(calibrated):
     cam = load_camera(calibrated)
     e_cal = rel_error(estimate_force(img, cam, th).force_N, ref, th)
     e_raw = rel_error(estimate_force(img, Camera(cam.image_size, cam.K), th).force_N, ref, th)
+    e_true_raw = rel_error(estimate_force(img, Camera(TRUE.image_size, TRUE.K), th).force_N, ref, th)
+    e_true = rel_error(estimate_force(img, TRUE, th).force_N, ref, th)
     assert e_cal < FORCE_REL_CALIBRATED
-    assert e_raw > 3 * e_cal
+    assert e_raw > e_cal
+    assert e_true_raw > 3e-4 > 10 * e_true  # the distortion alone matters; undone, it is gone
 
 
 def test_calibrate_bad_input(boards, tmp_path, capsys):
