@@ -174,11 +174,11 @@ def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
                                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
     else:
         K = cam.K
-        xy_n = np.c_[(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1]]
+        xy_n = (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
     R = cam.R_T_from_cam
     if np.array_equal(R, np.eye(3)):
         return f * xy_n
-    ray_T = np.c_[xy_n, np.ones(len(xy_n))] @ R.T
+    ray_T = xy_n @ R[:, :2].T + R[:, 2]
     if np.any(ray_T[:, 2] <= 1e-9):
         raise ValueError("part of the image looks away from the beam (rays with z_T <= 0)")
     return f * ray_T[:, :2] / ray_T[:, 2:3]

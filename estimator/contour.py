@@ -66,8 +66,11 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     sub = gray[::8, ::8]
     nbins = 256 if gray.dtype == np.uint8 else 4096
     width = 1.0 if gray.dtype == np.uint8 else full / nbins
-    idx = np.minimum((sub.ravel() / width).astype(np.int64), nbins - 1)
-    hist = np.bincount(idx, minlength=nbins).astype(float)
+    if gray.dtype == np.uint8:
+        hist = np.bincount(sub.ravel(), minlength=nbins).astype(float)
+    else:
+        hist = np.bincount(np.minimum((sub.ravel() / width).astype(np.int64), nbins - 1), minlength=nbins)
+        hist = hist.astype(float)
     centres = np.arange(nbins) * width + (0.0 if gray.dtype == np.uint8 else 0.5 * width)
     cum = np.cumsum(hist)
     lo = centres[np.searchsorted(cum, 0.01 * cum[-1])]
@@ -108,11 +111,11 @@ def _left_sigma(centres: np.ndarray, hist: np.ndarray, bg: float, width: float) 
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    if w.sum() <= 0:
+    """Median of values x (ascending, as histogram bins are) with weights w."""
+    cw = np.cumsum(w)
+    if len(cw) == 0 or cw[-1] <= 0:
         return 0.0
-    order = np.argsort(x)
-    cw = np.cumsum(w[order])
-    return float(x[order][np.searchsorted(cw, 0.5 * cw[-1])])
+    return float(x[np.searchsorted(cw, 0.5 * cw[-1])])
 
 
 def _full_scale(gray: np.ndarray) -> float:
@@ -181,7 +184,7 @@ def silhouette(gray: np.ndarray, levels: Levels) -> Silhouette:
         mask = mask.astype(np.uint8, copy=False)
     else:
         mask = (gray > levels.threshold).astype(np.uint8)
-    contours, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels)
     bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
