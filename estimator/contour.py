@@ -2,13 +2,15 @@
 
 The silhouette's boundary comes out as oriented straight segments (target on their
 left, in (u, v) taken as (x, y)), from marching squares over the cells of four pixel
-centres. Each crossing of the boundary with a row or column of pixel centres is placed by
-the *area* of the target along that row or column: for a straight edge the sum of the
-pixels' coverage across the edge is the edge's position on the line through their centres,
-exactly, whatever the edge's slope. The crossings on lines nearly parallel to the edge,
-where that sum is ill-conditioned (and where the position barely changes the area), are
-interpolated linearly. The segments need not be chained: Green's theorem sums them as they
-come, holes and several blobs included.
+centres (the loops are compiled: ``estimator._kernels``). Each crossing of the boundary
+with a row or column of pixel centres is placed by the *area* of the target along that
+line: for a straight edge the sum of the pixels' coverage across the edge is the edge's
+position on the line through their centres, exactly, whatever the edge's slope; the
+target's level is modelled as linear along the line (shading). Where the line runs nearly
+parallel to the edge, that sum is ill-conditioned: the crossing is then put where the line
+meets the edge through the two area sums across it, so that it lies on the edge (sliding
+along an edge changes no area). The segments need not be chained: Green's theorem sums
+them as they come, holes and several blobs included.
 """
 from __future__ import annotations
 
@@ -174,7 +176,7 @@ def silhouette(gray: np.ndarray, levels: Levels) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
     Outside the image counts as background, so a target cut by the border is closed
-    along the border (``Silhouette.touches_border`` says where).
+    along the border (``Silhouette.border_points_px`` says where).
     """
     import cv2
 
