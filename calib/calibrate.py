@@ -100,18 +100,6 @@ def calibrate_images(images: dict, board: Board, model: str = "radial", progress
     return Calibration(cam, float(rms), per, rejected, resid)
 
 
-def read_gray(path) -> np.ndarray:
-    import cv2
-
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"image file not found: {p}")
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-    if img is None or img.size == 0:
-        raise ValueError(f"cannot read image {p}: not an image format OpenCV reads, or corrupt")
-    return img
-
-
 def plot_residuals(cal: Calibration, path) -> None:
     """Residual vectors of every corner, and each view's RMS; PNG."""
     import io
@@ -121,7 +109,7 @@ def plot_residuals(cal: Calibration, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from estimator.camera import atomic_write
+    from estimator.io import atomic_write
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=110)
     for d in cal.residuals_px.values():

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from estimator.io import atomic_write
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: identity is the only equality that holds
@@ -133,23 +133,6 @@ def load_camera(path: str | Path) -> Camera:
         return Camera((int(size[0]), int(size[1])), **arrays)
     except ValueError as exc:
         raise ValueError(f"camera file {path}: {exc}") from None
-
-
-def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (temporary file, then rename)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a user expects of an output
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def save_camera(cam: Camera, path: str | Path) -> None:

@@ -20,15 +20,16 @@ def _board(args):
 def cmd_calibrate(args) -> int:
     from rich.progress import Progress
 
-    from calib.calibrate import calibrate_images, plot_residuals, read_gray
+    from calib.calibrate import calibrate_images, plot_residuals
     from estimator.camera import save_camera
+    from estimator.io import read_image
     from ibs_force.cli import console
 
     board = _board(args)
     images = {}
     for p in args.images:
         try:
-            images[p] = read_gray(p)
+            images[p] = read_image(p, gray=True)
         except ValueError as exc:
             raise UserError(str(exc)) from None
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:

@@ -80,28 +80,10 @@ def cmd_render(args) -> int:
     return 0
 
 
-def read_image(path):
-    """An image file as an array, or a one-line error."""
-    import os
-
-    import cv2
-    import numpy as np
-
-    if not os.path.isfile(path):
-        raise UserError(f"image file not found: {path}")
-    if os.path.getsize(path) == 0:
-        raise UserError(f"image file is empty: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None or img.size == 0:
-        raise UserError(f"cannot read image {path}: not an image format OpenCV reads, or corrupt")
-    if img.dtype not in (np.uint8, np.uint16, np.float32):
-        img = img.astype(np.float32)
-    return img
-
-
 def cmd_estimate(args) -> int:
     from estimator.camera import load_camera
     from estimator.estimate import estimate_force
+    from estimator.io import read_image
     from ibs_force.cli import _floats, console, thruster_from_args
 
     th = thruster_from_args(args)

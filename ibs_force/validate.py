@@ -45,7 +45,7 @@ def plot_errors(rows: list[dict], path, limit: float) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from estimator.camera import atomic_write
+    from estimator.io import atomic_write
 
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     floor = 1e-9

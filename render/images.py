@@ -191,7 +191,7 @@ def write_png(path, img: np.ndarray) -> None:
     """Write an 8- or 16-bit grey PNG whole or not at all."""
     import cv2
 
-    from estimator.camera import atomic_write
+    from estimator.io import atomic_write
 
     ok, buf = cv2.imencode(".png", img)
     if not ok:
