@@ -54,9 +54,7 @@ def _subdivided_rule(level: int):
     """Barycentric nodes (n, 3) and weights (n,) of the 7-point rule on 4^level pieces."""
     tris = np.eye(3)[None]  # (1, 3, 3): corners in barycentric coordinates
     for _ in range(level):
-        a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
-        ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
-        tris = np.concatenate([np.stack(t, 1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+        tris = _split4(tris)
     pts, w = _DUNAVANT
     nodes = np.einsum("qk,tkj->tqj", pts, tris).reshape(-1, 3)
     return nodes, np.tile(w, len(tris)) / len(tris)
@@ -66,15 +64,21 @@ def _cross2(a, b):
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _half_planes(tri: np.ndarray):
+    """Edges e (n, 3, 2), inward normals nrm and offsets c of counter-clockwise triangles
+    (n, 3, 2): a point x is inside where nrm . x >= c for all three edges."""
+    e = np.roll(tri, -1, axis=1) - tri
+    nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)
+    return e, nrm, np.einsum("ski,ski->sk", nrm, tri)
+
+
 def _polar_rule(tri: np.ndarray, q: Quadrature):
     """Nodes and weights on tri (S, 3, 2) (counter-clockwise) intersected with the unit disc.
 
     Returns points (S, n, 2) and weights (S, n) (area element r dr dtheta included).
     """
     S = len(tri)
-    e = np.roll(tri, -1, axis=1) - tri
-    nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)  # inward normals of a CCW triangle
-    c = np.einsum("ski,ski->sk", nrm, tri)  # inside: nrm . x >= c
+    e, nrm, c = _half_planes(tri)
     origin_in = np.all(c <= 0, axis=1)
     # where the edges cross the unit circle
     a = np.einsum("ski,ski->sk", e, e)
@@ -194,10 +198,11 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
 
 
 def _split4(tri: np.ndarray) -> np.ndarray:
-    """Each triangle (n, 3, 2) into its 4 midpoint children, (4n, 3, 2), same orientation."""
+    """Each triangle (n, 3, d) into its 4 midpoint children, (4n, 3, d), same orientation."""
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
-    return np.stack([np.stack(t, 1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], 1).reshape(-1, 3, 2)
+    children = [np.stack(t, 1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+    return np.stack(children, 1).reshape(-1, 3, tri.shape[2])
 
 
 def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
@@ -211,12 +216,11 @@ def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
     if cut:
         r2 = np.einsum("nki,nki->nk", tri, tri)
         smooth = np.all(r2 <= 1.0, axis=1)
-        e = np.roll(tri, -1, axis=1) - tri
+        e, _, c = _half_planes(tri)
         t = np.clip(-np.einsum("nki,nki->nk", tri, e) / np.maximum(np.einsum("nki,nki->nk", e, e), 1e-300), 0, 1)
         near = tri + t[..., None] * e
         dist2 = np.einsum("nki,nki->nk", near, near).min(axis=1)
-        nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)
-        origin_in = np.all(np.einsum("nki,nki->nk", nrm, tri) <= 0, axis=1)
+        origin_in = np.all(c <= 0, axis=1)
         straddle = ~smooth & ((dist2 < 1.0) | origin_in)
         if straddle.any():
             p, w = _polar_rule(tri[straddle], quad)

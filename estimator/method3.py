@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Iterable, Sequence
 
 import numpy as np
-from scipy.special import erf, owens_t
+from scipy.special import erf, erfc, owens_t
 
 from estimator.thruster import Thruster
 
@@ -71,8 +71,6 @@ def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
 
 def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     """erf(x1) - erf(x0) without cancellation far out in the tails."""
-    from scipy.special import erfc
-
     out = erf(x1) - erf(x0)
     pos, neg = x0 > 0, x1 < 0
     if pos.any():

@@ -107,16 +107,14 @@ def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample
     tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=colours)
     scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
     scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
-    flags = pyrender.RenderFlags.FLAT
-    gain = lighting.level
     fx, fy, cx, cy = gl_intrinsics(cam.K, s)
     scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
               pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
-    col, _ = _renderer(w * s, h * s).render(scene, flags=flags)
+    col, _ = _renderer(w * s, h * s).render(scene, flags=pyrender.RenderFlags.FLAT)
     img = col[..., 0].astype(np.float32) / 255.0
     if s > 1:
         img = img.reshape(h, s, w, s).mean(axis=(1, 3))
-    return np.clip(img * gain, 0.0, 1.0)
+    return np.clip(img * lighting.level, 0.0, 1.0)
 
 
 def distort(img_pinhole_fn, cam: Camera, supersample: int):
