@@ -1,2 +1,42 @@
-"""ibs-force: force of an ion beam shepherd's plume on space debris, from what a camera sees."""
-__version__ = "0.1.0"
+"""ibs-force: the force of an ion beam shepherd's plume on space debris, from what a camera sees.
+
+The Python API (physics and conventions: docs/physics.md in the repository):
+
+* ``estimate(image, camera, *, thruster=None, com=None, cut=True)`` -> ``Estimate``:
+  force (N) and torque (N m) in the thruster frame T from one image;
+* ``load_camera(path)`` -> ``Camera``: a camera file;
+* ``Thruster``: beam parameters, the study's LEOSWEEP thruster by default.
+
+Subpackages: ``ibs_force.estimator`` (the onboard core: beam models, frames, methods 1-3,
+image to force), ``ibs_force.render`` (synthetic images, mesh truth), ``ibs_force.calib``
+(camera calibration), ``ibs_force.cli`` (the ``ibs-force`` command).
+Names are imported when first used, so ``import ibs_force`` costs nothing.
+"""
+from __future__ import annotations
+
+__version__ = "0.2.0"
+
+_API = {
+    "estimate": "ibs_force.estimator.estimate",
+    "Estimate": "ibs_force.estimator.estimate",
+    "load_camera": "ibs_force.estimator.camera",
+    "Camera": "ibs_force.estimator.camera",
+    "Thruster": "ibs_force.estimator.thruster",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str):
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'ibs_force' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))

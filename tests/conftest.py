@@ -5,7 +5,8 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np
 import pytest
 
-from estimator.thruster import Thruster
+from ibs_force.estimator.thruster import Thruster
+from ibs_force.study import rel_error
 
 
 @pytest.fixture(scope="session")
@@ -14,5 +15,5 @@ def th():
 
 
 def rel_err(F, ref):
-    """Largest component error over the reference's norm."""
-    return float(np.max(np.abs(np.asarray(F) - np.asarray(ref))) / np.linalg.norm(ref))
+    """Largest component error over the reference's norm (the study thruster's floor)."""
+    return rel_error(F, ref, Thruster())

@@ -4,23 +4,23 @@ import json
 import numpy as np
 import pytest
 
-from calib.board import Board, render_board_views
-from calib.calibrate import calibrate_images
-from estimator.camera import camera_from_fov, load_camera
-from estimator.estimate import estimate_force
-from estimator.study import get_case
-from estimator.tolerances import FORCE_REL_CALIBRATED
+from ibs_force.calib.board import Board, render_board_views
+from ibs_force.calib.calibrate import calibrate_images
+from ibs_force.estimator.camera import camera_from_fov, load_camera
+from ibs_force.estimator.estimate import estimate_force
+from ibs_force.study import get_case
+from ibs_force.tolerances import FORCE_REL_CALIBRATED
 from ibs_force.cli import main
-from ibs_force.paper import rel_error
-from render.images import render_target
-from render.targets import method1, study_target
+from ibs_force.study import rel_error
+from ibs_force.render.images import render_target
+from ibs_force.render.targets import method1, study_target
 
 TRUE = camera_from_fov(1280, 960, 40.0, principal_offset_px=(12.3, -8.7), dist=np.array([-0.2, 0, 0, 0, 0]))
 
 
 @pytest.fixture(scope="module")
 def boards(tmp_path_factory):
-    from render.images import write_png
+    from ibs_force.estimator.io import write_png
 
     d = tmp_path_factory.mktemp("boards")
     views, _ = render_board_views(Board(), TRUE, 20, seed=0)
@@ -38,7 +38,7 @@ def calibrated(boards, tmp_path_factory):
     return out
 
 
-def test_calibration_meets_the_issue(calibrated):
+def test_calibration_meets_its_goals(calibrated):
     """20 views, 1280 x 960, k1 = -0.2: fx, fy within 0.1 %, cx, cy within 0.5 px."""
     cam = load_camera(calibrated)
     K = cam.K
@@ -57,12 +57,13 @@ def test_rms_and_per_image_errors(boards, capsys):
     assert len(cal.per_image_px) == 20 and max(cal.per_image_px.values()) < 0.2 and cal.rejected == {}
 
 
+@pytest.mark.slow
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
     within 5e-4 of |F| (measured 1.9e-4); ignoring the distortion errs more (2.6e-4 with
     the calibrated K; 4.0e-4 with the true K, which is the distortion's own effect)."""
-    from estimator.camera import Camera
-    from estimator.thruster import Thruster
+    from ibs_force.estimator.camera import Camera
+    from ibs_force.estimator.thruster import Thruster
 
     th = Thruster()
     c = get_case("cylinder", 9)

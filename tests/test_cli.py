@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import rel_err
-from estimator.tolerances import FORCE_REL_CONVERGED
+from ibs_force.tolerances import FORCE_REL_CONVERGED
 from ibs_force.cli import main
-from test_method3 import SPEC_REF
+from test_method3 import REF_VALUES
 
 
 def run(capsys, *argv):
@@ -34,11 +34,11 @@ def test_paper_json_has_all_cases_and_methods(paper_json):
         assert set(c["force_N"]) == keys and set(c["torque_Nm"]) == keys
         assert len(c["com_m"]) == 3 and len(c["angles_deg"]) == 3
     by = {(c["target"], c["case"]): c for c in cases}
-    for key, (ref_cut, ref_nocut) in SPEC_REF.items():
+    for key, (ref_cut, ref_nocut) in REF_VALUES.items():
         for m in ("method1", "method3_exact"):
             assert rel_err(by[key]["force_N"][m], ref_cut) < FORCE_REL_CONVERGED
     # method 2 is never cut (the study's convention): it matches the no-cut reference
-    assert rel_err(by[("sphere", 10)]["force_N"]["method2"], SPEC_REF[("sphere", 10)][1]) < 1e-5
+    assert rel_err(by[("sphere", 10)]["force_N"]["method2"], REF_VALUES[("sphere", 10)][1]) < 1e-5
 
 
 def test_paper_convergence_json(capsys):

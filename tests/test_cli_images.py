@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from conftest import rel_err
-from estimator.tolerances import FORCE_REL_IMAGE_1024
+from ibs_force.tolerances import FORCE_REL_IMAGE_1024
 from ibs_force.cli import main
 
 
@@ -65,6 +65,7 @@ def test_render_16_bit_and_lit(capsys, tmp_path):
     assert code == 0 and json.loads(out)["force_N"][2] > 0
 
 
+@pytest.mark.slow
 def test_validate_json_small(capsys):
     code, out, _ = run(capsys, "validate", "--size", "256", "--json")
     d = json.loads(out)

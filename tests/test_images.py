@@ -4,16 +4,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from estimator.camera import Camera, camera_from_fov, pixels_to_f_plane, validation_camera, f_plane_to_pixels
-from estimator.contour import Levels, silhouette
-from estimator.estimate import estimate_force
-from estimator.frames import GL_FROM_CV, R_T_from_M_krylov, pose_gl_from_cv
-from estimator.method3 import force_exact, orient
-from estimator.study import CASES, Pose, get_case
-from estimator.tolerances import FORCE_REL_IMAGE_1024
-from ibs_force.paper import rel_error
-from render.images import Lighting, gl_intrinsics, render_coverage, render_target
-from render.targets import Target, method1, study_target
+from ibs_force.estimator.camera import Camera, camera_from_fov, pixels_to_f_plane, validation_camera, f_plane_to_pixels
+from ibs_force.estimator.contour import Levels, silhouette
+from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.frames import GL_FROM_CV, R_T_from_M_krylov, pose_gl_from_cv
+from ibs_force.estimator.method3 import force_exact, orient
+from ibs_force.study import CASES, Pose, get_case
+from ibs_force.tolerances import FORCE_REL_IMAGE_1024
+from ibs_force.study import rel_error
+from ibs_force.render.images import Lighting, gl_intrinsics, render_coverage, render_target
+from ibs_force.render.targets import Target, method1, study_target
 
 CAM = validation_camera(1024)
 
@@ -34,10 +34,10 @@ def test_gl_pose_is_cv_pose_times_flip():
 def test_half_pixel_convention_of_pyrender():
     """A flat square seen face-on: the centroid of the rendered coverage lands where the
     OpenCV projection of its centre says, to 0.01 px (measured: 1.4e-3 px at worst)
-    (SPEC section 6). Without the half pixel of gl_intrinsics it would be 0.5 px off in u
+    (physics notes §6). Without the half pixel of gl_intrinsics it would be 0.5 px off in u
     and in v. The square is turned 0.3 rad about the axis: axis-aligned edges would see the
     renderer's 1/16-px coverage steps (4x supersampling x 4 MSAA offsets) instead."""
-    from estimator.frames import Rz
+    from ibs_force.estimator.frames import Rz
 
     cam = camera_from_fov(320, 240, 10.0, principal_offset_px=(7.3, -4.6), aspect=1.07)
     fx, fy, cx, cy = gl_intrinsics(cam.K)
@@ -86,7 +86,7 @@ def test_subpixel_edges_on_exact_coverage(a, b, ang):
 
 @pytest.fixture(scope="module")
 def truth():
-    from estimator.thruster import Thruster
+    from ibs_force.estimator.thruster import Thruster
 
     th = Thruster()
     return th, {(c.target, c.case): method1(th, study_target(c.target), c.pose).force_N for c in CASES}
@@ -139,6 +139,7 @@ def test_sun_leaves_a_dark_side():
     assert lit.min() < 0.25 * lit.max()  # a dark side, far below the lit side
 
 
+@pytest.mark.slow
 def test_target_with_a_hole(truth):
     th, _ = truth
     ring = trimesh.creation.annulus(r_min=0.3, r_max=1.0, height=0.5, sections=256)

@@ -1,27 +1,27 @@
-"""Method 1 (mesh truth) and method 2 (spherical cap) against method 3 and SPEC;
+"""Method 1 (mesh truth) and method 2 (spherical cap) against method 3 and the reference values;
 self-shadowing, mesh files, the self-similar beam."""
 import numpy as np
 import pytest
 import trimesh
 
 from conftest import rel_err
-from estimator.frames import Rz
-from estimator.method2 import force_sphere_cap
-from estimator.method3 import force_exact, torque_from_force
-from estimator.study import CASES, SPHERE, Pose, get_case, study_silhouette_f
-from estimator.thruster import h_profile
-from estimator.tolerances import FORCE_REL_CONVERGED, FORCE_REL_METHOD2
-from ibs_force.paper import rel_error
-from render.targets import Target, combine, load_target, mesh_silhouette_f, method1, study_target
-from test_method3 import SPEC_REF
+from ibs_force.estimator.frames import Rz
+from ibs_force.estimator.method2 import force_sphere_cap
+from ibs_force.estimator.method3 import force_exact, torque_from_force
+from ibs_force.study import CASES, SPHERE, Pose, get_case, study_silhouette_f
+from ibs_force.estimator.thruster import h_profile
+from ibs_force.tolerances import FORCE_REL_CONVERGED, FORCE_REL_METHOD2
+from ibs_force.study import rel_error
+from ibs_force.render.targets import Target, combine, load_target, mesh_silhouette_f, method1, study_target
+from test_method3 import REF_VALUES
 
 
-@pytest.mark.parametrize("key", list(SPEC_REF))
+@pytest.mark.parametrize("key", list(REF_VALUES))
 @pytest.mark.parametrize("cut", [True, False])
 def test_method1_reproduces_spec_reference(th, key, cut):
     c = get_case(*key)
     F = method1(th, study_target(c.target), c.pose, cut=cut).force_N
-    assert rel_err(F, SPEC_REF[key][0 if cut else 1]) < FORCE_REL_CONVERGED
+    assert rel_err(F, REF_VALUES[key][0 if cut else 1]) < FORCE_REL_CONVERGED
 
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.target}{c.case}")
@@ -81,6 +81,7 @@ def test_self_shadowing_panel_in_front_of_box(th):
     assert rel_err(F_sum, F_union) > 0.05  # counting the shadowed faces too is far off
 
 
+@pytest.mark.slow
 def test_beam_through_a_hole(th, tmp_path):
     """A ring (annulus) lets the beam's core pass: a mesh file with a hole, loaded from STL."""
     ring = trimesh.creation.annulus(r_min=0.3, r_max=1.0, height=0.5, sections=512)

@@ -1,4 +1,4 @@
-"""Method 3 (exact boundary integral and the study's grid) against SPEC and against
+"""Method 3 (exact boundary integral and the study's grid) against the reference values and against
 independent closed forms."""
 import numpy as np
 import pytest
@@ -6,13 +6,13 @@ from scipy.integrate import quad
 from scipy.special import erf
 
 from conftest import rel_err
-from estimator.frames import Rz
-from estimator.method3 import force_exact, force_grid, gaussian_moments, orient, project_to_f_plane
-from estimator.study import get_case, study_silhouette_f
-from estimator.tolerances import FORCE_REL_CONVERGED, SPEC_PRINT_REL, STUDY_SPREAD_FZ
+from ibs_force.estimator.frames import Rz
+from ibs_force.estimator.method3 import force_exact, force_grid, gaussian_moments, orient, project_to_f_plane
+from ibs_force.study import get_case, study_silhouette_f
+from ibs_force.tolerances import FORCE_REL_CONVERGED, REF_PRINT_REL, STUDY_SPREAD_FZ
 
-# SPEC section 5, converged reference values (N), cut at alpha0 / no cut
-SPEC_REF = {
+# physics notes §5, converged reference values (N), cut at alpha0 / no cut
+REF_VALUES = {
     ("cylinder", 3): ([0, 5.32966e-4, 1.76376e-2], [0, 5.99954e-4, 1.82815e-2]),
     ("cylinder", 9): ([1.31182e-4, 1.35206e-4, 2.74679e-2], [1.61306e-4, 1.97350e-4, 2.82842e-2]),
     ("sphere", 10): ([2.56465e-4, 0, 3.32738e-3], [3.11364e-4, 0, 3.77562e-3]),
@@ -24,13 +24,13 @@ def circle(r, n=20000, centre=(0.0, 0.0)):
     return np.c_[centre[0] + r * np.cos(t), centre[1] + r * np.sin(t)]
 
 
-@pytest.mark.parametrize("key", list(SPEC_REF))
+@pytest.mark.parametrize("key", list(REF_VALUES))
 @pytest.mark.parametrize("cut", [True, False])
 def test_exact_method3_reproduces_spec_reference(th, key, cut):
-    ref = SPEC_REF[key][0 if cut else 1]
+    ref = REF_VALUES[key][0 if cut else 1]
     sil = study_silhouette_f(get_case(*key), th.f)
-    # SPEC prints 6 digits: its rounding is below SPEC_PRINT_REL of |F|
-    assert rel_err(force_exact(th, [sil], cut=cut), ref) < SPEC_PRINT_REL
+    # the values are printed to 6 digits: their rounding is below REF_PRINT_REL of |F|
+    assert rel_err(force_exact(th, [sil], cut=cut), ref) < REF_PRINT_REL
 
 
 def test_total_thrust_of_spec(th):

@@ -1,3 +1,0 @@
-"""ibs-force calib: camera calibration from chessboard views -> the camera file the
-estimator reads (SPEC section 6). Builds on ``estimator`` (and ``render`` for synthetic
-board views)."""

@@ -1,0 +1,115 @@
+"""Chessboards: geometry, and synthetic views through a camera file (with its distortion)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ibs_force.estimator.camera import Camera
+from ibs_force.estimator.frames import R_T_from_M_krylov
+
+TILT = 50.0  # degrees: the largest tilt of a synthetic board view about x and y
+
+
+@dataclass(frozen=True)
+class Board:
+    """cols x rows inner corners (OpenCV's pattern size), square side in metres, and a white
+    margin of ``margin`` squares around the pattern (findChessboardCorners wants one)."""
+
+    cols: int = 9
+    rows: int = 6
+    square: float = 0.03
+    margin: float = 1.0
+
+    def __post_init__(self):
+        if self.cols < 2 or self.rows < 2 or not (self.square > 0 and np.isfinite(self.square)):
+            raise ValueError(f"board needs at least 2 x 2 inner corners and a positive square, "
+                             f"got {self.cols} x {self.rows}, {self.square}")
+
+    def corners_B(self) -> np.ndarray:
+        """Inner corners (cols * rows, 3), board frame B (metres, z = 0), OpenCV's order
+        (row by row)."""
+        j, i = np.mgrid[: self.rows, : self.cols]
+        return np.c_[i.ravel() * self.square, j.ravel() * self.square, np.zeros(i.size)]
+
+    def mesh_B(self):
+        """Triangles of the board's squares and margin, with grey levels (1 white, 0 black):
+        vertices (n, 3), faces (m, 3), face levels (m,)."""
+        s = self.square
+        nx, ny = self.cols + 1, self.rows + 1  # squares
+        V, F, L = [], [], []
+
+        def quad(x0, y0, x1, y1, level):
+            k = len(V)
+            V.extend([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+            F.extend([[k, k + 2, k + 1], [k, k + 3, k + 2]])  # normals towards -z (the camera)
+            L.extend([level, level])
+
+        for a in range(nx):
+            for b in range(ny):
+                quad((a - 1) * s, (b - 1) * s, a * s, b * s, 0.0 if (a + b) % 2 == 0 else 1.0)
+        m = self.margin * s
+        x0, y0, x1, y1 = -s, -s, self.cols * s, self.rows * s
+        quad(x0 - m, y0 - m, x1 + m, y0, 1.0)
+        quad(x0 - m, y1, x1 + m, y1 + m, 1.0)
+        quad(x0 - m, y0, x0, y1, 1.0)
+        quad(x1, y0, x1 + m, y1, 1.0)
+        return np.array(V), np.array(F), np.array(L)
+
+
+def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
+    """n poses (R_cam_from_B (3, 3), t_cam_B (3,)) that show the whole board inside the
+    image: tilted up to TILT degrees, filling 40-80 % of the width, centred anywhere in the
+    middle 70 % of the image (what a careful calibration session does)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    w, h = cam.image_size
+    fx = cam.K[0, 0]
+    size = np.array([(board.cols + 1 + 2 * board.margin) * board.square,
+                     (board.rows + 1 + 2 * board.margin) * board.square])
+    centre_B = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0.0])
+    outline_B = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * (size / 2) + centre_B[:2]
+    outline_B = np.c_[outline_B, np.zeros(4)]
+    poses = []
+    tries = 0
+    while len(poses) < n:
+        tries += 1
+        if tries > 1000 * n:
+            raise ValueError("cannot place the board inside this camera's view: check the camera file")
+        fill = rng.uniform(0.4, 0.8)
+        dist = fx * size[0] / (fill * w)
+        R = R_T_from_M_krylov(*rng.uniform(-TILT, TILT, 2), rng.uniform(-30, 30))
+        uv_c = np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.15, 0.85) * h])
+        ray = np.linalg.solve(cam.K, np.r_[uv_c, 1.0])
+        t = ray / np.linalg.norm(ray) * dist - R @ centre_B
+        pts = (outline_B @ R.T + t)
+        if np.any(pts[:, 2] <= 0.05):
+            continue
+        uv, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
+        uv = uv.reshape(-1, 2)
+        if np.all((uv[:, 0] > 5) & (uv[:, 0] < w - 6) & (uv[:, 1] > 5) & (uv[:, 1] < h - 6)):
+            poses.append((R, t))
+    return poses
+
+
+def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = 2,
+                       noise: float = 0.0):
+    """n grey uint8 views (h, w) of the board through ``cam`` (distortion included), and
+    their poses."""
+    from ibs_force.render.images import Lighting, render_image
+
+    V_B, F, L = board.mesh_B()
+    poses = random_board_poses(board, cam, n, seed)
+    # render in the camera's own frame: place the camera at the origin, aligned
+    cam0 = Camera(cam.image_size, cam.K, cam.dist)
+    views = []
+    rng = np.random.default_rng(seed + 1)
+    for R, t in poses:
+        V = V_B @ R.T + t
+        img = render_image(V, F, cam0, supersample=supersample,
+                           lighting=Lighting(level=0.85, black_level=0.08, noise=noise,
+                                             seed=int(rng.integers(1 << 30))),
+                           face_levels=L)
+        views.append(img)
+    return views, poses

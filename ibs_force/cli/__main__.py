@@ -1,0 +1,5 @@
+import sys
+
+from ibs_force.cli.main import main
+
+sys.exit(main())

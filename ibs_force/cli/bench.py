@@ -1,0 +1,103 @@
+"""``ibs-force bench``: timings, each set against a baseline measured in the same run."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def _median_time(fn, repeat: int) -> float:
+    fn()  # warm up (imports, caches)
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def resample_closed(xy: np.ndarray, n: int) -> np.ndarray:
+    """n points evenly spaced by arc length on the closed polygon xy (m, 2)."""
+    seg = np.linalg.norm(np.roll(xy, -1, axis=0) - xy, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], n, endpoint=False)
+    closed = np.vstack([xy, xy[:1]])
+    return np.c_[np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])]
+
+
+def run_bench(repeat: int = 200, quick: bool = False) -> dict:
+    from ibs_force.estimator.method3 import force_exact, force_grid
+    from ibs_force.study import get_case, study_silhouette_f
+    from ibs_force.estimator.thruster import Thruster
+    from ibs_force.study import rel_error
+    from ibs_force.render.targets import method1, study_target
+
+    if quick:
+        repeat = max(5, repeat // 20)
+    th = Thruster()
+    case = get_case("cylinder", 9)
+    contour = resample_closed(study_silhouette_f(case, th.f), 1000)
+    out: dict = {}
+    out["method3_exact_us"] = 1e6 * _median_time(lambda: force_exact(th, [contour]), repeat)
+    out["method3_grid_I20_us"] = 1e6 * _median_time(lambda: force_grid(th, [contour], 20), repeat)
+    out["method3_exact_over_grid"] = out["method3_exact_us"] / out["method3_grid_I20_us"]
+
+    def m1():
+        return method1(th, study_target("cylinder"), case.pose)
+
+    out["method1_cylinder_s"] = _median_time(m1, 1 if quick else 3)
+    ref = force_exact(th, [study_silhouette_f(case, th.f)])
+    out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
+    out.update(bench_estimate(th, repeat))
+    out["_rows"] = [
+        ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
+        ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
+        ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
+        ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
+        ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
+        ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
+        ("estimate_1024_segmentation_ms", "  segmentation (levels)", "ms", ""),
+        ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
+        ("estimate_1024_projection_ms", "  projection onto the f-plane", "ms", ""),
+        ("estimate_1024_integration_ms", "  integration (method 3 on the segments)", "ms", ""),
+        ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
+        ("estimate_over_naive", "estimate / baseline", "", ""),
+    ]
+    return out
+
+
+def bench_estimate(th, repeat: int) -> dict:
+    """Image array to force on a rendered 1024 x 1024 frame; stage medians; the bare
+    OpenCV contour on the same frame as the baseline."""
+    import cv2
+
+    from ibs_force.estimator.camera import validation_camera
+    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.study import get_case
+    from ibs_force.render.images import render_target
+    from ibs_force.render.targets import study_target
+
+    cam = validation_camera(1024)
+    case = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), case.pose, cam)
+    estimate_force(img, cam, th)  # compile / load the kernels
+    stages: dict = {}
+    totals = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        est = estimate_force(img, cam, th)
+        totals.append(time.perf_counter() - t0)
+        for k, v in est.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    out = {"estimate_1024_ms": 1e3 * float(np.median(totals))}
+    for k, v in stages.items():
+        out[f"estimate_1024_{k}_ms"] = float(np.median(v))
+    thr = est.sil.levels.threshold
+
+    def naive():
+        _, m = cv2.threshold(img, thr, 1, cv2.THRESH_BINARY)
+        cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+
+    out["naive_contour_1024_ms"] = 1e3 * _median_time(naive, repeat)
+    out["estimate_over_naive"] = out["estimate_1024_ms"] / out["naive_contour_1024_ms"]
+    return out

@@ -1,0 +1,195 @@
+"""Subcommands on images: render, estimate, validate."""
+from __future__ import annotations
+
+import json
+import sys
+
+from ibs_force.cli.errors import UserError
+
+
+def _size(text: str) -> tuple:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise UserError(f"--size takes WxH in pixels, got {text!r}") from None
+    if w < 16 or h < 16 or w > 8192 or h > 8192:
+        raise UserError(f"--size must lie between 16x16 and 8192x8192, got {text!r}")
+    return w, h
+
+
+def lighting_from_args(args):
+    from ibs_force.render.images import Lighting
+    from ibs_force.cli.common import _floats
+
+    kw = {"mode": args.lighting, "noise": args.noise, "seed": args.seed}
+    if args.sun:
+        kw["sun_dir_T"] = _floats(args.sun, 3, "--sun")
+    if args.ambient is not None:
+        kw["ambient"] = args.ambient
+    try:
+        return Lighting(**kw)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def add_lighting_options(p) -> None:
+    p.add_argument("--lighting", choices=("uniform", "sun"), default="uniform")
+    p.add_argument("--sun", default=None, help="direction the sunlight travels, frame T: x,y,z")
+    p.add_argument("--ambient", type=float, default=None, help="dark side's level, fraction of full scale")
+    p.add_argument("--noise", type=float, default=0.0, help="sensor noise, fraction of full scale")
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--supersample", type=int, default=4, help="render at N times the resolution (default 4)")
+
+
+def cmd_render(args) -> int:
+    from ibs_force.estimator.camera import camera_from_fov, load_camera, save_camera, validation_camera
+    from ibs_force.cli.common import console, target_from_args, thruster_from_args
+    from ibs_force.estimator.io import write_png
+    from ibs_force.render.images import render_target
+
+    th = thruster_from_args(args)
+    target, pose = target_from_args(args)
+    if args.camera:
+        cam = load_camera(args.camera)
+    else:
+        w, h = _size(args.size)
+        if args.fov is None:
+            base = validation_camera(w, th.alpha0_deg)
+            fov = 2 * __import__("math").degrees(__import__("math").atan(w / 2 / base.K[0, 0]))
+        else:
+            fov = args.fov
+        from ibs_force.cli.common import _floats
+
+        off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
+        cam = camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
+    if args.bits not in (8, 16):
+        raise UserError("--bits must be 8 or 16")
+    img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting_from_args(args),
+                        bit_depth=args.bits)
+    write_png(args.out, img)
+    if args.camera_out:
+        save_camera(cam, args.camera_out)
+    if not args.quiet:
+        con = console()
+        con.print(f"wrote {args.out} ({cam.width} x {cam.height}, {args.bits}-bit)"
+                  + (f" and {args.camera_out}" if args.camera_out else ""))
+        if args.truth:
+            from ibs_force.render.targets import method1
+
+            F = method1(th, target, pose).force_N
+            con.print(f"mesh truth (method 1): F = [{F[0]: .6e}, {F[1]: .6e}, {F[2]: .6e}] N")
+    return 0
+
+
+def cmd_estimate(args) -> int:
+    from ibs_force.estimator.camera import load_camera
+    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.estimator.io import read_image
+    from ibs_force.cli.common import _floats, console, thruster_from_args
+
+    th = thruster_from_args(args)
+    cam = load_camera(args.camera)
+    img = read_image(args.image)
+    com = _floats(args.com, 3, "--com") if args.com else None
+    est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
+    if args.overlay:
+        from ibs_force.cli.overlay import write_overlay
+
+        write_overlay(args.overlay, img, est, cam, th)
+    if args.json:
+        print(json.dumps(est.to_dict()))
+    else:
+        con = console()
+        F = est.force_N
+        con.print(f"force  F = [{F[0]: .6e}, {F[1]: .6e}, {F[2]: .6e}] N  (frame T)")
+        if est.torque_Nm is not None:
+            T = est.torque_Nm
+            con.print(f"torque T = [{T[0]: .6e}, {T[1]: .6e}, {T[2]: .6e}] N m  (about the CoM)")
+        con.print(f"contours: {est.n_contours}   time: " + ", ".join(f"{k} {v:.2f} ms" for k, v in est.timings_ms.items()))
+        for w in est.warnings:
+            con.print(f"[yellow]warning:[/yellow] {w}")
+    for w in est.warnings if args.json else ():
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from rich.progress import Progress
+
+    from ibs_force.tolerances import FORCE_REL_IMAGE_1024
+    from ibs_force.cli.common import console, thruster_from_args
+    from ibs_force.cli.validate import plot_errors, validate
+
+    th = thruster_from_args(args)
+    if args.size < 64 or args.size > 4096:
+        raise UserError("--size must lie between 64 and 4096 pixels")
+    sizes = [args.size]
+    if args.plot:
+        sizes = sorted({256, 512, 1024, 2048, args.size})
+    lighting = lighting_from_args(args)
+    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task("rendering and estimating", total=27 * len(sizes))
+        rows = validate(th, sizes, args.supersample, lighting, progress=lambda: prog.advance(task))
+    if args.plot:
+        plot_errors(rows, args.plot, FORCE_REL_IMAGE_1024)
+    main_rows = [r for r in rows if r["size_px"] == args.size]
+    if args.json:
+        print(json.dumps({"cases": [{k: r[k] for k in ("target", "case", "size_px", "force_N")}
+                                    for r in (rows if args.plot else main_rows)]}))
+        return 0
+    from rich.table import Table
+
+    t = Table(title=f"Image ({args.size} x {args.size} px) against mesh truth, N (frame T)")
+    for col in ("target", "case", "image fx", "image fy", "image fz", "method 1 fz", "error, % of |F|"):
+        t.add_column(col, justify="right")
+    for r in main_rows:
+        Fi, F1 = r["force_N"]["image"], r["force_N"]["method1"]
+        t.add_row(r["target"], str(r["case"]), *(f"{v: .4e}" for v in Fi), f"{F1[2]: .4e}",
+                  f"{100 * r['rel_error']:.5f}")
+    con = console()
+    con.print(t)
+    worst = max(r["rel_error"] for r in main_rows)
+    con.print(f"largest error: {worst:.2e} of |F| (goal at 1024 px: {FORCE_REL_IMAGE_1024:g})")
+    if args.plot:
+        con.print(f"wrote {args.plot}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from ibs_force.cli.common import add_beam_options, add_target_options
+
+    p = sub.add_parser("render", help="render a target through a camera: PNG and camera file")
+    add_target_options(p)
+    p.add_argument("--size", default="1024x1024", help="WxH pixels (default 1024x1024)")
+    p.add_argument("--fov", type=float, default=None,
+                   help="horizontal field of view, degrees (default: the cut cone with a 15 %% margin)")
+    p.add_argument("--aspect", type=float, default=1.0, help="fy / fx (non-square pixels)")
+    p.add_argument("--principal", default=None, help="principal point offset from the centre, px: dx,dy")
+    p.add_argument("--camera", default=None, help="render through this camera file instead")
+    p.add_argument("--bits", type=int, default=8, help="8 or 16")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--camera-out", default=None, help="camera file (JSON) to write beside it")
+    p.add_argument("--truth", action="store_true", help="also print the mesh-truth force")
+    p.add_argument("--quiet", action="store_true")
+    add_lighting_options(p)
+    add_beam_options(p)
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("estimate", help="force on the target an image shows")
+    p.add_argument("image")
+    p.add_argument("--camera", required=True, help="camera file (JSON)")
+    p.add_argument("--com", default=None, help="CoM in T, metres, for the torque: x,y,z")
+    p.add_argument("--threshold", type=float, default=None, help="grey level of the target (default: automatic)")
+    p.add_argument("--no-cut", action="store_true", help="count ions outside the cone at alpha0 too")
+    p.add_argument("--overlay", default=None, help="PNG with the contour and the beam's rings drawn on the image")
+    p.add_argument("--json", action="store_true")
+    add_beam_options(p)
+    p.set_defaults(func=cmd_estimate)
+
+    p = sub.add_parser("validate", help="the study's 27 cases rendered, estimated, compared with mesh truth")
+    p.add_argument("--size", type=int, default=1024, help="image size, px (default 1024)")
+    p.add_argument("--plot", default=None, help="PNG: error against image size (256 to 2048 px)")
+    p.add_argument("--json", action="store_true")
+    add_lighting_options(p)
+    add_beam_options(p)
+    p.set_defaults(func=cmd_validate)

@@ -1,0 +1,143 @@
+"""The ``ibs-force`` command. Each subcommand imports what it needs when it runs."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ibs_force.cli.common import (add_beam_options, add_target_options, console, target_from_args,
+                                  thruster_from_args)
+from ibs_force.cli.errors import UserError
+
+
+# --- paper ----------------------------------------------------------------------------
+def cmd_paper(args) -> int:
+    import numpy as np
+
+    from ibs_force.cli import paper
+    from ibs_force.cli.report import paper_tables
+
+    if args.rings < 1 or (args.sectors is not None and args.sectors < 1):
+        raise UserError("--rings and --sectors must be positive integers")
+    th = thruster_from_args(args)
+    m1_th = None
+    if args.te is not None:
+        if not (args.te > 0 and np.isfinite(args.te)):
+            raise UserError(f"--te must be a positive number of eV, got {args.te}")
+        m1_th = th.with_(model="selfsimilar", Te_eV=args.te)
+    cut = not args.no_cut
+    if args.convergence:
+        case = paper.default_convergence_case()
+        ref, rows = paper.convergence(th, case, cut=cut)
+        if args.json:
+            print(json.dumps({"target": case.target, "case": case.case, "method3_exact": ref.tolist(),
+                              "rows": [{"rings": I, "sectors": 2 * I, "force_N": F.tolist(), "rel_error": e}
+                                       for I, F, e in rows]}))
+        else:
+            from ibs_force.cli.report import convergence_tables
+
+            convergence_tables(console(), case, ref, rows)
+        return 0
+    from rich.progress import Progress
+
+    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task("27 cases", total=27)
+        results = paper.compute_all(th, progress=lambda: prog.advance(task), rings=args.rings,
+                                    sectors=args.sectors, cut=cut, method1_thruster=m1_th)
+    if args.json:
+        print(json.dumps({"cases": [r.to_json() for r in results]}))
+    else:
+        paper_tables(console(), results, th, args.rings, args.sectors or 2 * args.rings, cut, args.te)
+    return 0
+
+
+# --- truth ----------------------------------------------------------------------------
+def cmd_truth(args) -> int:
+    from ibs_force.cli.truth import truth
+
+    th = thruster_from_args(args, **({"model": "selfsimilar", "Te_eV": args.te} if args.te else {}))
+    target, pose = target_from_args(args)
+    out = truth(th, target, pose, cut=not args.no_cut)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        con = console()
+        con.print(f"{out['target']} at B = {out['com_m']} m, angles {out['angles_deg']} deg "
+                  f"({out['model']} beam, {'cut at alpha0' if out['cut'] else 'no cut'})")
+        for k in ("method1", "method3_exact"):
+            f, t = out["force_N"][k], out["torque_Nm"][k]
+            con.print(f"  {k:14s} F = [{f[0]: .6e}, {f[1]: .6e}, {f[2]: .6e}] N   "
+                      f"T = [{t[0]: .6e}, {t[1]: .6e}, {t[2]: .6e}] N m")
+    return 0
+
+
+# --- bench ----------------------------------------------------------------------------
+def cmd_bench(args) -> int:
+    from ibs_force.cli.bench import run_bench
+
+    out = run_bench(repeat=args.repeat, quick=args.quick)
+    if args.json:
+        print(json.dumps({k: v for k, v in out.items() if not k.startswith("_")}))
+    else:
+        from ibs_force.cli.report import bench_report
+
+        bench_report(console(), out)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="ibs-force", description=(
+        "Force of an ion beam shepherd's plume on a space-debris target, from its central "
+        "projection (Fokov & Khoroshylov, 2016)."))
+    from ibs_force import __version__
+
+    ap.add_argument("--version", action="version", version=f"ibs-force {__version__}")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("paper", help="reproduce the study's tables (methods 1, 2, 3)")
+    p.add_argument("--rings", type=int, default=20, help="I, rings of the grid method 3 (default 20)")
+    p.add_argument("--sectors", type=int, default=None, help="J, sectors (default 2I)")
+    p.add_argument("--te", type=float, default=None, metavar="EV",
+                   help="electron temperature: methods 1 and 2 then use the self-similar beam (Table 8)")
+    p.add_argument("--no-cut", action="store_true", help="count ions outside the cone at alpha0 too")
+    p.add_argument("--convergence", action="store_true", help="Tables 7 and 9: error against I, sphere case 11")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    add_beam_options(p)
+    p.set_defaults(func=cmd_paper)
+
+    p = sub.add_parser("truth", help="mesh truth (method 1) and exact method 3 for any target at any pose")
+    add_target_options(p)
+    p.add_argument("--te", type=float, default=None, metavar="EV", help="self-similar beam at this Te (method 1)")
+    p.add_argument("--no-cut", action="store_true")
+    p.add_argument("--json", action="store_true")
+    add_beam_options(p)
+    p.set_defaults(func=cmd_truth)
+
+    p = sub.add_parser("bench", help="benchmarks (ratios against baselines of the same run)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--repeat", type=int, default=200, help="repetitions of the fast timings")
+    p.add_argument("--quick", action="store_true", help="fewer repetitions")
+    p.set_defaults(func=cmd_bench)
+
+    from ibs_force.cli import calib_cmds, image_cmds
+
+    image_cmds.add_parsers(sub)
+    calib_cmds.add_parsers(sub)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return args.func(args)
+    except (UserError, ValueError, FileNotFoundError) as exc:
+        print(f"ibs-force {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ibs-force: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

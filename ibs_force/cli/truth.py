@@ -1,0 +1,43 @@
+"""``ibs-force truth``: methods 1 and 3 for any target (study shape or mesh file) at any pose."""
+from __future__ import annotations
+
+import numpy as np
+
+from ibs_force.estimator.method3 import force_exact, torque_from_force
+from ibs_force.study import Pose, get_case
+
+
+def resolve_target(spec: str, case: int | None, com, angles, com_M=None):
+    """(Target, Pose) from --target/--case/--com/--angles. ``spec`` is cylinder, sphere
+    or a mesh file's path."""
+    from ibs_force.render.targets import load_target, study_target
+
+    if spec in ("cylinder", "sphere"):
+        target = study_target(spec)
+    else:
+        target = load_target(spec, com_M)
+    if case is not None:
+        if spec not in ("cylinder", "sphere"):
+            raise ValueError("--case takes the study's targets (cylinder or sphere)")
+        if com is not None or angles is not None:
+            raise ValueError("give either --case or --com/--angles, not both")
+        pose = get_case(spec, case).pose
+    else:
+        if com is None:
+            raise ValueError("give --case K (study targets) or --com x,y,z")
+        pose = Pose(tuple(com), tuple(angles or (0.0, 0.0, 0.0)))
+    return target, pose
+
+
+def truth(th, target, pose, cut: bool = True) -> dict:
+    from ibs_force.render.targets import mesh_silhouette_f, method1
+
+    r1 = method1(th, target, pose, cut=cut)
+    sil = mesh_silhouette_f(th, target, pose)
+    F3 = force_exact(th, sil, cut=cut)
+    com = np.asarray(pose.com_T, float)
+    return {"target": target.name, "com_m": list(map(float, pose.com_T)),
+            "angles_deg": list(map(float, pose.angles_deg)), "cut": cut, "model": th.model,
+            "force_N": {"method1": r1.force_N.tolist(), "method3_exact": F3.tolist()},
+            "torque_Nm": {"method1": r1.torque_Nm.tolist(), "method3_exact": torque_from_force(com, F3).tolist()},
+            "contours": len(sil), "front_faces": r1.n_front_faces}

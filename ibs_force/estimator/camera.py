@@ -1,0 +1,177 @@
+"""Camera model and camera file (physics notes §6).
+
+OpenCV pinhole: pixel (u, v) with integer values at pixel centres, K = [[fx, 0, cx],
+[0, fy, cy], [0, 0, 1]], distortion (k1, k2, p1, p2, k3). Camera frame "cam": x right,
+y down, z forward. ``R_T_from_cam`` and ``t_T_cam`` place it in T.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ibs_force.estimator.io import atomic_write
+
+
+@dataclass(frozen=True, eq=False)  # arrays inside: identity is the only equality that holds
+class Camera:
+    """image_size: (w, h) pixels. K: (3, 3). dist: (5,) k1, k2, p1, p2, k3.
+    R_T_from_cam: (3, 3). t_T_cam: (3,) camera centre in T, metres."""
+
+    image_size: tuple
+    K: np.ndarray
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    R_T_from_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t_T_cam: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        w, h = self.image_size
+        object.__setattr__(self, "image_size", (int(w), int(h)))
+        for name in ("K", "dist", "R_T_from_cam", "t_T_cam"):
+            object.__setattr__(self, name, np.asarray(getattr(self, name), float))
+        _check_camera(self)
+
+    @property
+    def width(self) -> int:
+        return self.image_size[0]
+
+    @property
+    def height(self) -> int:
+        return self.image_size[1]
+
+    @property
+    def at_apex(self) -> bool:
+        return bool(np.allclose(self.t_T_cam, 0.0, atol=1e-12))
+
+    @property
+    def distorted(self) -> bool:
+        return bool(np.any(self.dist != 0))
+
+    def to_json(self) -> dict:
+        return {"image_size": list(self.image_size), "K": self.K.tolist(), "dist": self.dist.tolist(),
+                "R_T_from_cam": self.R_T_from_cam.tolist(), "t_T_cam": self.t_T_cam.tolist()}
+
+
+def _check_camera(cam: Camera) -> None:
+    w, h = cam.image_size
+    if w < 2 or h < 2:
+        raise ValueError(f"camera image_size must be at least 2 x 2 pixels, got {w} x {h}")
+    if cam.K.shape != (3, 3) or not np.all(np.isfinite(cam.K)):
+        raise ValueError("camera K must be a finite 3 x 3 matrix")
+    fx, fy = cam.K[0, 0], cam.K[1, 1]
+    if fx <= 0 or fy <= 0 or cam.K[0, 1] != 0 or cam.K[1, 0] != 0 or not np.allclose(cam.K[2], [0, 0, 1]):
+        raise ValueError("camera K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
+    if cam.dist.shape != (5,) or not np.all(np.isfinite(cam.dist)):
+        raise ValueError("camera dist must hold 5 finite numbers (k1, k2, p1, p2, k3)")
+    R = cam.R_T_from_cam
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+            or np.linalg.det(R) < 0:
+        raise ValueError("camera R_T_from_cam must be a 3 x 3 rotation matrix")
+    if cam.t_T_cam.shape != (3,) or not np.all(np.isfinite(cam.t_T_cam)):
+        raise ValueError("camera t_T_cam must hold 3 finite numbers (metres)")
+
+
+def camera_from_fov(width: int, height: int, fov_deg: float, R_T_from_cam=None, t_T_cam=None,
+                    aspect: float = 1.0, principal_offset_px=(0.0, 0.0), dist=None) -> Camera:
+    """Pinhole camera whose horizontal field of view is ``fov_deg`` (full angle).
+
+    aspect: fy / fx (non-square pixels). principal_offset_px: (cx, cy) offset from the
+    image centre, pixels.
+    """
+    if not (0 < fov_deg < 179 and math.isfinite(fov_deg)):
+        raise ValueError(f"field of view must lie in (0, 179) degrees, got {fov_deg}")
+    fx = (width / 2) / math.tan(math.radians(fov_deg) / 2)
+    cx = (width - 1) / 2 + principal_offset_px[0]
+    cy = (height - 1) / 2 + principal_offset_px[1]
+    K = np.array([[fx, 0.0, cx], [0.0, fx * aspect, cy], [0.0, 0.0, 1.0]])
+    return Camera((width, height), K, np.zeros(5) if dist is None else dist,
+                  np.eye(3) if R_T_from_cam is None else R_T_from_cam,
+                  np.zeros(3) if t_T_cam is None else t_T_cam)
+
+
+def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) -> Camera:
+    """The default validation camera: at the apex, aligned with T, its field of view
+    holding the beam's cut cone (half-angle alpha0) with ``margin``."""
+    fov = 2 * math.degrees(math.atan(margin * math.tan(math.radians(alpha0_deg))))
+    return camera_from_fov(size, size, fov)
+
+
+def load_camera(path: str | Path) -> Camera:
+    """Read a camera file (JSON, physics notes §6). Raises ValueError with a clear message."""
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"camera file not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"camera file {path} is not valid JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"camera file {path}: expected a JSON object")
+    missing = [k for k in ("image_size", "K") if k not in d]
+    if missing:
+        raise ValueError(f"camera file {path}: missing {', '.join(missing)}")
+    try:
+        size = d["image_size"]
+        if len(size) != 2 or any(float(s) != int(s) for s in size):
+            raise ValueError
+        arrays = {}
+        for k, shape in (("K", (3, 3)), ("dist", (5,)), ("R_T_from_cam", (3, 3)), ("t_T_cam", (3,))):
+            if k in d:
+                a = np.asarray(d[k], dtype=float)
+                if a.shape != shape:
+                    raise ValueError(f"{k} must have shape {shape}, got {a.shape}")
+                arrays[k] = a
+    except ValueError as exc:
+        msg = str(exc) or "image_size must be [width, height] in whole pixels"
+        raise ValueError(f"camera file {path}: {msg}") from None
+    except TypeError:
+        raise ValueError(f"camera file {path}: entries must be numbers") from None
+    try:
+        return Camera((int(size[0]), int(size[1])), **arrays)
+    except ValueError as exc:
+        raise ValueError(f"camera file {path}: {exc}") from None
+
+
+def save_camera(cam: Camera, path: str | Path) -> None:
+    atomic_write(path, (json.dumps(cam.to_json(), indent=2) + "\n").encode())
+
+
+def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
+    """Back-project pixels onto the thruster's plane z_T = f.
+
+    uv_px : (n, 2) float, (u, v) pixels (OpenCV: integers at pixel centres).
+    Returns xy_f (n, 2), metres on the f-plane of T. The camera must sit at the apex
+    (its rotation is used exactly); distortion is undone point by point.
+    """
+    if not cam.at_apex:
+        raise ValueError("camera away from the beam's apex (t_T_cam != 0) is not supported yet: "
+                         "central projection needs the camera centre at the apex")
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    if cam.distorted:
+        import cv2
+
+        xy_n = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
+                                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
+    else:
+        K = cam.K
+        xy_n = (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
+    R = cam.R_T_from_cam
+    if np.array_equal(R, np.eye(3)):
+        return f * xy_n
+    ray_T = xy_n @ R[:, :2].T + R[:, 2]
+    if np.any(ray_T[:, 2] <= 1e-9):
+        raise ValueError("part of the image looks away from the beam (rays with z_T <= 0)")
+    return f * ray_T[:, :2] / ray_T[:, 2:3]
+
+
+def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:
+    """Project f-plane points (n, 2), metres, into pixels (n, 2) (with distortion)."""
+    import cv2
+
+    p_T = np.c_[np.asarray(xy_f, float), np.full(len(xy_f), f)]
+    p_cam = (p_T - cam.t_T_cam) @ cam.R_T_from_cam  # R^T (p - t), row-wise
+    uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    return uv.reshape(-1, 2)

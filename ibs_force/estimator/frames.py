@@ -1,0 +1,56 @@
+"""Frames and rotations.
+
+T: thruster frame (origin at the beam apex, z_T along the beam axis). M: target frame
+(origin at the CoM, principal axes). cam: OpenCV camera frame (x right, y down, z
+forward). gl: OpenGL camera frame (x right, y up, looking down -z).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _rx(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _ry(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def R_T_from_M_krylov(theta_deg: float, phi_deg: float, psi_deg: float) -> np.ndarray:
+    """Rotation M -> T from Krylov angles (physics notes §1): Ry(theta) Rx(phi) Rz(psi).
+
+    Returns (3, 3) float; ``p_T = B + R @ p_M``.
+    """
+    th, ph, ps = np.radians([theta_deg, phi_deg, psi_deg])
+    return _ry(th) @ _rx(ph) @ _rz(ps)
+
+
+def Rz(angle_rad: float) -> np.ndarray:
+    """Right-handed rotation about z by ``angle_rad``; (3, 3) float."""
+    return _rz(angle_rad)
+
+
+#: OpenCV camera axes -> OpenGL camera axes (and back: it is its own inverse).
+GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
+
+
+def pose_gl_from_cv(R_T_from_cam: np.ndarray, t_T_cam: np.ndarray) -> np.ndarray:
+    """The one place where OpenCV and OpenGL camera axes meet (physics notes §6).
+
+    R_T_from_cam : (3, 3) rotation of the OpenCV camera frame into T.
+    t_T_cam : (3,) camera centre in T, metres.
+    Returns the (4, 4) pose of the OpenGL camera in T, as pyrender wants it
+    (the OpenCV pose times diag(1, -1, -1, 1)).
+    """
+    pose = np.eye(4)
+    pose[:3, :3] = np.asarray(R_T_from_cam, float) @ GL_FROM_CV
+    pose[:3, 3] = np.asarray(t_T_cam, float)
+    return pose

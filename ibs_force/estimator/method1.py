@@ -1,0 +1,255 @@
+"""Method 1, mesh truth: the force law of physics notes §3 integrated over the faces of a
+triangle mesh that the beam reaches first.
+
+Each front face is integrated through its central projection: a point xi of the
+normalised f-plane (xi = (x/z, y/z) / tan a0) is the ray from the apex that hits the
+face's plane at p = lambda (tan a0 xi, 1); there the 3-D beam (density and velocity of
+either beam model) and the face's normal give dF = m n U max(0, -nu . U) ds, with
+ds = tan^2 a0 lambda^2 / |nu . omega| dA_xi. Under the conical beam this reduces, point by
+point, to method 3's integrand, which is the identity physics notes §3 states.
+
+Quadrature: faces wholly inside the cut (or all faces without cut) take a degree-5
+7-point rule on 4^k sub-triangles, k chosen from the projected size; faces that the cut
+circle crosses take a polar product rule whose breakpoints are the vertices' angles and
+the circle's crossings, so that the kink of the cut is integrated exactly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable, Optional
+
+import numpy as np
+
+from ibs_force.estimator.thruster import Thruster, density, velocity
+
+# Dunavant's degree-5 rule: barycentric points and weights (sum 1).
+_A1, _B1, _W1 = 0.059715871789770, 0.470142064105115, 0.132394152788506
+_A2, _B2, _W2 = 0.797426985353087, 0.101286507323456, 0.125939180544827
+_DUNAVANT = (
+    np.array([[1 / 3, 1 / 3, 1 / 3], [_A1, _B1, _B1], [_B1, _A1, _B1], [_B1, _B1, _A1],
+              [_A2, _B2, _B2], [_B2, _A2, _B2], [_B2, _B2, _A2]]),
+    np.array([0.225, _W1, _W1, _W1, _W2, _W2, _W2]),
+)
+MAX_LEVEL = 7
+
+
+@dataclass(frozen=True)
+class Quadrature:
+    """Resolution of method 1. cell: largest sub-triangle edge, normalised plane units
+    (the beam's Gaussian has width 1/sqrt(C) = 0.41 there). n_theta, n_r, n_split: polar
+    rule on faces that the cut crosses (nodes per angular piece, radial nodes, pieces per
+    interval between breakpoints). max_shadow_depth: how often a face that a shadow
+    edge crosses is split in four (non-convex meshes only)."""
+
+    cell: float = 0.05
+    n_theta: int = 6
+    n_r: int = 8
+    n_split: int = 3
+    max_shadow_depth: int = 8
+
+
+@lru_cache(maxsize=MAX_LEVEL + 1)
+def _subdivided_rule(level: int):
+    """Barycentric nodes (n, 3) and weights (n,) of the 7-point rule on 4^level pieces."""
+    tris = np.eye(3)[None]  # (1, 3, 3): corners in barycentric coordinates
+    for _ in range(level):
+        tris = _split4(tris)
+    pts, w = _DUNAVANT
+    nodes = np.einsum("qk,tkj->tqj", pts, tris).reshape(-1, 3)
+    return nodes, np.tile(w, len(tris)) / len(tris)
+
+
+def _cross2(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _half_planes(tri: np.ndarray):
+    """Edges e (n, 3, 2), inward normals nrm and offsets c of counter-clockwise triangles
+    (n, 3, 2): a point x is inside where nrm . x >= c for all three edges."""
+    e = np.roll(tri, -1, axis=1) - tri
+    nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)
+    return e, nrm, np.einsum("ski,ski->sk", nrm, tri)
+
+
+def _polar_rule(tri: np.ndarray, q: Quadrature):
+    """Nodes and weights on tri (S, 3, 2) (counter-clockwise) intersected with the unit disc.
+
+    Returns points (S, n, 2) and weights (S, n) (area element r dr dtheta included).
+    """
+    S = len(tri)
+    e, nrm, c = _half_planes(tri)
+    origin_in = np.all(c <= 0, axis=1)
+    # where the edges cross the unit circle
+    a = np.einsum("ski,ski->sk", e, e)
+    b = np.einsum("ski,ski->sk", tri, e)
+    cc = np.einsum("ski,ski->sk", tri, tri) - 1
+    disc = b * b - a * cc
+    sq = np.sqrt(np.clip(disc, 0, None))
+    roots = np.stack([(-b - sq) / a, (-b + sq) / a], axis=-1)  # (S, 3, 2)
+    ok = (disc[..., None] > 0) & (roots > 0) & (roots < 1)
+    cross_pts = tri[:, :, None, :] + roots[..., None] * e[:, :, None, :]
+    ang_cross = np.where(ok, np.arctan2(cross_pts[..., 1], cross_pts[..., 0]), np.nan).reshape(S, 6)
+    ang_vert = np.arctan2(tri[..., 1], tri[..., 0])
+    cen = tri.mean(axis=1)
+    base = np.where(origin_in, 0.0, np.arctan2(cen[:, 1], cen[:, 0]))
+
+    def rel(ang):
+        r = np.mod(ang - base[:, None] + np.pi, 2 * np.pi) - np.pi
+        return np.where(origin_in[:, None], np.mod(ang, 2 * np.pi), r)
+
+    rv = rel(ang_vert)
+    lo = np.where(origin_in, 0.0, rv.min(axis=1))
+    hi = np.where(origin_in, 2 * np.pi, rv.max(axis=1))
+    bps = np.concatenate([lo[:, None], hi[:, None], rv, rel(ang_cross)], axis=1)
+    bps = np.where(np.isnan(bps), hi[:, None], bps)
+    bps = np.sort(np.clip(bps, lo[:, None], hi[:, None]), axis=1)  # (S, 11)
+    t0, t1 = bps[:, :-1], bps[:, 1:]
+    frac = np.arange(q.n_split + 1) / q.n_split
+    edges = t0[..., None] + (t1 - t0)[..., None] * frac  # (S, 10, n_split + 1)
+    s0, s1 = edges[..., :-1].reshape(S, -1), edges[..., 1:].reshape(S, -1)
+    xt, wt = np.polynomial.legendre.leggauss(q.n_theta)
+    th = (s0[..., None] + s1[..., None]) / 2 + (s1 - s0)[..., None] / 2 * xt  # (S, I, nt)
+    wth = (s1 - s0)[..., None] / 2 * wt
+    ang = th + base[:, None, None]
+    u = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (S, I, nt, 2)
+    den = np.einsum("sitj,skj->sitk", u, nrm)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = c[:, None, None, :] / den
+    lower = np.maximum(np.where(den > 0, bound, -np.inf).max(axis=-1), 0.0)
+    upper = np.minimum(np.where(den < 0, bound, np.inf).min(axis=-1), 1.0)
+    length = np.clip(upper - lower, 0.0, None)
+    xr, wr = np.polynomial.legendre.leggauss(q.n_r)
+    r = lower[..., None] + length[..., None] * (xr + 1) / 2  # (S, I, nt, nr)
+    w = wth[..., None] * wr * length[..., None] / 2 * r
+    pts = r[..., None] * u[..., None, :]
+    return pts.reshape(S, -1, 2), w.reshape(S, -1)
+
+
+@dataclass(frozen=True)
+class Method1Result:
+    force_N: np.ndarray  # (3,), frame T
+    torque_Nm: Optional[np.ndarray]  # (3,), about the CoM, frame T; None without a CoM
+    n_front_faces: int
+    n_nodes: int
+
+
+FirstHit = Callable[[np.ndarray], np.ndarray]
+
+
+def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut: bool = True,
+               first_hit: Optional[FirstHit] = None, quad: Quadrature = Quadrature()) -> Method1Result:
+    """Method 1 on a triangle mesh placed in T.
+
+    V_T : (nv, 3) float, vertices in T, metres. faces : (nf, 3) int, counter-clockwise
+    seen from outside (outward normals). com_T : (3,) CoM in T for the torque, or None.
+    first_hit : for a non-convex mesh, a function of ray directions (n, 3) from the apex
+    that returns the index of the first face hit (-1 for none); None means the mesh is
+    convex, so that every front face is wholly lit.
+    """
+    V_T = np.asarray(V_T, float)
+    faces = np.asarray(faces)
+    if V_T.ndim != 2 or V_T.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError("mesh must have vertices (n, 3) and at least one triangle face (m, 3)")
+    if not np.all(np.isfinite(V_T)):
+        raise ValueError("mesh vertices must be finite")
+    if np.any(V_T[:, 2] <= 0):
+        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
+    tri3 = V_T[faces]
+    nu = np.cross(tri3[:, 1] - tri3[:, 0], tri3[:, 2] - tri3[:, 0])
+    nn = np.linalg.norm(nu, axis=1)
+    keep = nn > 0
+    nu = nu / np.where(keep, nn, 1.0)[:, None]
+    front = keep & (np.einsum("ij,ij->i", nu, tri3.mean(axis=1)) < 0)
+    idx = np.nonzero(front)[0]
+    tri = tri3[idx, :, :2] / tri3[idx, :, 2:3] / th.tan_a0  # (n, 3, 2) normalised plane
+    # front faces project counter-clockwise only if seen from their outer side: make sure
+    area2 = _cross2(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    tri = np.where((area2 < 0)[:, None, None], tri[:, ::-1], tri)
+    com = None if com_T is None else np.asarray(com_T, float)
+
+    F, T, n_nodes = np.zeros(3), np.zeros(3), 0
+    parent = idx  # mesh face of each piece
+    for depth in range(quad.max_shadow_depth + 1):
+        xi, w, piece = _nodes(tri, cut, quad)
+        if len(xi) == 0:
+            break
+        n_nodes += len(xi)
+        f = parent[piece]
+        omega = np.c_[th.tan_a0 * xi, np.ones(len(xi))]  # ray direction, (x/z, y/z, 1)
+        last = first_hit is None or depth == quad.max_shadow_depth
+        if first_hit is not None:
+            lit = first_hit(omega) == f
+            n_lit = np.bincount(piece, lit, minlength=len(tri))
+            n_all = np.bincount(piece, minlength=len(tri))
+            mixed = (n_lit > 0) & (n_lit < n_all)
+            w = w * lit
+            if not last:  # pieces wholly lit or dark are done; mixed ones are split
+                done = ~mixed[piece]
+                xi, w, f, omega = xi[done], w[done], f[done], omega[done]
+        dF, p = _force_at_nodes(th, nu[f], tri3[f, 0], omega, w)
+        F += dF.sum(axis=0)
+        if com is not None:
+            T += np.cross(p - com, dF).sum(axis=0)
+        if last or not mixed.any():
+            break
+        tri, parent = _split4(tri[mixed]), np.repeat(parent[mixed], 4)
+    return Method1Result(F, None if com is None else T, len(idx), n_nodes)
+
+
+def _split4(tri: np.ndarray) -> np.ndarray:
+    """Each triangle (n, 3, d) into its 4 midpoint children, (4n, 3, d), same orientation."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+    children = [np.stack(t, 1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+    return np.stack(children, 1).reshape(-1, 3, tri.shape[2])
+
+
+def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
+    """Quadrature nodes on projected triangles tri (n, 3, 2), counter-clockwise.
+
+    Returns points (N, 2), weights (N,) (normalised plane area) and the triangle of each.
+    """
+    area = 0.5 * _cross2(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    pts_list, w_list, i_list = [], [], []
+    smooth = np.ones(len(tri), bool)
+    if cut:
+        r2 = np.einsum("nki,nki->nk", tri, tri)
+        smooth = np.all(r2 <= 1.0, axis=1)
+        e, _, c = _half_planes(tri)
+        t = np.clip(-np.einsum("nki,nki->nk", tri, e) / np.maximum(np.einsum("nki,nki->nk", e, e), 1e-300), 0, 1)
+        near = tri + t[..., None] * e
+        dist2 = np.einsum("nki,nki->nk", near, near).min(axis=1)
+        origin_in = np.all(c <= 0, axis=1)
+        straddle = ~smooth & ((dist2 < 1.0) | origin_in)
+        if straddle.any():
+            p, w = _polar_rule(tri[straddle], quad)
+            pts_list.append(p.reshape(-1, 2))
+            w_list.append(w.reshape(-1))
+            i_list.append(np.repeat(np.nonzero(straddle)[0], p.shape[1]))
+    edge = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2).max(axis=1)
+    level = np.clip(np.ceil(np.log2(np.maximum(edge, 1e-300) / quad.cell)), 0, MAX_LEVEL).astype(int)
+    for k in np.unique(level[smooth]):
+        sel = np.nonzero(smooth & (level == k))[0]
+        bary, wq = _subdivided_rule(int(k))
+        pts_list.append(np.einsum("qk,nkj->nqj", bary, tri[sel]).reshape(-1, 2))
+        w_list.append((area[sel][:, None] * wq).reshape(-1))
+        i_list.append(np.repeat(sel, len(wq)))
+    if not pts_list:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, int)
+    return np.concatenate(pts_list), np.concatenate(w_list), np.concatenate(i_list)
+
+
+def _force_at_nodes(th: Thruster, nu: np.ndarray, v0: np.ndarray, omega: np.ndarray, w: np.ndarray):
+    """Force (N, 3) of each node and its hit point p (N, 3) in T.
+
+    nu, v0 : (N, 3) face normal and a vertex of the face. omega : (N, 3) ray (x/z, y/z, 1).
+    w : (N,) weights, normalised plane area.
+    """
+    nd = np.einsum("ij,ij->i", nu, omega)
+    lam = np.einsum("ij,ij->i", nu, v0) / nd  # = p_z of the hit point
+    p = lam[:, None] * omega
+    U = velocity(th, p)
+    ds = th.tan_a0**2 * lam**2 / np.abs(nd) * w
+    dF = (th.m_ion * density(th, p) * np.maximum(0.0, -np.einsum("ij,ij->i", nu, U)) * ds)[:, None] * U
+    return dF, p

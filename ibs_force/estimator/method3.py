@@ -1,0 +1,256 @@
+"""Method 3: force from the target's central projection (physics notes §4).
+
+Contours live on the projection plane z_T = f: ``xy_f`` is (n, 2) float, metres, in
+T's x and y. A contour's orientation says what it is: counter-clockwise (positive
+signed area) bounds material, clockwise bounds a hole. Several contours add up.
+
+Under the conical beam the force on the projected element ds at (x, y, f) is
+dF = m n U u0 ds with n the conical density at the plane and U = u0 [x/f, y/f, 1].
+In normalised plane coordinates xi = xy_f / (f tan a0) this is
+F = K * Int exp(-(C/2) r^2) [tan a0 xi, tan a0 eta, 1] dA,  K = m n0 u0^2 R0^2,
+and the cut at alpha0 is the unit disc r <= 1.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+from scipy.special import erf, erfc, owens_t
+
+from ibs_force.estimator.thruster import Thruster
+
+Contours = Sequence[np.ndarray]
+
+
+def signed_area(xy: np.ndarray) -> float:
+    """Signed area (shoelace) of a closed polygon xy (n, 2); > 0 if counter-clockwise."""
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+
+def orient(xy: np.ndarray, hole: bool = False) -> np.ndarray:
+    """Return xy (n, 2) counter-clockwise (material) or clockwise (``hole=True``)."""
+    xy = np.asarray(xy, float)
+    return xy[::-1].copy() if (signed_area(xy) > 0) == hole else xy
+
+
+def normalise(th: Thruster, xy_f: np.ndarray) -> np.ndarray:
+    """f-plane metres (n, 2) -> normalised plane coordinates xi = xy_f / (f tan a0)."""
+    return np.asarray(xy_f, float) / (th.f * th.tan_a0)
+
+
+def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
+    """Split segments P->Q (n, 2) where they cross the unit circle.
+
+    Returns the pieces' start and end points (m, 2) and whether each lies outside the
+    circle; only the segments that cross it are split (each piece then lies wholly inside
+    or wholly outside).
+    """
+    d = Q - P
+    a = np.einsum("ij,ij->i", d, d)
+    b = np.einsum("ij,ij->i", P, d)
+    c = np.einsum("ij,ij->i", P, P) - 1.0
+    disc = b * b - a * c
+    sq = np.sqrt(np.where(disc > 0, disc, 0.0))
+    a_safe = np.where(a > 0, a, 1.0)
+    s1, s2 = (-b - sq) / a_safe, (-b + sq) / a_safe
+    crosses = (disc > 0) & (a > 0) & (((s1 > 0) & (s1 < 1)) | ((s2 > 0) & (s2 < 1)))
+    whole_out = ~crosses & (np.einsum("ij,ij->i", P + 0.5 * d, P + 0.5 * d) > 1.0)
+    if not crosses.any():
+        return P, Q, whole_out
+    k = np.nonzero(crosses)[0]
+    s = np.stack([np.zeros(len(k)), np.clip(s1[k], 0, 1), np.clip(s2[k], 0, 1), np.ones(len(k))], axis=1)
+    pts = P[k, None, :] + s[:, :, None] * d[k, None, :]
+    P2, Q2 = pts[:, :-1].reshape(-1, 2), pts[:, 1:].reshape(-1, 2)
+    mid = 0.5 * (P2 + Q2)
+    out2 = np.einsum("ij,ij->i", mid, mid) > 1.0
+    keep = ~crosses
+    return (np.concatenate([P[keep], P2]), np.concatenate([Q[keep], Q2]),
+            np.concatenate([whole_out[keep], out2]))
+
+
+def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """erf(x1) - erf(x0) without cancellation far out in the tails."""
+    out = erf(x1) - erf(x0)
+    pos, neg = x0 > 0, x1 < 0
+    if pos.any():
+        out[pos] = erfc(x0[pos]) - erfc(x1[pos])
+    if neg.any():
+        out[neg] = erfc(-x1[neg]) - erfc(-x0[neg])
+    return out
+
+
+def _inside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
+    """Line integrals of straight pieces P->Q (n, 2) (normalised coordinates) for the
+    whole Gaussian g = exp(-a r^2): each piece's share (n, 3) of
+    [Int xi g dA, Int eta g dA, Int g dA] over the region the closed contour bounds.
+
+    Int g dA = Oint G(r) dtheta with G = (1 - e^{-a r^2}) / (2a): along a line at signed
+    distance h from the origin, Int e^{-a r^2} dtheta = sign(h) 2 pi [T(sqrt(2a)|h|, u/|h|)]
+    (Owen's T, u the abscissa along the line). Int xi g dA = Oint Gt dy and
+    Int eta g dA = -Oint Gt dx with Gt = -e^{-a r^2} / (2a): erf along the line.
+    """
+    d = Q - P
+    L = np.hypot(d[:, 0], d[:, 1])
+    nz = L > 0
+    dh = d / np.where(nz, L, 1.0)[:, None]
+    u0 = np.einsum("ij,ij->i", P, dh)
+    u1 = np.einsum("ij,ij->i", Q, dh)
+    h = P[:, 0] * dh[:, 1] - P[:, 1] * dh[:, 0]
+    dtheta = _dtheta(P, Q)
+    ah = np.abs(h)
+    hs = np.where(ah > 0, ah, 1.0)
+    H = np.sqrt(2.0 * a) * ah
+    dT = owens_t(H, u1 / hs) - owens_t(H, u0 / hs)
+    Iz = np.where(ah > 0, (dtheta - np.sign(h) * 2.0 * np.pi * dT) / (2.0 * a), 0.0)
+    sa = np.sqrt(a)
+    S = np.exp(-a * h * h) * (np.sqrt(np.pi) / (4.0 * a * sa)) * _erf_diff(sa * u0, sa * u1)
+    S = np.where(nz, S, 0.0)
+    return np.stack([-dh[:, 1] * S, dh[:, 0] * S, Iz], axis=1)
+
+
+def _dtheta(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Angle (n,) that each piece P->Q subtends at the origin, in (-pi, pi]."""
+    return np.arctan2(P[:, 0] * Q[:, 1] - P[:, 1] * Q[:, 0], np.einsum("ij,ij->i", P, Q))
+
+
+def _outside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
+    """As _inside_integrals, for pieces outside the cut circle: G and Gt frozen at r = 1."""
+    ea = np.exp(-a)
+    d = Q - P
+    return np.stack([-ea / (2 * a) * d[:, 1], ea / (2 * a) * d[:, 0],
+                     (1.0 - ea) / (2 * a) * _dtheta(P, Q)], axis=1)
+
+
+def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> np.ndarray:
+    """[Int xi g, Int eta g, Int g] over the oriented contours, g = exp(-a r^2).
+
+    xi_contours : oriented closed polygons (n_k, 2) in normalised plane coordinates
+    (closing edge implied). ``cut`` restricts the integral to the unit disc: the cut
+    integrand's G is continuous with a kink at r = 1, so Green's theorem holds piecewise
+    once every edge is split there. Exact up to floating point (exp, erf, Owen's T).
+    """
+    polys = [np.asarray(c, float) for c in xi_contours if len(c) >= 3]
+    if not polys:
+        return np.zeros(3)
+    P = np.concatenate(polys)
+    Q = np.concatenate([np.roll(c, -1, axis=0) for c in polys])
+    return segment_moments(P, Q, a, cut)
+
+
+#: with ``fast``, pieces shorter than this times their distance to the beam axis are
+#: integrated by 3-point Gauss-Legendre: relative error about FAST_RATIO^6 = 1.6e-8 each
+FAST_RATIO = 0.05
+
+
+def segment_moments(P: np.ndarray, Q: np.ndarray, a: float, cut: bool, fast: bool = False) -> np.ndarray:
+    """As gaussian_moments, for oriented segments P->Q (n, 2) that together bound the
+    region (material on their left); they need not be chained into polygons.
+
+    ``fast`` (for the many pixel-size segments of an image): pieces short against their
+    distance to the axis take 3-point Gauss-Legendre in a compiled loop, the others the
+    closed forms.
+    """
+    if len(P) == 0:
+        return np.zeros(3)
+    if fast:
+        from ibs_force.estimator._kernels import segment_moments_fast
+
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        Q = np.ascontiguousarray(Q, dtype=np.float64)
+        total, near = segment_moments_fast(P, Q, a, cut, FAST_RATIO)
+        if len(near):
+            total = total + segment_moments(P[near], Q[near], a, cut)
+        return total
+    if not cut:
+        return _inside_integrals(P, Q, a).sum(axis=0)
+    P, Q, outside = _split_at_unit_circle(P, Q)
+    total = _inside_integrals(P[~outside], Q[~outside], a).sum(axis=0)
+    if outside.any():
+        total += _outside_integrals(P[outside], Q[outside], a).sum(axis=0)
+    return total
+
+
+def force_exact(th: Thruster, contours_xy_f: Contours, cut: bool = True) -> np.ndarray:
+    """Exact method 3: force (3,) in N, frame T, from oriented f-plane contours (metres).
+
+    Conical beam (physics notes §4, boundary-integral variant): O(number of vertices),
+    no grid. ``cut`` counts only ions inside the cone of half-angle alpha0.
+    """
+    return _force(th, gaussian_moments([normalise(th, c) for c in contours_xy_f], th.C / 2.0, cut))
+
+
+def _force(th: Thruster, moments: np.ndarray) -> np.ndarray:
+    """Force (3,), N, from [Int xi g, Int eta g, Int g] on the normalised plane."""
+    Mx, My, M0 = moments
+    return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
+
+
+def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True,
+                        fast: bool = False) -> np.ndarray:
+    """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N.
+    ``fast``: see segment_moments."""
+    return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
+
+
+def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):
+    """The study's grid: I rings of equal angle step alpha0/I, J = 2I sectors.
+
+    Returns element centres (N, 2) in normalised plane coordinates and their areas (N,).
+    Without the cut the same angle step continues out to where the Gaussian is below
+    e^-27 (r = 3).
+    """
+    if rings < 1 or (sectors is not None and sectors < 1):
+        raise ValueError(f"rings and sectors must be positive, got I={rings}, J={sectors}")
+    J = 2 * rings if sectors is None else sectors
+    a0 = np.radians(th.alpha0_deg)
+    step = a0 / rings
+    n_rings = rings if cut else int(np.ceil(np.arctan(3.0 * th.tan_a0) / step))
+    gam = step * np.arange(n_rings + 1)
+    r_edge = np.tan(gam) / th.tan_a0
+    r_c = np.tan(0.5 * (gam[1:] + gam[:-1])) / th.tan_a0
+    phi = 2.0 * np.pi * (np.arange(J) + 0.5) / J
+    area = (np.pi / J) * (r_edge[1:] ** 2 - r_edge[:-1] ** 2)
+    R, PHI = np.meshgrid(r_c, phi, indexing="ij")
+    centres = np.stack([R * np.cos(PHI), R * np.sin(PHI)], axis=-1).reshape(-1, 2)
+    return centres, np.repeat(area, J)
+
+
+def winding_inside(points: np.ndarray, contours: Contours) -> np.ndarray:
+    """True where points (N, 2) lie in the region bounded by the oriented contours."""
+    from matplotlib.path import Path
+
+    count = np.zeros(len(points))
+    for c in contours:
+        if len(c) < 3:
+            continue
+        sign = 1.0 if signed_area(c) > 0 else -1.0
+        count += sign * Path(c).contains_points(points)
+    return count > 0.5
+
+
+def force_grid(th: Thruster, contours_xy_f: Contours, rings: int = 20,
+               sectors: int | None = None, cut: bool = True) -> np.ndarray:
+    """The study's method 3 on the I x J grid: force (3,) in N, frame T.
+
+    Elements whose centre lies inside the contours count, each with the density and
+    velocity at its centre (physics notes §4).
+    """
+    centres, area = grid_elements(th, rings, sectors, cut)
+    xi = [normalise(th, c) for c in contours_xy_f]
+    w = area * np.exp(-th.C / 2.0 * np.einsum("ij,ij->i", centres, centres))
+    w = w * winding_inside(centres, xi)
+    return th.K * np.array([th.tan_a0 * w @ centres[:, 0], th.tan_a0 * w @ centres[:, 1], w.sum()])
+
+
+def torque_from_force(com_T: np.ndarray, force_T: np.ndarray) -> np.ndarray:
+    """Torque about the CoM, N m, frame T: -B x F (every dF acts through the apex)."""
+    return -np.cross(np.asarray(com_T, float), np.asarray(force_T, float))
+
+
+def project_to_f_plane(th: Thruster, p_T: np.ndarray) -> np.ndarray:
+    """Central projection of points p_T (n, 3), metres, onto z_T = f: (n, 2) metres."""
+    p_T = np.asarray(p_T, float)
+    if np.any(p_T[:, 2] <= 0):
+        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0): no central projection")
+    return th.f * p_T[:, :2] / p_T[:, 2:3]

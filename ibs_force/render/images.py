@@ -1,0 +1,185 @@
+"""Off-screen pinhole images with pyrender, headless on the CPU (Mesa EGL).
+
+The image is what a camera would see: a grey target on black space, rendered at
+``supersample`` times the resolution and box-filtered so that edge pixels carry their
+partial coverage; pyrender's 4-sample multisampling adds to it. Camera axes meet OpenGL's
+only in ``estimator.frames.pose_gl_from_cv``; the half pixel between OpenCV's pixel-centre
+principal point and pyrender's pixel-corner one only in ``gl_intrinsics``.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Optional
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np
+
+from ibs_force.estimator.camera import Camera
+from ibs_force.estimator.frames import pose_gl_from_cv
+from ibs_force.study import Pose
+
+#: pyrender 0.1.45 still uses np.infty on some paths; numpy 2 removed it
+if not hasattr(np, "infty"):
+    np.infty = np.inf
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """uniform: every pixel of the target at ``level`` of full scale (default). sun:
+    Lambertian, flat per face, under a sun along ``sun_dir_T`` (the direction the light
+    travels, frame T), the dark side at ``ambient`` of ``level`` (no cast shadows). noise: Gaussian sensor noise, standard deviation as a fraction of full
+    scale. black_level: the sensor's offset, fraction of full scale; default
+    max(0.02, 4 noise), which keeps the noise of space unclipped, as a real sensor's."""
+
+    mode: str = "uniform"
+    level: float = 0.8
+    sun_dir_T: tuple = (1.0, -0.5, 1.0)
+    ambient: float = 0.15
+    noise: float = 0.0
+    black_level: float | None = None
+    seed: int = 0
+
+    @property
+    def offset(self) -> float:
+        return max(0.02, 4 * self.noise) if self.black_level is None else self.black_level
+
+    def __post_init__(self):
+        if self.mode not in ("uniform", "sun"):
+            raise ValueError(f"lighting must be uniform or sun, got {self.mode!r}")
+        if not (0 < self.level <= 1 and 0 <= self.ambient < 1 and 0 <= self.noise < 1
+                and 0 <= self.offset < 0.5):
+            raise ValueError("lighting level in (0, 1], ambient and noise in [0, 1), black level in [0, 0.5)")
+
+
+def gl_intrinsics(K: np.ndarray, scale: int = 1):
+    """pyrender IntrinsicsCamera parameters (fx, fy, cx, cy) for an OpenCV K at ``scale``
+    times its resolution. pyrender measures cx, cy from pixel corners, OpenCV from pixel
+    centres: cx_gl = cx + 1/2 (physics notes §6)."""
+    return (K[0, 0] * scale, K[1, 1] * scale, (K[0, 2] + 0.5) * scale, (K[1, 2] + 0.5) * scale)
+
+
+_RENDERERS: dict = {}
+
+
+def _renderer(w: int, h: int):
+    import pyrender
+
+    key = (w, h)
+    if key not in _RENDERERS:
+        _RENDERERS.clear()  # one at a time: they hold large framebuffers
+        _RENDERERS[key] = pyrender.OffscreenRenderer(w, h)
+    return _RENDERERS[key]
+
+
+def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
+                    lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
+    """Render a mesh placed in T through ``cam`` (pinhole part), (h, w) float in [0, 1].
+
+    face_levels : (m,) optional albedo of each face in [0, 1] (a chessboard's squares).
+    Distortion, if the camera has any, is applied afterwards by ``distort``.
+    """
+    import pyrender
+    import trimesh
+
+    s = int(supersample)
+    if s < 1 or s * max(cam.image_size) > 16384:
+        raise ValueError(f"supersample must be >= 1 with size x supersample <= 16384, got {s}")
+    w, h = cam.image_size
+    depth = (np.asarray(V_T) - cam.t_T_cam) @ cam.R_T_from_cam[:, 2]
+    znear = max(1e-3, 0.5 * depth.min()) if depth.max() > 0 else 1e-3
+    zfar = max(10.0, 2.0 * depth.max())
+    tm = trimesh.Trimesh(V_T, faces, process=False)
+    # flat face colours (pyrender's FLAT mode): uniform white, or Lambert under the sun
+    # with the dark side at the ambient level, shaded here per face
+    shade = np.ones(len(faces))
+    if lighting.mode == "sun":
+        sun = np.asarray(lighting.sun_dir_T, float)
+        sun = sun / np.linalg.norm(sun)
+        lambert = np.clip(-tm.face_normals @ sun, 0.0, 1.0)
+        shade = lighting.ambient + (1.0 - lighting.ambient) * lambert
+    if face_levels is not None:
+        shade = shade * np.clip(np.asarray(face_levels, float), 0.0, 1.0)
+    colours = np.empty((len(faces), 4), np.uint8)
+    colours[:, :3] = np.rint(255 * shade)[:, None]
+    colours[:, 3] = 255
+    tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=colours)
+    scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
+    scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
+    fx, fy, cx, cy = gl_intrinsics(cam.K, s)
+    scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
+              pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
+    col, _ = _renderer(w * s, h * s).render(scene, flags=pyrender.RenderFlags.FLAT)
+    img = col[..., 0].astype(np.float32) / 255.0
+    if s > 1:
+        img = img.reshape(h, s, w, s).mean(axis=(1, 3))
+    return np.clip(img * lighting.level, 0.0, 1.0)
+
+
+def distort(img_pinhole_fn, cam: Camera, supersample: int):
+    """Apply the camera's lens distortion: render the pinhole image at ``supersample``
+    times the resolution through ``img_pinhole_fn(cam_pinhole_hi)`` and resample it at the
+    distorted pixel positions, then box-filter. Returns (h, w) float."""
+    import cv2
+
+    s = supersample
+    w, h = cam.image_size
+    K_hi = cam.K.copy()
+    K_hi[:2] *= s
+    K_hi[0, 2] = (cam.K[0, 2] + 0.5) * s - 0.5
+    K_hi[1, 2] = (cam.K[1, 2] + 0.5) * s - 0.5
+    # the pinhole image is rendered with the margin that the distorted view's border needs
+    t = np.linspace(0.0, 1.0, 64)
+    border = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1],
+                             np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]])
+    und = cv2.undistortPoints(border.reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K).reshape(-1, 2)
+    over = max(0.0, -und.min(), (und[:, 0] - (w - 1)).max(), (und[:, 1] - (h - 1)).max())
+    pad = int(np.ceil((over + 2.0) * s))
+    K_src = K_hi.copy()
+    K_src[0, 2] += pad
+    K_src[1, 2] += pad
+    src_cam = Camera((w * s + 2 * pad, h * s + 2 * pad), K_src, np.zeros(5), cam.R_T_from_cam, cam.t_T_cam)
+    src = img_pinhole_fn(src_cam).astype(np.float32)
+    # for every pixel of the distorted view, where its ray meets the pinhole image: undo
+    # the distortion on a coarse grid (the map is smooth) and interpolate it up
+    step = 8
+    gu = np.arange(0, w * s + step, step, dtype=np.float64)
+    gv = np.arange(0, h * s + step, step, dtype=np.float64)
+    GU, GV = np.meshgrid(gu, gv)
+    und = cv2.undistortPoints(np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2), K_hi, cam.dist, P=K_src,
+                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+    und = und.reshape(len(gv), len(gu), 2).astype(np.float32)
+    X, Y = np.meshgrid(np.arange(w * s, dtype=np.float32) / step, np.arange(h * s, dtype=np.float32) / step)
+    mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
+    my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
+    hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return hi.reshape(h, s, w, s).mean(axis=(1, 3))
+
+
+def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
+                 lighting: Lighting = Lighting(), bit_depth: int = 8, face_levels=None) -> np.ndarray:
+    """The camera's image of a mesh placed in T: (h, w) uint8 or uint16.
+
+    Lens distortion of ``cam`` is applied; sensor noise of ``lighting`` is added last.
+    """
+    if bit_depth not in (8, 16):
+        raise ValueError(f"bit depth must be 8 or 16, got {bit_depth}")
+    if cam.distorted:
+        img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting, face_levels), cam, supersample)
+    else:
+        img = render_coverage(V_T, faces, cam, supersample, lighting, face_levels)
+    img = lighting.offset + (1.0 - lighting.offset) * img
+    if lighting.noise > 0:
+        rng = np.random.default_rng(lighting.seed)
+        img = img + rng.normal(0.0, lighting.noise, img.shape)
+    full = 255 if bit_depth == 8 else 65535
+    return np.clip(np.rint(img * full), 0, full).astype(np.uint8 if bit_depth == 8 else np.uint16)
+
+
+def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
+    """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
+    V_T = pose.to_T(target.V_M)
+    if np.any(V_T[:, 2] <= 0):
+        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
+    return render_image(V_T, target.faces, cam, **kw)

@@ -1,0 +1,29 @@
+"""Named tolerances, in one place.
+
+Every figure is a fraction of the force's norm |F| (largest component error over |F|)
+unless its name says otherwise.
+"""
+
+#: Method 1 and exact method 3 against the converged values: 40x better than
+#: the 0.4 % by which the study's own methods disagree.
+FORCE_REL_CONVERGED = 1e-4
+
+#: Method 2 (spherical cap, no cut) against method 1 without cut.
+FORCE_REL_METHOD2 = 1e-3
+
+#: Spread of the study's own methods in fz (physics notes §5: "up to 0.4 %").
+STUDY_SPREAD_FZ = 4e-3
+
+#: Force from a 1024 x 1024 rendered image against method 1.
+FORCE_REL_IMAGE_1024 = 2e-4
+
+#: Force from a distorted image through a calibrated camera file.
+FORCE_REL_CALIBRATED = 5e-4
+
+#: Relative accuracy to which the physics notes print its reference values (6 significant digits,
+#: half a unit in the last place of the smallest component printed is below this).
+REF_PRINT_REL = 5e-6
+
+#: Floor of the norm in relative errors, as a fraction of the beam's total thrust: a target
+#: the cut beam misses (sphere case 12) is compared in absolute terms (3e-8 N).
+FORCE_FLOOR_REL_THRUST = 1e-6

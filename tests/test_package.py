@@ -1,0 +1,126 @@
+"""The package as a user installs and imports it: one namespace, visible layers, the API."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import ibs_force
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _run_py(code: str, env_extra=None, cwd=None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, **(env_extra or {}))
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          cwd=cwd, timeout=300)
+
+
+def test_onboard_core_imports_no_outer_layer():
+    """Every module of ibs_force.estimator, imported alone, pulls in nothing of render,
+    calib, cli, the study or the tolerances."""
+    mods = sorted(p.stem for p in (REPO / "ibs_force" / "estimator").glob("*.py") if p.stem != "__init__")
+    code = ("import sys, importlib\n"
+            f"for m in {mods!r}: importlib.import_module('ibs_force.estimator.' + m)\n"
+            "bad = [m for m in sys.modules if m.startswith(('ibs_force.render', 'ibs_force.calib', "
+            "'ibs_force.cli', 'ibs_force.study', 'ibs_force.tolerances', 'pyrender', 'trimesh'))]\n"
+            "print(bad)")
+    out = _run_py(code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_unrelated_top_level_packages_named_like_ours_break_nothing(tmp_path):
+    """Distributions called estimator, render or calib exist on the package index: with
+    such packages first on the path, ibs_force still imports its own."""
+    for name in ("estimator", "render", "calib", "cli"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "__init__.py").write_text("raise ImportError('an unrelated package')\n")
+    code = ("import ibs_force.estimator.estimate, ibs_force.render.images, ibs_force.calib.calibrate, "
+            "ibs_force.cli.main; import ibs_force; print(ibs_force.estimate.__module__)")
+    out = _run_py(code, {"PYTHONPATH": str(tmp_path) + os.pathsep + str(REPO)}, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ibs_force.estimator.estimate"
+
+
+def test_import_is_light():
+    """``import ibs_force`` defers numpy, numba and OpenCV until a name is used."""
+    out = _run_py("import sys, ibs_force; print([m for m in ('numpy', 'numba', 'cv2') if m in sys.modules])")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_api_is_documented():
+    doc = ibs_force.estimate.__doc__
+    for word in ("Parameters", "Returns", "frame T", "newtons", "(h, w)", "com"):
+        assert word in doc
+    assert "estimate" in dir(ibs_force) and "Thruster" in dir(ibs_force)
+    with pytest.raises(AttributeError):
+        ibs_force.no_such_name
+
+
+def test_version_matches_the_metadata():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        assert version("ibs-force") == ibs_force.__version__
+    except PackageNotFoundError:
+        pytest.skip("ibs-force is not installed, only imported from the tree")
+    from ibs_force.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+
+
+def test_api_estimate_from_path_and_array_agree(tmp_path):
+    """The README's example: a rendered image through the API, from a file and from an
+    array, gives one force; to_dict is JSON; the torque is -B x F."""
+    from ibs_force.estimator.camera import save_camera, validation_camera
+    from ibs_force.estimator.io import write_png
+    from ibs_force.render.images import render_target
+    from ibs_force.render.targets import study_target
+    from ibs_force.study import get_case
+
+    cam = validation_camera(256)
+    case = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), case.pose, cam)
+    write_png(tmp_path / "c9.png", img)
+    save_camera(cam, tmp_path / "c9.json")
+    a = ibs_force.estimate(str(tmp_path / "c9.png"), str(tmp_path / "c9.json"), com=case.pose.com_T)
+    b = ibs_force.estimate(img, ibs_force.load_camera(tmp_path / "c9.json"), com=case.pose.com_T)
+    assert np.array_equal(a.force_N, b.force_N)
+    B = np.asarray(case.pose.com_T)
+    assert np.allclose(a.torque_Nm, -np.cross(B, a.force_N), rtol=1e-12, atol=0)
+    d = json.loads(json.dumps(a.to_dict()))
+    assert d["force_N"] == a.force_N.tolist()
+    c = ibs_force.estimate(img, cam, thruster=ibs_force.Thruster(), cut=False)
+    assert c.force_N[2] > a.force_N[2]  # without the cut the ions outside alpha0 push too
+
+
+def test_repository_is_self_contained():
+    """No file of the repository points to a specification outside it."""
+    bad = []
+    for p in REPO.rglob("*"):
+        if p.is_file() and p.suffix in (".py", ".md", ".toml") and ".git" not in p.parts \
+                and ".venv" not in p.parts and p.name != "test_package.py":
+            text = p.read_text(errors="ignore")
+            if "../shared" in text or "SPEC.md" in text or "SPEC section" in text:
+                bad.append(str(p.relative_to(REPO)))
+    assert bad == []
+
+
+@pytest.mark.slow
+def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
+    code = ("import numpy as np; from ibs_force.estimator.estimate import estimate_force; "
+            "from ibs_force.estimator.camera import validation_camera; "
+            "img = np.zeros((64, 64), np.uint8); img[20:40, 20:40] = 200; "
+            "estimate_force(img, validation_camera(64))")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert list((tmp_path / "ibs-force" / "numba").rglob("*.nbi"))
