@@ -12,6 +12,7 @@ from ibs_force.estimator.method3 import force_exact, orient
 from ibs_force.study import CASES, Pose, get_case
 from ibs_force.tolerances import FORCE_REL_IMAGE_1024
 from ibs_force.study import rel_error
+from ibs_force.render.sensor import Sensor
 from ibs_force.render.images import Lighting, gl_intrinsics, render_coverage, render_target
 from ibs_force.render.targets import Target, method1, study_target
 
@@ -122,13 +123,15 @@ def test_naive_contour_misses_by_far(truth, key):
     assert rel_error(estimate_force(img, CAM, th).force_N, ref[key], th) < FORCE_REL_IMAGE_1024 / 5
 
 
-@pytest.mark.parametrize("light", [Lighting(mode="sun"), Lighting(mode="sun", noise=0.01, seed=3),
-                                   Lighting(noise=0.02, seed=4)], ids=["sun", "sun+noise1%", "noise2%"])
+@pytest.mark.parametrize("light,sensor", [(Lighting(mode="sun"), Sensor()),
+                                          (Lighting(mode="sun"), Sensor(noise=0.01, seed=3)),
+                                          (Lighting(), Sensor(noise=0.02, seed=4))],
+                         ids=["sun", "sun+noise1%", "noise2%"])
 @pytest.mark.parametrize("key", [("cylinder", 9), ("cylinder", 15), ("sphere", 10), ("sphere", 11)])
-def test_lit_and_noisy_images(truth, light, key):
+def test_lit_and_noisy_images(truth, light, sensor, key):
     th, ref = truth
     c = get_case(*key)
-    img = render_target(study_target(c.target), c.pose, CAM, lighting=light)
+    img = render_target(study_target(c.target), c.pose, CAM, lighting=light, sensor=sensor)
     assert rel_error(estimate_force(img, CAM, th).force_N, ref[key], th) < FORCE_REL_IMAGE_1024
 
 
@@ -169,7 +172,7 @@ def test_16_bit_and_colour_images(truth, tmp_path):
 
     th, ref = truth
     c = get_case("sphere", 11)
-    img16 = render_target(study_target("sphere"), c.pose, CAM, bit_depth=16)
+    img16 = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor(bits=16))
     assert img16.dtype == np.uint16
     assert rel_error(estimate_force(img16, CAM, th).force_N, ref[("sphere", 11)], th) < FORCE_REL_IMAGE_1024
     img8 = render_target(study_target("sphere"), c.pose, CAM)

@@ -94,11 +94,16 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
 
 
 def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = 2,
-                       noise: float = 0.0):
-    """n grey uint8 views (h, w) of the board through ``cam`` (distortion included), and
-    their poses."""
-    from ibs_force.render.images import Lighting, render_image
+                       sensor=None):
+    """n grey views (h, w) of the board through ``cam`` (distortion included) and a
+    sensor (``ibs_force.render.sensor.Sensor``; default sharp, 8 bits, black level 8 %),
+    and their poses. Each view's noise has its own seed drawn from ``seed``."""
+    from dataclasses import replace
 
+    from ibs_force.render.images import Lighting, render_image
+    from ibs_force.render.sensor import Sensor
+
+    sensor = Sensor(black_level=0.08) if sensor is None else sensor
     V_B, F, L = board.mesh_B()
     poses = random_board_poses(board, cam, n, seed)
     # render in the camera's own frame: place the camera at the origin, aligned
@@ -108,8 +113,8 @@ def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersa
     for R, t in poses:
         V = V_B @ R.T + t
         img = render_image(V, F, cam0, supersample=supersample,
-                           lighting=Lighting(level=0.85, black_level=0.08, noise=noise,
-                                             seed=int(rng.integers(1 << 30))),
+                           lighting=Lighting(level=0.85),
+                           sensor=replace(sensor, seed=int(rng.integers(1 << 30))),
                            face_levels=L)
         views.append(img)
     return views, poses

@@ -61,6 +61,7 @@ def cmd_render_board(args) -> int:
 
     from ibs_force.calib.board import render_board_views
     from ibs_force.estimator.camera import load_camera
+    from ibs_force.cli.common import sensor_from_args
     from ibs_force.estimator.io import write_png
 
     if not 1 <= args.n <= 500:
@@ -68,7 +69,8 @@ def cmd_render_board(args) -> int:
     cam = load_camera(args.camera)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    views, _ = render_board_views(_board(args), cam, args.n, args.seed, args.supersample, args.noise)
+    views, _ = render_board_views(_board(args), cam, args.n, args.seed, args.supersample,
+                                  sensor_from_args(args, black_level=0.08 if args.black_level is None else args.black_level))
     for k, img in enumerate(views):
         write_png(out / f"board_{k:02d}.png", img)
     print(f"wrote {len(views)} views to {out}/")
@@ -90,6 +92,8 @@ def cmd_camera(args) -> int:
 
 
 def add_parsers(sub) -> None:
+    from ibs_force.cli.common import add_sensor_options
+
     p = sub.add_parser("calibrate", help="camera file from chessboard images")
     p.add_argument("images", nargs="+")
     p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (OpenCV's pattern size), default 9x6")
@@ -107,9 +111,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--out", required=True, help="folder for board_NN.png")
     p.add_argument("--board", default="9x6")
     p.add_argument("--square", type=float, default=0.03)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=0.0, help="sensor noise, fraction of full scale")
-    p.add_argument("--supersample", type=int, default=2)
+    p.add_argument("--supersample", type=int, default=2, help="render at N times the resolution (default 2)")
+    add_sensor_options(p)
     p.set_defaults(func=cmd_render_board)
 
     p = sub.add_parser("camera", help="write a camera file from a field of view")

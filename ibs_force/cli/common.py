@@ -72,3 +72,40 @@ def target_from_args(args):
     if args.case is None and com is None and args.target in ("cylinder", "sphere"):
         args.case = 9 if args.target == "cylinder" else 10
     return resolve_target(args.target, args.case, com, ang, com_M)
+
+
+def add_sensor_options(p, default_bits: int = 8) -> None:
+    """The sensor model's options (``ibs_force.render.sensor.Sensor``), shared by render,
+    render-board and validate. The defaults are sharp and dark."""
+    g = p.add_argument_group("camera sensor and optics (defaults: sharp, dark, noise-free; "
+                             "a real camera: --psf 0.6 --noise 0.005 --black-level 0.03)")
+    g.add_argument("--psf", type=float, default=0.0, metavar="SIGMA", help="Gaussian optics blur, sigma in pixels")
+    g.add_argument("--defocus", type=float, default=0.0, metavar="RADIUS", help="defocus disc, radius in pixels")
+    g.add_argument("--motion", default=None, metavar="LENGTH,ANGLE",
+                   help="linear motion smear: length in pixels, direction in degrees from +u towards +v")
+    g.add_argument("--background", type=float, default=0.0, metavar="LEVEL",
+                   help="space's level behind the target, fraction of full scale (stray light, Earth glow)")
+    g.add_argument("--gradient", type=float, default=0.0, metavar="G",
+                   help="linear glow across the frame: the space level changes by G (fraction of full scale) corner to corner")
+    g.add_argument("--noise", type=float, default=0.0, help="read noise sigma, fraction of full scale")
+    g.add_argument("--black-level", type=float, default=None, metavar="LEVEL",
+                   help="sensor offset, fraction of full scale (default max(0.02, 4 x noise))")
+    g.add_argument("--bits", type=int, choices=(8, 12, 16), default=default_bits,
+                   help=f"8 (uint8 PNG), 12 (12-bit data in a 16-bit PNG) or 16 (default {default_bits})")
+    g.add_argument("--seed", type=int, default=0, help="noise seed")
+
+
+def sensor_from_args(args, **overrides):
+    """A ``Sensor`` from the options of ``add_sensor_options``."""
+    from ibs_force.render.sensor import Sensor
+
+    kw = {"psf_sigma_px": args.psf, "defocus_px": args.defocus, "background": args.background,
+          "gradient": args.gradient, "noise": args.noise, "black_level": args.black_level,
+          "bits": args.bits, "seed": args.seed}
+    if args.motion:
+        kw["motion_px"], kw["motion_deg"] = _floats(args.motion, 2, "--motion")
+    kw.update(overrides)
+    try:
+        return Sensor(**kw)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None

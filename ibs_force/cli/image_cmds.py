@@ -21,7 +21,7 @@ def lighting_from_args(args):
     from ibs_force.render.images import Lighting
     from ibs_force.cli.common import _floats
 
-    kw = {"mode": args.lighting, "noise": args.noise, "seed": args.seed}
+    kw = {"mode": args.lighting}
     if args.sun:
         kw["sun_dir_T"] = _floats(args.sun, 3, "--sun")
     if args.ambient is not None:
@@ -33,17 +33,20 @@ def lighting_from_args(args):
 
 
 def add_lighting_options(p) -> None:
-    p.add_argument("--lighting", choices=("uniform", "sun"), default="uniform")
+    """Lighting and sensor options (render, validate)."""
+    from ibs_force.cli.common import add_sensor_options
+
+    p.add_argument("--lighting", choices=("uniform", "sun"), default="uniform",
+                   help="uniform grey target (default), or Lambert shading under a sun")
     p.add_argument("--sun", default=None, help="direction the sunlight travels, frame T: x,y,z")
-    p.add_argument("--ambient", type=float, default=None, help="dark side's level, fraction of full scale")
-    p.add_argument("--noise", type=float, default=0.0, help="sensor noise, fraction of full scale")
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--ambient", type=float, default=None, help="dark side's level, fraction of the lit level")
     p.add_argument("--supersample", type=int, default=4, help="render at N times the resolution (default 4)")
+    add_sensor_options(p)
 
 
 def cmd_render(args) -> int:
     from ibs_force.estimator.camera import camera_from_fov, load_camera, save_camera, validation_camera
-    from ibs_force.cli.common import console, target_from_args, thruster_from_args
+    from ibs_force.cli.common import console, sensor_from_args, target_from_args, thruster_from_args
     from ibs_force.estimator.io import write_png
     from ibs_force.render.images import render_target
 
@@ -62,10 +65,8 @@ def cmd_render(args) -> int:
 
         off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
         cam = camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
-    if args.bits not in (8, 16):
-        raise UserError("--bits must be 8 or 16")
     img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting_from_args(args),
-                        bit_depth=args.bits)
+                        sensor=sensor_from_args(args))
     write_png(args.out, img)
     if args.camera_out:
         save_camera(cam, args.camera_out)
@@ -117,7 +118,7 @@ def cmd_validate(args) -> int:
     from rich.progress import Progress
 
     from ibs_force.tolerances import FORCE_REL_IMAGE_1024
-    from ibs_force.cli.common import console, thruster_from_args
+    from ibs_force.cli.common import console, sensor_from_args, thruster_from_args
     from ibs_force.cli.validate import plot_errors, validate
 
     th = thruster_from_args(args)
@@ -127,9 +128,10 @@ def cmd_validate(args) -> int:
     if args.plot:
         sizes = sorted({256, 512, 1024, 2048, args.size})
     lighting = lighting_from_args(args)
+    sensor = sensor_from_args(args)
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("rendering and estimating", total=27 * len(sizes))
-        rows = validate(th, sizes, args.supersample, lighting, progress=lambda: prog.advance(task))
+        rows = validate(th, sizes, args.supersample, lighting, sensor, progress=lambda: prog.advance(task))
     if args.plot:
         plot_errors(rows, args.plot, FORCE_REL_IMAGE_1024)
     main_rows = [r for r in rows if r["size_px"] == args.size]
@@ -166,7 +168,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--aspect", type=float, default=1.0, help="fy / fx (non-square pixels)")
     p.add_argument("--principal", default=None, help="principal point offset from the centre, px: dx,dy")
     p.add_argument("--camera", default=None, help="render through this camera file instead")
-    p.add_argument("--bits", type=int, default=8, help="8 or 16")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--camera-out", default=None, help="camera file (JSON) to write beside it")
     p.add_argument("--truth", action="store_true", help="also print the mesh-truth force")

@@ -10,13 +10,15 @@ from ibs_force.estimator.thruster import Thruster
 from ibs_force.study import rel_error
 
 
-def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, progress=None,
+def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, sensor=None, progress=None,
              camera_for_size=validation_camera) -> list[dict]:
     """For each case and image size: image force, method 1, their relative error."""
     from ibs_force.render.images import Lighting, render_target
+    from ibs_force.render.sensor import Sensor
     from ibs_force.render.targets import method1, study_target
 
     lighting = lighting or Lighting()
+    sensor = sensor or Sensor()
     truth = {}
     rows = []
     for size in sizes:
@@ -26,7 +28,7 @@ def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, p
             key = (c.target, c.case)
             if key not in truth:
                 truth[key] = method1(th, tgt, c.pose).force_N
-            img = render_target(tgt, c.pose, cam, supersample=supersample, lighting=lighting)
+            img = render_target(tgt, c.pose, cam, supersample=supersample, lighting=lighting, sensor=sensor)
             est = estimate_force(img, cam, th)
             rows.append({"target": c.target, "case": c.case, "size_px": int(size),
                          "force_N": {"image": est.force_N.tolist(), "method1": truth[key].tolist()},

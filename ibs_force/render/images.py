@@ -18,6 +18,7 @@ import numpy as np
 
 from ibs_force.estimator.camera import Camera
 from ibs_force.estimator.frames import pose_gl_from_cv
+from ibs_force.render.sensor import Sensor, expose
 from ibs_force.study import Pose
 
 #: pyrender 0.1.45 still uses np.infty on some paths; numpy 2 removed it
@@ -27,30 +28,25 @@ if not hasattr(np, "infty"):
 
 @dataclass(frozen=True)
 class Lighting:
-    """uniform: every pixel of the target at ``level`` of full scale (default). sun:
-    Lambertian, flat per face, under a sun along ``sun_dir_T`` (the direction the light
-    travels, frame T), the dark side at ``ambient`` of ``level`` (no cast shadows). noise: Gaussian sensor noise, standard deviation as a fraction of full
-    scale. black_level: the sensor's offset, fraction of full scale; default
-    max(0.02, 4 noise), which keeps the noise of space unclipped, as a real sensor's."""
+    """How the target is lit. uniform: every pixel of the target at ``level`` of full
+    scale (default). sun: Lambertian, flat per face, under a sun along ``sun_dir_T`` (the
+    direction the light travels, frame T), the dark side at ``ambient`` of ``level`` (no
+    cast shadows). The camera's own contribution (blur, background, noise, bits) is
+    ``ibs_force.render.sensor.Sensor``."""
 
     mode: str = "uniform"
     level: float = 0.8
     sun_dir_T: tuple = (1.0, -0.5, 1.0)
     ambient: float = 0.15
-    noise: float = 0.0
-    black_level: float | None = None
-    seed: int = 0
-
-    @property
-    def offset(self) -> float:
-        return max(0.02, 4 * self.noise) if self.black_level is None else self.black_level
 
     def __post_init__(self):
         if self.mode not in ("uniform", "sun"):
             raise ValueError(f"lighting must be uniform or sun, got {self.mode!r}")
-        if not (0 < self.level <= 1 and 0 <= self.ambient < 1 and 0 <= self.noise < 1
-                and 0 <= self.offset < 0.5):
-            raise ValueError("lighting level in (0, 1], ambient and noise in [0, 1), black level in [0, 0.5)")
+        if not (0 < self.level <= 1 and 0 <= self.ambient < 1):
+            raise ValueError("lighting level must lie in (0, 1] and ambient in [0, 1)")
+        sun = np.asarray(self.sun_dir_T, float)
+        if self.mode == "sun" and not (sun.shape == (3,) and np.all(np.isfinite(sun)) and np.linalg.norm(sun) > 0):
+            raise ValueError("the sun's direction must be 3 finite numbers, not all zero")
 
 
 def gl_intrinsics(K: np.ndarray, scale: int = 1):
@@ -75,7 +71,15 @@ def _renderer(w: int, h: int):
 
 def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
                     lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
-    """Render a mesh placed in T through ``cam`` (pinhole part), (h, w) float in [0, 1].
+    """The target's radiance through ``cam`` (pinhole part): (h, w) float in [0, 1], its
+    grey level times the share of each pixel it covers (see ``render_layers``)."""
+    return render_layers(V_T, faces, cam, supersample, lighting, face_levels)[..., 0]
+
+
+def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
+                  lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
+    """Render a mesh placed in T through ``cam`` (pinhole part): (h, w, 2) float in
+    [0, 1], the target's radiance and its coverage of each pixel.
 
     face_levels : (m,) optional albedo of each face in [0, 1] (a chessboard's squares).
     Distortion, if the camera has any, is applied afterwards by ``distort``.
@@ -105,22 +109,24 @@ def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample
     colours[:, :3] = np.rint(255 * shade)[:, None]
     colours[:, 3] = 255
     tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=colours)
-    scene = pyrender.Scene(bg_color=[0, 0, 0, 1], ambient_light=[0, 0, 0])
+    scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
     scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
     fx, fy, cx, cy = gl_intrinsics(cam.K, s)
     scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
               pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
-    col, _ = _renderer(w * s, h * s).render(scene, flags=pyrender.RenderFlags.FLAT)
-    img = col[..., 0].astype(np.float32) / 255.0
+    col, _ = _renderer(w * s, h * s).render(scene, flags=pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
+    img = col[..., [0, 3]].astype(np.float32) / 255.0
     if s > 1:
-        img = img.reshape(h, s, w, s).mean(axis=(1, 3))
-    return np.clip(img * lighting.level, 0.0, 1.0)
+        img = img.reshape(h, s, w, s, 2).mean(axis=(1, 3))
+    img[..., 0] *= lighting.level
+    return np.clip(img, 0.0, 1.0)
 
 
 def distort(img_pinhole_fn, cam: Camera, supersample: int):
     """Apply the camera's lens distortion: render the pinhole image at ``supersample``
     times the resolution through ``img_pinhole_fn(cam_pinhole_hi)`` and resample it at the
-    distorted pixel positions, then box-filter. Returns (h, w) float."""
+    distorted pixel positions, then box-filter. Returns (h, w) or (h, w, c) float, as the
+    pinhole image."""
     import cv2
 
     s = supersample
@@ -154,27 +160,21 @@ def distort(img_pinhole_fn, cam: Camera, supersample: int):
     mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
     my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
     hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return hi.reshape(h, s, w, s).mean(axis=(1, 3))
+    return hi.reshape(h, s, w, s, *hi.shape[2:]).mean(axis=(1, 3))
 
 
 def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                 lighting: Lighting = Lighting(), bit_depth: int = 8, face_levels=None) -> np.ndarray:
-    """The camera's image of a mesh placed in T: (h, w) uint8 or uint16.
+                 lighting: Lighting = Lighting(), sensor: Sensor = Sensor(), face_levels=None) -> np.ndarray:
+    """The camera's image of a mesh placed in T: (h, w) uint8 (8 bits) or uint16.
 
-    Lens distortion of ``cam`` is applied; sensor noise of ``lighting`` is added last.
+    Lens distortion of ``cam`` is applied to the area-coverage image, then the sensor
+    model (space level, blur, black level, noise, quantisation; ``render.sensor``).
     """
-    if bit_depth not in (8, 16):
-        raise ValueError(f"bit depth must be 8 or 16, got {bit_depth}")
     if cam.distorted:
-        img = distort(lambda c: render_coverage(V_T, faces, c, 1, lighting, face_levels), cam, supersample)
+        layers = distort(lambda c: render_layers(V_T, faces, c, 1, lighting, face_levels), cam, supersample)
     else:
-        img = render_coverage(V_T, faces, cam, supersample, lighting, face_levels)
-    img = lighting.offset + (1.0 - lighting.offset) * img
-    if lighting.noise > 0:
-        rng = np.random.default_rng(lighting.seed)
-        img = img + rng.normal(0.0, lighting.noise, img.shape)
-    full = 255 if bit_depth == 8 else 65535
-    return np.clip(np.rint(img * full), 0, full).astype(np.uint8 if bit_depth == 8 else np.uint16)
+        layers = render_layers(V_T, faces, cam, supersample, lighting, face_levels)
+    return expose(layers[..., 0], layers[..., 1], sensor)
 
 
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:

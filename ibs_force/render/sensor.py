@@ -1,0 +1,169 @@
+"""A camera's sensor and optics, applied in linear light to the area-coverage image.
+
+The renderer gives, per pixel, the target's radiance (its grey level times the share of
+the pixel it covers) and that coverage. A real camera adds, in this order (physics
+notes §6, "What real cameras add"):
+
+1. space that is not black, behind the target: a level ``background`` with a linear glow
+   ``gradient`` across the frame (stray light, Earth's limb);
+2. the optics' blur, a normalised kernel (it conserves light): a Gaussian PSF of
+   ``psf_sigma_px``, a defocus disc of radius ``defocus_px`` and a motion smear of
+   ``motion_px`` along ``motion_deg``, convolved together;
+3. the sensor: a black level, Gaussian read noise, clipping at full scale (saturation)
+   and quantisation to ``bits`` (8: uint8; 12: uint16 holding 0-4095; 16: uint16).
+
+Every level is a fraction of full scale. The defaults are sharp and dark (no blur, no
+background, no noise, 8 bits, a 2 % black level): the images of the earlier figures.
+``Sensor.real_camera()`` is a typical real camera.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+BITS = (8, 12, 16)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Optics and sensor of a camera (see the module docstring).
+
+    psf_sigma_px : Gaussian PSF sigma, pixels. defocus_px : radius of the defocus disc,
+    pixels. motion_px, motion_deg : length (pixels) and direction (degrees from +u towards
+    +v) of a linear smear. background : space level, fraction of full scale. gradient :
+    change of the space level across the frame (fraction of full scale, corner to corner
+    along ``gradient_deg``). noise : read noise sigma, fraction of full scale.
+    black_level : the sensor's offset, fraction of full scale; default max(0.02, 4 noise)
+    (keeps the noise of space unclipped, as a real sensor does). bits : 8, 12 or 16.
+    seed : the noise's seed.
+    """
+
+    psf_sigma_px: float = 0.0
+    defocus_px: float = 0.0
+    motion_px: float = 0.0
+    motion_deg: float = 0.0
+    background: float = 0.0
+    gradient: float = 0.0
+    gradient_deg: float = 30.0
+    noise: float = 0.0
+    black_level: float | None = None
+    bits: int = 8
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("psf_sigma_px", "defocus_px", "motion_px", "motion_deg", "background", "gradient",
+                     "gradient_deg", "noise"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ValueError(f"sensor {name} must be a finite number, got {v!r}")
+        if not (0 <= self.psf_sigma_px <= 20 and 0 <= self.defocus_px <= 50 and 0 <= self.motion_px <= 100):
+            raise ValueError("PSF sigma must lie in [0, 20] px, defocus radius in [0, 50] px, "
+                             "motion length in [0, 100] px")
+        if not (0 <= self.noise < 0.5):
+            raise ValueError(f"noise must lie in [0, 0.5) of full scale, got {self.noise}")
+        if not (0 <= self.background < 1 and 0 <= self.gradient < 1):
+            raise ValueError("background and gradient must lie in [0, 1) of full scale")
+        if not (0 <= self.offset < 0.5):
+            raise ValueError(f"black level must lie in [0, 0.5) of full scale, got {self.offset}")
+        if self.bits not in BITS:
+            raise ValueError(f"bits must be one of {BITS}, got {self.bits}")
+
+    @classmethod
+    def real_camera(cls, **overrides) -> "Sensor":
+        """A good lens in focus on a machine-vision sensor: PSF sigma 0.6 px, read noise
+        0.5 %, black level 3 %, 8 bits."""
+        kw = dict(psf_sigma_px=0.6, noise=0.005, black_level=0.03, bits=8)
+        kw.update(overrides)
+        return cls(**kw)
+
+    @property
+    def offset(self) -> float:
+        return max(0.02, 4 * self.noise) if self.black_level is None else float(self.black_level)
+
+    @property
+    def full_scale(self) -> int:
+        return (1 << self.bits) - 1
+
+    @property
+    def blurred(self) -> bool:
+        return self.psf_sigma_px > 0 or self.defocus_px > 0 or self.motion_px > 0
+
+
+def blur_kernel(sensor: Sensor) -> np.ndarray | None:
+    """The optics' normalised kernel (k, k) float64 (sum 1), or None for none: the
+    Gaussian, the disc and the smear convolved together; the disc and the smear are
+    sampled with 8 x 8 sub-pixel points per pixel."""
+    parts = []
+    s = sensor.psf_sigma_px
+    if s > 0:
+        r = max(1, int(math.ceil(4 * s)))
+        x = np.arange(-r, r + 1, dtype=float)
+        g = np.exp(-0.5 * (x / s) ** 2)  # sampled at pixel centres: the image is already
+        parts.append(np.outer(g, g))     # pixel-integrated (area coverage)
+    if sensor.defocus_px > 0 or sensor.motion_px > 0:
+        n = 8
+        if sensor.defocus_px > 0:
+            R = sensor.defocus_px
+            r = int(math.ceil(R + 1))
+            y, x = (np.mgrid[-r * n:(r + 1) * n, -r * n:(r + 1) * n] + 0.5) / n - 0.5
+            parts.append(_bin((x**2 + y**2 <= R * R).astype(float), n))
+        if sensor.motion_px > 0:
+            L, a = sensor.motion_px, math.radians(sensor.motion_deg)
+            r = int(math.ceil(L / 2 + 1))
+            hi = np.zeros(((2 * r + 1) * n, (2 * r + 1) * n))
+            t = np.linspace(-L / 2, L / 2, int(64 * L) + 1)
+            cols = np.clip(np.floor((t * math.cos(a) + r + 0.5) * n).astype(int), 0, hi.shape[1] - 1)
+            rows = np.clip(np.floor((t * math.sin(a) + r + 0.5) * n).astype(int), 0, hi.shape[0] - 1)
+            np.add.at(hi, (rows, cols), 1.0)
+            parts.append(hi.reshape(2 * r + 1, n, 2 * r + 1, n).sum(axis=(1, 3)))
+    if not parts:
+        return None
+    k = parts[0]
+    for p in parts[1:]:
+        from scipy.signal import fftconvolve
+
+        k = np.clip(fftconvolve(k, p), 0.0, None)
+    return k / k.sum()
+
+
+def _bin(hi: np.ndarray, n: int) -> np.ndarray:
+    h, w = hi.shape[0] // n, hi.shape[1] // n
+    return hi.reshape(h, n, w, n).sum(axis=(1, 3))
+
+
+def space_level(sensor: Sensor, width: int, height: int) -> np.ndarray | float:
+    """Space's radiance over the frame, (h, w) float (or a float where it is uniform):
+    ``background`` at the centre, changing linearly by ``gradient`` from one corner to the
+    opposite one along ``gradient_deg``."""
+    if sensor.gradient == 0:
+        return float(sensor.background)
+    a = math.radians(sensor.gradient_deg)
+    du, dv = math.cos(a), math.sin(a)
+    v, u = np.mgrid[:height, :width].astype(np.float32)
+    s = (u - (width - 1) / 2) * du + (v - (height - 1) / 2) * dv
+    span = abs(du) * (width - 1) + abs(dv) * (height - 1)
+    return np.clip(sensor.background + sensor.gradient * s / max(span, 1.0), 0.0, None)
+
+
+def expose(radiance: np.ndarray, coverage: np.ndarray, sensor: Sensor) -> np.ndarray:
+    """What the camera records: radiance and coverage (h, w) float of the target, linear,
+    fractions of full scale -> (h, w) uint8 (8 bits) or uint16 (12, 16 bits)."""
+    import cv2
+
+    h, w = radiance.shape
+    img = radiance.astype(np.float32)
+    bg = space_level(sensor, w, h)
+    if np.any(np.asarray(bg) > 0):
+        img = img + (1.0 - coverage.astype(np.float32)) * np.asarray(bg, np.float32)
+    k = blur_kernel(sensor)
+    if k is not None:
+        img = cv2.filter2D(img, cv2.CV_32F, k.astype(np.float32), borderType=cv2.BORDER_REPLICATE)
+    img = sensor.offset + (1.0 - sensor.offset) * img
+    if sensor.noise > 0:
+        rng = np.random.default_rng(sensor.seed)
+        img = img + rng.normal(0.0, sensor.noise, img.shape).astype(np.float32)
+    full = sensor.full_scale
+    out = np.clip(np.rint(img * full), 0, full)
+    return out.astype(np.uint8 if sensor.bits == 8 else np.uint16)
