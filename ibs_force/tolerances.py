@@ -27,3 +27,18 @@ REF_PRINT_REL = 5e-6
 #: Floor of the norm in relative errors, as a fraction of the beam's total thrust: a target
 #: the cut beam misses (sphere case 12) is compared in absolute terms (3e-8 N).
 FORCE_FLOOR_REL_THRUST = 1e-6
+
+#: Real-camera images (PSF <= 1 px, 0.5 % noise, bright glowing space): FORCE_REL_IMAGE_1024;
+#: PSF 1.5 px, a 3 px motion smear, a 2 px defocus: this.
+FORCE_REL_PSF15 = 5e-4
+
+#: Edge-sensitive scenes (edges across the cut cone) through a real camera, PSF 0.6-1.2 px.
+FORCE_REL_SCENE = 3e-4
+
+#: An accuracy test must be able to fail: a 0.01 px dilation of its silhouette moves its
+#: force by at least this share of |F|.
+DILATION_MIN = 5e-5
+
+#: The stated 1-sigma error is honest if the true error is within this factor of it in at
+#: least 95 % of the images.
+ERR_HONEST_FACTOR = 3.0

@@ -40,7 +40,10 @@ def test_estimate_json_matches_truth(capsys, rendered, tmp_path):
     code, out, err = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json",
                          "--com", "1.7,0,7", "--json", "--overlay", tmp_path / "ov.png")
     d = json.loads(out)
-    assert code == 0 and set(d) == {"force_N", "torque_Nm", "contours", "warnings"}
+    assert code == 0 and set(d) == {"force_N", "torque_Nm", "force_err_N", "contours", "warnings", "quality"}
+    q = d["quality"]
+    assert q["psf_sigma_px"] < 0.3 and q["flags"] == [] and q["full_scale"] == 255
+    assert 0 < d["force_err_N"] < 1e-3 * np.linalg.norm(truth)
     assert d["contours"] == 1 and d["warnings"] == []
     assert rel_err(d["force_N"], truth) < FORCE_REL_IMAGE_1024
     # torque about the CoM: -B x F

@@ -99,7 +99,10 @@ def test_27_cases_at_1024(truth, case):
     img = render_target(study_target(case.target), case.pose, CAM)
     est = estimate_force(img, CAM, th)
     assert rel_error(est.force_N, ref[(case.target, case.case)], th) < FORCE_REL_IMAGE_1024
-    assert est.warnings == []
+    if img.min() == img.max():  # the target fills the view: no space to tell it from
+        assert est.quality.flags == ["no_space_visible"] and len(est.warnings) == 1
+    else:
+        assert est.warnings == []
 
 
 def naive_force(th, img, cam):

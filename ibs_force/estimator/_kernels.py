@@ -35,10 +35,16 @@ _GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _px(img, r, c, bg):
-    """Pixel value, background outside the image."""
+def _bg(bgp, r, c):
+    """Space's level at pixel (r, c): the plane bgp = (b0, b_u, b_v)."""
+    return bgp[0] + bgp[1] * c + bgp[2] * r
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _px(img, r, c, bgp):
+    """Pixel value, space's level outside the image."""
     if r < 0 or c < 0 or r >= img.shape[0] or c >= img.shape[1]:
-        return bg
+        return _bg(bgp, r, c)
     return float(img[r, c])
 
 
@@ -49,76 +55,162 @@ def _bit(mask, r, c):
     return 1 if mask[r, c] else 0
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _area_edge(img, r, c, dr, dc, half, bg, thr, slope_floor):
-    """Edge position on the line through pixel (r, c) with step (dr, dc): the sum over
-    2 half + 1 pixels of each pixel's coverage, the target's level modelled as linear along
-    the line from the two pixels at the window's bright end (shading) where their difference
-    exceeds slope_floor (noise). (offset, ok)."""
-    v0 = _px(img, r - (half + 1) * dr, c - (half + 1) * dc, bg)
-    v1 = _px(img, r + (half + 1) * dr, c + (half + 1) * dc, bg)
+#: pixels from the window's bright end outwards that the target's level is fitted to, on
+#: sharp images (from the window's last pixel) and on blurred ones (from the first beyond
+#: it, each averaged over 2 ACROSS_BLURRED + 1 pixels across the line: the noise of the
+#: shading's slope, extrapolated across the window, dominates there)
+PLATEAU_SHARP = 2
+PLATEAU_BLURRED = 3
+ACROSS_BLURRED = 2
+
+
+@njit(cache=True, error_model="numpy")
+def _area_sum(img, r, c, dr, dc, half, j0, bgp, thr):
+    """Edge position on the line through pixel (r, c) with step (dr, dc), from the window
+    of 2 half + 1 pixels centred on it: the sum of each pixel's coverage. The target's
+    level is a straight line fitted to the plateau's pixels from the window's bright end
+    outwards (shading; PLATEAU_SHARP, PLATEAU_BLURRED), its slope kept where it is a
+    plateau's (within a quarter of the contrast over the window); space's level is the
+    plane bgp. (A noise floor on the slope would bias shaded edges: the slope's noise is
+    left to the error model, ``estimate.crossing_noise_px``.)
+    (offset, ok)."""
+    v0 = _px(img, r - (half + 1) * dr, c - (half + 1) * dc, bgp)
+    v1 = _px(img, r + (half + 1) * dr, c + (half + 1) * dc, bgp)
+    bg = _bg(bgp, r, c)
     lo_fg = v0 >= v1
     sgn = 1 if lo_fg else -1  # from the bright end towards the edge
-    fg = v0 if lo_fg else v1
     far = v1 if lo_fg else v0
+    # least-squares line through the plateau: level(j) = a + b j, j = 0 just beyond the
+    # window's bright end; it starts at j0: -1, the window's last pixel, nearest the edge,
+    # on sharp images; 0 on blurred ones, each pixel averaged with its neighbours across
+    # the line (which, at j = -1, would reach into the edge on oblique edges)
+    sj = 0.0
+    sjj = 0.0
+    sv = 0.0
+    svj = 0.0
+    npl = PLATEAU_SHARP if j0 < 0 else PLATEAU_BLURRED
+    wa = 0 if j0 < 0 else ACROSS_BLURRED
+    for jj in range(npl):
+        j = jj + j0
+        rj = r - sgn * (half + 1 + j) * dr
+        cj = c - sgn * (half + 1 + j) * dc
+        v = 0.0
+        for q in range(-wa, wa + 1):  # clear of the edge: averaged across the line too
+            v += _px(img, rj + q * dc, cj + q * dr, bgp)
+        v /= 2 * wa + 1
+        sj += j
+        sjj += j * j
+        sv += v
+        svj += v * j
+    b = (npl * svj - sj * sv) / (npl * sjj - sj * sj)
+    fg = (sv - b * sj) / npl  # the line at j = 0
     contrast = fg - bg
-    if not (fg > thr and far < thr and far - bg < 0.5 * contrast):
+    if not (contrast > thr and far - bg < thr and far - bg < 0.5 * contrast):
         return 0.0, False
-    nxt = _px(img, r - half * sgn * dr, c - half * sgn * dc, bg)
-    slope = nxt - fg  # change of the target's level per pixel towards the edge
-    if abs(slope) > 0.25 * contrast or abs(slope) < slope_floor:
-        slope = 0.0  # not a plateau (second edge, thin part), or within the noise
+    slope = -b  # change of the target's level per pixel towards the edge
+    if abs(slope) * (half + 1) > 0.25 * contrast:
+        slope = 0.0  # not a plateau (second edge, thin part)
     s = 0.0
     for k in range(-half, half + 1):  # k counts from the bright end's side
         level = contrast + (k + half + 1) * slope
         if level <= 0.0:
             return 0.0, False
-        s += (_px(img, r + sgn * k * dr, c + sgn * k * dc, bg) - bg) / level
+        s += (_px(img, r + sgn * k * dr, c + sgn * k * dc, bgp) - _bg(bgp, r + sgn * k * dr, c + sgn * k * dc)) / level
     e = s - (half + 0.5)
     return (e if lo_fg else -e), True
 
 
 @njit(cache=True, error_model="numpy")
-def _crossing(img, r, c, dr, dc, half, slide, bg, thr, slope_floor):
-    """Offset along (dr, dc) from pixel (r, c) where the edge crosses the line of pixel
-    centres between (r, c) and (r + dr, c + dc) (see estimator.contour)."""
-    ar, ac = dc, dr  # across the line
-    I1 = _px(img, r, c, bg)
-    I2 = _px(img, r + dr, c + dc, bg)
-    a1 = I1 > thr
-    step = abs(I1 - I2)
-    lin = (I1 - thr) / step if a1 else 1.0 - (I2 - thr) / step
-    g_across = 0.25 * abs(_px(img, r + ar, c + ac, bg) - _px(img, r - ar, c - ac, bg)
-                          + _px(img, r + dr + ar, c + dc + ac, bg) - _px(img, r + dr - ar, c + dc - ac, bg))
-    if step >= g_across:
-        if a1:
-            e, ok = _area_edge(img, r, c, dr, dc, half, bg, thr, slope_floor)
-            return e if ok else lin
-        e, ok = _area_edge(img, r + dr, c + dc, dr, dc, half, bg, thr, slope_floor)
-        return e + 1.0 if ok else lin
-    x1, ok1 = _area_edge(img, r, c, ar, ac, half, bg, thr, slope_floor)
-    x2, ok2 = _area_edge(img, r + dr, c + dc, ar, ac, half, bg, thr, slope_floor)
-    if ok1 and ok2 and x2 != x1:
-        t = -x1 / (x2 - x1)
-        return min(max(t, -slide), 1.0 + slide)
-    return lin
+def _area_edge(img, r, c, dr, dc, half, j0, bgp, thr):
+    """``_area_sum`` with its window re-centred once on the edge when the edge lies a
+    pixel or more from (r, c): the mask's boundary pixel sits up to a few pixels off a
+    blurred edge, and the window must hold the whole transition. (offset, ok)."""
+    e, ok = _area_sum(img, r, c, dr, dc, half, j0, bgp, thr)
+    if ok and abs(e) >= 1.0:
+        k = int(round(e))
+        e2, ok2 = _area_sum(img, r + k * dr, c + k * dc, dr, dc, half, j0, bgp, thr)
+        if ok2 and abs(e2) < 1.0:
+            return e2 + k, True
+    return e, ok
 
 
 @njit(cache=True, error_model="numpy")
-def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, slope_floor, visited):
+def _mid_level(img, r, c, dr, dc, half, bgp, thr):
+    """Fallback (thin parts, corners): where the line through (r, c) along (dr, dc)
+    crosses the level half-way between space and the brightest pixel of the window,
+    interpolated linearly between the two pixels around it nearest to (r, c)."""
+    bg = _bg(bgp, r, c)
+    top = bg
+    for k in range(-half, half + 1):
+        top = max(top, _px(img, r + k * dr, c + k * dc, bgp))
+    mid = 0.5 * (bg + top)
+    if top - bg <= thr:
+        return 0.5
+    best = 0.5
+    dist = 1e9
+    for k in range(-half, half):
+        a = _px(img, r + k * dr, c + k * dc, bgp)
+        b = _px(img, r + (k + 1) * dr, c + (k + 1) * dc, bgp)
+        if (a - mid) * (b - mid) <= 0.0 and a != b:
+            x = k + (mid - a) / (b - a)
+            if abs(x - 0.5) < dist:
+                dist = abs(x - 0.5)
+                best = x
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _crossing(img, r, c, dr, dc, half, j0, bgp, thr):
+    """Where the edge meets the line of pixel centres from (r, c) to (r + dr, c + dc):
+    (offset along (dr, dc), offset across it, ok). Across the line's direction the edge
+    is found by the area sum along the line; where the line runs nearly parallel to the
+    edge, the point is put on the edge half-way between the two pixels, from the area
+    sums across the line (a point anywhere on the edge serves: sliding along an edge
+    changes no area). ok is False where the fallback ``_mid_level`` was used."""
+    ar, ac = dc, dr  # across the line
+    I1 = _px(img, r, c, bgp)
+    I2 = _px(img, r + dr, c + dc, bgp)
+    step = abs(I1 - I2)
+    g_across = 0.25 * abs(_px(img, r + ar, c + ac, bgp) - _px(img, r - ar, c - ac, bgp)
+                          + _px(img, r + dr + ar, c + dc + ac, bgp) - _px(img, r + dr - ar, c + dc - ac, bgp))
+    if step >= g_across:
+        if I1 >= I2:
+            e, ok = _area_edge(img, r, c, dr, dc, half, j0, bgp, thr)
+            if ok:
+                return e, 0.0, True
+        else:
+            e, ok = _area_edge(img, r + dr, c + dc, dr, dc, half, j0, bgp, thr)
+            if ok:
+                return e + 1.0, 0.0, True
+        return _mid_level(img, r, c, dr, dc, half, bgp, thr), 0.0, False
+    x1, ok1 = _area_edge(img, r, c, ar, ac, half, j0, bgp, thr)
+    x2, ok2 = _area_edge(img, r + dr, c + dc, ar, ac, half, j0, bgp, thr)
+    if ok1 and ok2:
+        return 0.5, 0.5 * (x1 + x2), True
+    return _mid_level(img, r, c, dr, dc, half, bgp, thr), 0.0, False
+
+
+@njit(cache=True, error_model="numpy")
+def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited):
     """Oriented boundary segments (target on the left) of marching squares over the cells
     around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once.
 
-    img, mask : (H, W) image and its 0/1 mask (outside: background). table : (16, 2, 2) edge
-    pairs per code (-1: none); saddle : the same with a lit centre. visited : (H + 1, W + 1)
-    uint8 scratch, all zero, left all zero. Returns P, Q (m, 2) in (u, v) pixels.
+    img, mask : (H, W) image and its 0/1 mask (outside: space). table : (16, 2, 2) edge
+    pairs per code (-1: none); saddle : the same with a lit centre. half, j0 : the area
+    sums' half-window and the plateau's start (``_area_sum``). bgp : (3,) space's level
+    as a plane b0 + b_u u + b_v v; thr : the mask's threshold above it.
+    visited : (H + 1, W + 1) uint8 scratch, all zero, left all zero.
+    Returns P, Q (m, 2) in (u, v) pixels, and fallback (m,) uint8: how many of the
+    segment's two ends came from the fallback (thin parts, corners).
     """
     n = bpix.shape[0]
     P = np.empty((8 * n, 2))
     Q = np.empty((8 * n, 2))
+    fb = np.empty(8 * n, np.uint8)
     seen = np.empty(4 * n, np.int64)
     n_seen = 0
     pts = np.empty((4, 2))
+    bad = np.zeros(4, np.uint8)
     m = 0
     for k in range(n):
         for di in range(-1, 1):
@@ -137,23 +229,31 @@ def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, slop
                 code = b0 | (b1 << 1) | (b2 << 2) | (b3 << 3)
                 if code == 0 or code == 15:
                     continue
-                if b0 != b1:
-                    pts[0, 0] = j + _crossing(img, i, j, 0, 1, half, slide, bg, thr, slope_floor)
-                    pts[0, 1] = i
-                if b1 != b2:
-                    pts[1, 0] = j + 1
-                    pts[1, 1] = i + _crossing(img, i, j + 1, 1, 0, half, slide, bg, thr, slope_floor)
-                if b3 != b2:
-                    pts[2, 0] = j + _crossing(img, i + 1, j, 0, 1, half, slide, bg, thr, slope_floor)
-                    pts[2, 1] = i + 1
-                if b0 != b3:
-                    pts[3, 0] = j
-                    pts[3, 1] = i + _crossing(img, i, j, 1, 0, half, slide, bg, thr, slope_floor)
+                if b0 != b1:  # row i, from (i, j) along +u
+                    a, x, ok = _crossing(img, i, j, 0, 1, half, j0, bgp, thr)
+                    pts[0, 0] = j + a
+                    pts[0, 1] = i + x
+                    bad[0] = 0 if ok else 1
+                if b1 != b2:  # column j + 1, from (i, j + 1) along +v
+                    a, x, ok = _crossing(img, i, j + 1, 1, 0, half, j0, bgp, thr)
+                    pts[1, 0] = j + 1 + x
+                    pts[1, 1] = i + a
+                    bad[1] = 0 if ok else 1
+                if b3 != b2:  # row i + 1
+                    a, x, ok = _crossing(img, i + 1, j, 0, 1, half, j0, bgp, thr)
+                    pts[2, 0] = j + a
+                    pts[2, 1] = i + 1 + x
+                    bad[2] = 0 if ok else 1
+                if b0 != b3:  # column j
+                    a, x, ok = _crossing(img, i, j, 1, 0, half, j0, bgp, thr)
+                    pts[3, 0] = j + x
+                    pts[3, 1] = i + a
+                    bad[3] = 0 if ok else 1
                 tab = table
                 if code == 5 or code == 10:
-                    centre = 0.25 * (_px(img, i, j, bg) + _px(img, i, j + 1, bg) + _px(img, i + 1, j, bg)
-                                     + _px(img, i + 1, j + 1, bg))
-                    if centre > thr:
+                    centre = 0.25 * (_px(img, i, j, bgp) + _px(img, i, j + 1, bgp) + _px(img, i + 1, j, bgp)
+                                     + _px(img, i + 1, j + 1, bgp))
+                    if centre - _bg(bgp, i, j) > thr:
                         tab = saddle
                 for s in range(2):
                     e_from = tab[code, s, 0]
@@ -164,11 +264,12 @@ def boundary_segments(img, mask, bpix, table, saddle, half, slide, bg, thr, slop
                     P[m, 1] = pts[e_from, 1]
                     Q[m, 0] = pts[e_to, 0]
                     Q[m, 1] = pts[e_to, 1]
+                    fb[m] = bad[e_from] + bad[e_to]
                     m += 1
     flat = visited.ravel()
     for k in range(n_seen):
         flat[seen[k]] = 0
-    return P[:m], Q[:m]
+    return P[:m], Q[:m], fb[:m]
 
 
 @njit(cache=True, error_model="numpy")

@@ -21,20 +21,51 @@ import numpy as np
 
 from ibs_force.estimator._kernels import boundary_segments
 
-SPACE_MAX = 0.06  # space (black level and noise) lies below this fraction of full scale
-HALF = 2  # the area sums run over 2 HALF + 1 pixels, with one more at each end for levels
-SLOPE_NOISE = 1.5  # shading slopes below this many noise deviations per pixel count as flat
-SLIDE = 4.0  # pixels a crossing may slide along the edge, beyond its cell
+HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
+HALF_PER_SIGMA = 3.0  # ... and over +-(HALF_PER_SIGMA PSF sigma + 1) pixels on blurred ones
+HALF_MAX = 8
+THRESHOLD_NOISE = 6.0  # the mask's threshold: this many noise deviations above space ...
+THRESHOLD_RANGE = 0.04  # ... and at least this fraction of the way to the bright end
+SPACE_BLOCKS = 4  # space's level is fitted as a plane to blocks of a 4 x 4 grid
+GLOW_MAX = 0.5  # a glow changes space's level by at most this share of the data's range
+SAMPLES = 128  # the statistics use about this many samples per image side
+EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
+MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
+PIXEL_VAR = 0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
 
 
 @dataclass(frozen=True)
 class Levels:
-    """Grey levels, image units: ``background`` (space), ``threshold`` (what counts as
-    target), ``noise`` (standard deviation of the background)."""
+    """Grey levels, image units. Space's level is the plane ``background + b_u (u - u0) +
+    b_v (v - v0)`` about the image centre (u0, v0); ``threshold`` is the mask's level at
+    the centre (target: brighter than the plane by ``threshold - background``); ``noise``
+    the standard deviation of space; ``top`` the bright end (99.9th percentile);
+    ``quantum`` one grey step of the data."""
 
     background: float
     threshold: float
     noise: float
+    slope_u: float = 0.0
+    slope_v: float = 0.0
+    centre: tuple = (0.0, 0.0)
+    top: float = 0.0
+    quantum: float = 1.0
+
+    @property
+    def offset(self) -> float:
+        """The threshold above space's plane."""
+        return self.threshold - self.background
+
+    @property
+    def plane(self) -> np.ndarray:
+        """(b0, b_u, b_v) with space's level b0 + b_u u + b_v v at pixel (u, v)."""
+        u0, v0 = self.centre
+        return np.array([self.background - self.slope_u * u0 - self.slope_v * v0, self.slope_u, self.slope_v])
+
+    def flat(self, width: int, height: int) -> bool:
+        """True if space's plane changes by less than a tenth of the threshold's offset
+        over the frame (one threshold serves)."""
+        return abs(self.slope_u) * width + abs(self.slope_v) * height < 0.1 * max(self.offset, self.quantum)
 
 
 def as_gray(img: np.ndarray) -> np.ndarray:
@@ -52,80 +83,129 @@ def as_gray(img: np.ndarray) -> np.ndarray:
     return img
 
 
-def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
-    """Background, noise and threshold of a grey image of a target against space.
+def _fit_plane(u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Least-squares plane z = a + b u + c v, (3,); a constant where the points do not
+    span a plane."""
+    if len(z) < 3 or np.ptp(u) == 0 or np.ptp(v) == 0:
+        return np.array([float(np.median(z)) if len(z) else 0.0, 0.0, 0.0])
+    A = np.c_[np.ones_like(u), u, v]
+    sol, *_ = np.linalg.lstsq(A, z, rcond=None)
+    return sol
 
-    Space is the histogram's dark mode, below SPACE_MAX of full scale; where the darkest
-    pixels are brighter than that, the target fills the view. Noise: MAD of the pixels
-    below the background (the target cannot reach them). The threshold sits 6 noise
-    deviations above the background and at least 4 % of the way to the bright end (99.9th
+
+def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tuple) -> np.ndarray:
+    """Space's plane (3,) under the blocks' dark levels ``pts`` (k, 4) (u, v, 10th and
+    1st percentile): of the constants through one block's level and the planes through
+    three (either percentile), those that no block's 1st percentile lies below by more
+    than ``tol`` (space is the darkest thing in view: a sliver of it in a block is enough)
+    and that change by at most ``tilt_max`` over the frame (a glow, not an edge), the one
+    that holds the most block levels within ``tol``, then the one nearest them."""
+    import itertools
+
+    k = len(pts)
+    cands = [np.array([z, 0.0, 0.0]) for z in np.r_[pts[:, 2], pts[:, 3]]]
+    for col in (2, 3):
+        for i, j, m in itertools.combinations(range(k), 3):
+            A = np.c_[np.ones(3), pts[[i, j, m], 0], pts[[i, j, m], 1]]
+            if abs(np.linalg.det(A)) > 1e-9 * max(size) ** 2:
+                cands.append(np.linalg.solve(A, pts[[i, j, m], col]))
+    C = np.array(cands)
+    w, h = size
+    tilt = np.abs(C[:, 1]) * w + np.abs(C[:, 2]) * h
+    at = C[:, 0:1] + C[:, 1:2] * pts[None, :, 0] + C[:, 2:3] * pts[None, :, 1]
+    valid = ((pts[None, :, 3] - at).min(axis=1) >= -tol) & (tilt <= tilt_max)
+    if not valid.any():
+        return np.array([float(pts[:, 3].min()), 0.0, 0.0])
+    res = np.concatenate([pts[None, :, 2] - at, pts[None, :, 3] - at], axis=1)
+    inl = np.abs(res) <= tol
+    score = inl.sum(axis=1) - np.where(inl, np.abs(res), 0.0).sum(axis=1) / (tol * (2 * k + 1))
+    best = int(np.argmax(np.where(valid, score, -np.inf)))
+    return C[best]
+
+
+def _refine_space(u, v, z, plane, noise, quantum, tilt_max, size):
+    """Refit space's plane (3,) to the samples (u, v, z) (k,) within a band of it, three
+    times (a constant where the plane would change by more than ``tilt_max`` over the
+    frame of ``size`` (w, h): a few samples in a corner span no glow); the noise is their
+    spread (MAD; within a few grey steps, where the MAD moves in whole steps, the RMS,
+    less the grey step's own below one step). Returns (plane, noise)."""
+    for _ in range(3):
+        band = 4 * noise + 2 * quantum
+        near = np.abs(z - (plane[0] + plane[1] * u + plane[2] * v)) < band
+        if near.sum() < 3:
+            break
+        plane = _fit_plane(u[near], v[near], z[near])
+        if abs(plane[1]) * size[0] + abs(plane[2]) * size[1] > tilt_max:
+            plane = np.array([float(np.median(z[near])), 0.0, 0.0])
+        res = z[near] - (plane[0] + plane[1] * u[near] + plane[2] * v[near])
+        noise = float(1.4826 * np.median(np.abs(res - np.median(res))))
+        if noise < MAD_QUANTA * quantum:  # quantised: the MAD takes whole grey steps
+            rms = float(np.sqrt(np.mean(res**2)))  # a band of 4 deviations holds 99.99 %
+            noise = rms if rms >= quantum else float(np.sqrt(max(rms**2 - quantum**2 / 12, 0.0)))
+    return plane, noise
+
+
+def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
+    """Space's level (a plane: a uniform level, or a glow across the frame), its noise,
+    and the mask's threshold, from the data alone (not the container: 8-bit, 12 bits in
+    16, 16-bit, float of any scale).
+
+    Space is the lower envelope of the image: on a 4 x 4 grid of blocks, the 10th and
+    1st percentiles of each block, and the plane of ``_lower_envelope_plane`` under them.
+    Then the pixels near that plane are space: the plane is refitted to
+    them, twice, and their spread is the noise (MAD). The threshold sits 6 noise
+    deviations above space and at least 4 % of the way to the bright end (99.9th
     percentile): low enough to keep a target's dark side; the sub-pixel positions do not
-    depend on it. The background: the median of the pixels below the threshold (twice
-    over). Statistics come from every 8th pixel in each direction.
+    depend on it. Statistics come from about 128 x 128 samples.
     """
-    full = _full_scale(gray)
-    scale = full / 255.0 if gray.dtype != np.uint8 else 1.0
-    sub = gray[::8, ::8]
-    nbins = 256 if gray.dtype == np.uint8 else 4096
-    width = 1.0 if gray.dtype == np.uint8 else full / nbins
-    if gray.dtype == np.uint8:
-        hist = np.bincount(sub.ravel(), minlength=nbins).astype(float)
-    else:
-        hist = np.bincount(np.minimum((sub.ravel() / width).astype(np.int64), nbins - 1), minlength=nbins)
-        hist = hist.astype(float)
-    centres = np.arange(nbins) * width + (0.0 if gray.dtype == np.uint8 else 0.5 * width)
-    cum = np.cumsum(hist)
-    lo = centres[np.searchsorted(cum, 0.01 * cum[-1])]
-    hi = float(centres[np.searchsorted(cum, 0.999 * cum[-1])])
+    h, w = gray.shape
+    step = max(1, min(h, w) // SAMPLES)
+    sub = gray[::step, ::step].astype(np.float32)
+    vv, uu = np.mgrid[0:h:step, 0:w:step].astype(np.float32)
+    z = sub.ravel()
+    lo, top = (float(x) for x in np.percentile(z, (0.1, 99.9)))
+    quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
+    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
     if threshold is not None:
         if not np.isfinite(threshold):
             raise ValueError("threshold must be a finite grey level")
-        below = centres < threshold
-        bg = _weighted_median(centres[below], hist[below]) if hist[below].sum() else 0.0
-        return Levels(float(bg), float(threshold), 0.0)
-    if lo > SPACE_MAX * full:  # no space in view: all target
-        return Levels(0.0, float(0.5 * lo), 0.0)
-    dark = centres <= SPACE_MAX * full
-    bg = float(centres[np.argmax(np.where(dark, hist, -1.0))])  # first guess: the mode
-    for _ in range(2):  # noise from the left of the background, then the background again
-        noise = _left_sigma(centres, hist, bg, width)
-        thr = bg + max(6.0 * noise, 0.04 * (hi - bg), 0.5 * scale)
-        below = centres < thr
-        bg = _weighted_median(centres[below], hist[below])
-        if gray.dtype != np.uint8:  # finer than the bins: the values themselves
-            v = sub[sub < thr]
-            bg = float(np.median(v)) if v.size else bg
-    thr = bg + max(6.0 * noise, 0.04 * (hi - bg), 0.5 * scale)
-    return Levels(float(bg), float(thr), float(noise))
+        below = z[z < threshold]
+        bg = float(np.median(below)) if below.size else float(lo)
+        return Levels(bg, float(threshold), 0.0, 0.0, 0.0, centre, top, quantum)
+    # 1. the lower envelope of the blocks
+    nb = SPACE_BLOCKS
+    bh, bw = max(1, sub.shape[0] // nb), max(1, sub.shape[1] // nb)
+    pts, spread = [], []
+    for i in range(nb):
+        for j in range(nb):
+            blk = sub[i * bh:(i + 1) * bh, j * bw:(j + 1) * bw]
+            if blk.size:
+                q01, q10, q50 = np.percentile(blk, (1, 10, 50))
+                pts.append(((j + 0.5) * bw * step, (i + 0.5) * bh * step, float(q10), float(q01)))
+                spread.append(float(q50 - q10) / 1.2816)  # a Gaussian's sigma if the block is space
+    pts = np.array(pts)
+    tol = max(THRESHOLD_RANGE * (top - lo), 4 * quantum)
+    plane = _lower_envelope_plane(pts, tol, GLOW_MAX * (top - lo), (w, h))
+    noise0 = max(min(spread), quantum)
+    # 2. the pixels near the plane are space: refit, noise from their spread
+    plane, noise = _refine_space(uu.ravel(), vv.ravel(), z, plane, noise0, quantum, GLOW_MAX * (top - lo), (w, h))
+    # 3. space is the darkest thing in view: where pixels lie far below that plane, space
+    #    is a small part of the frame that the samples missed; it is found again among them
+    import cv2
 
-
-def _left_sigma(centres: np.ndarray, hist: np.ndarray, bg: float, width: float) -> float:
-    """Standard deviation of the background from the pixels darker than it (the target
-    never reaches them): second moment of the half-normal, the bin at bg split in half,
-    less the quantisation's width^2 / 12."""
-    left = centres < bg - 0.5 * width
-    at = np.abs(centres - bg) <= 0.5 * width
-    n = hist[left].sum() + 0.5 * hist[at].sum()
-    if n <= 0:
-        return 0.0
-    var = float((hist[left] * (bg - centres[left]) ** 2).sum() / n) - width**2 / 12
-    return float(np.sqrt(max(var, 0.0)))
-
-
-def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
-    """Median of values x (ascending, as histogram bins are) with weights w."""
-    cw = np.cumsum(w)
-    if len(cw) == 0 or cw[-1] <= 0:
-        return 0.0
-    return float(x[np.searchsorted(cw, 0.5 * cw[-1])])
-
-
-def _full_scale(gray: np.ndarray) -> float:
-    if gray.dtype == np.uint16:
-        return 65535.0
-    if np.issubdtype(gray.dtype, np.floating):
-        return 1.0
-    return float(np.iinfo(gray.dtype).max)
+    darkest = float(cv2.minMaxLoc(gray if gray.dtype != np.float64 else gray.astype(np.float32))[0])
+    level_c = plane[0] + plane[1] * centre[0] + plane[2] * centre[1]
+    if darkest < level_c - max(THRESHOLD_NOISE * noise, tol) - 0.5 * (abs(plane[1]) * w + abs(plane[2]) * h):
+        st = max(1, step // 4)
+        sub2 = gray[::st, ::st].astype(np.float32)
+        v2, u2 = np.mgrid[0:h:st, 0:w:st].astype(np.float32)
+        dark = sub2 < 0.5 * (darkest + level_c)
+        plane, noise = _refine_space(u2[dark], v2[dark], sub2[dark],
+                                     np.array([float(np.median(sub2[dark])), 0.0, 0.0]), noise0, quantum,
+                                     GLOW_MAX * (top - lo), (w, h))
+    bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
+    offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
+    return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
 
 
 @lru_cache(maxsize=1)
@@ -153,13 +233,18 @@ def _case_table():
 @dataclass
 class Silhouette:
     """Oriented boundary segments P_px -> Q_px (n, 2), (u, v) pixels, the target on their
-    left; the mask (h, w) uint8; the number of contours (outlines and holes)."""
+    left; ``fallback`` (n,) how many of each segment's ends came from the fallback (thin
+    parts, corners); the mask (h, w) uint8; the number of contours (outlines and holes);
+    the levels; the edges' PSF sigma (pixels) and the area sums' half-window."""
 
     P_px: np.ndarray
     Q_px: np.ndarray
     mask: np.ndarray
     n_contours: int
     levels: Levels
+    fallback: np.ndarray = None
+    psf_sigma_px: float = 0.0
+    half: int = HALF_MIN
 
     def border_points_px(self) -> np.ndarray:
         """Segment ends that lie on the closure along the image border, (k, 2) pixels."""
@@ -169,32 +254,110 @@ class Silhouette:
         return uv[out]
 
 
+def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 512) -> tuple[float, float]:
+    """The blur of the image's own edges, pixels, over up to ``n`` boundary pixels
+    ``bpix`` (k, 2) (x, y): (median over all edges, the largest of the medians over four
+    ranges of the edges' direction: a motion smear blurs some directions only).
+
+    At each, the profile across the edge along the row or the column nearer the edge's
+    normal (the local gradient) is differenced; the spread (second moment about its peak,
+    signed weights: noise adds no bias) of that derivative on the space side of the peak
+    (a symmetric PSF's half is enough, and the target's shading lies on the other side),
+    times cos^2 of the angle between the line and the normal, is the edge's variance
+    across it, less the pixel's own (``PIXEL_VAR``)."""
+    h, w = gray.shape
+    m = EDGE_WINDOW_MAX + 1  # the image's border is no edge of the target
+    bpix = bpix[(bpix[:, 0] >= m) & (bpix[:, 0] < w - m) & (bpix[:, 1] >= m) & (bpix[:, 1] < h - m)]
+    if len(bpix) == 0:
+        return 0.0, 0.0
+    idx = np.linspace(0, len(bpix) - 1, min(n, len(bpix))).astype(np.int64)
+    c, r = bpix[idx, 0], bpix[idx, 1]
+    img = gray.astype(np.float32, copy=False)
+    cl = lambda a, m: np.clip(a, 0, m - 1)  # noqa: E731
+    gx = img[r, cl(c + 1, w)] - img[r, cl(c - 1, w)]
+    gy = img[cl(r + 1, h), c] - img[cl(r - 1, h), c]
+    g2 = gx * gx + gy * gy
+    ok = g2 > 0
+    along_u = np.abs(gx) >= np.abs(gy)
+    cos2 = np.where(along_u, gx * gx, gy * gy) / np.where(ok, g2, 1.0)
+    sig2 = np.zeros(len(idx))
+    for W in (6, None):
+        if W is None:
+            W = int(np.clip(np.ceil(4 * np.sqrt(max(np.median(sig2[ok]) if ok.any() else 0.0, 0.0))) + 2, 3, EDGE_WINDOW_MAX))
+        k = np.arange(-W, W + 1)
+        rows = np.where(along_u[:, None], r[:, None], cl(r[:, None] + k, h))
+        cols = np.where(along_u[:, None], cl(c[:, None] + k, w), c[:, None])
+        prof = img[rows, cols]
+        d = np.diff(prof, axis=1)
+        kd = 0.5 * (k[:-1] + k[1:])
+        tot = d.sum(axis=1)
+        good = ok & (np.abs(tot) > 0)
+        d = d * np.sign(np.where(good, tot, 1.0))[:, None]  # rising towards the target
+        # the edge's centre: the derivative's peak (parabola through its neighbours); the
+        # spread from the space side of it only (the target's shading is on the other)
+        j = np.clip(np.argmax(d, axis=1), 1, d.shape[1] - 2)
+        rr = np.arange(len(d))
+        y0, y1, y2 = d[rr, j - 1], d[rr, j], d[rr, j + 1]
+        den = y0 - 2 * y1 + y2
+        mu = kd[j] + np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
+        # towards space from the peak: the side whose profile is darker
+        dist = (kd[None, :] - mu[:, None]) * np.where(prof[:, -1] >= prof[:, 0], 1.0, -1.0)[:, None]
+        wgt = np.where(dist < -0.5, 1.0, np.where(dist < 0.5, 0.5 - dist, 0.0))  # the peak's bin split
+        dd = d * wgt
+        mass = dd.sum(axis=1)
+        good = good & (mass > 0)
+        var = (dd * dist**2).sum(axis=1) / np.where(mass > 0, mass, 1.0)
+        sig2 = var * cos2 - PIXEL_VAR
+    if not good.any():
+        return 0.0, 0.0
+    s = np.sqrt(np.clip(sig2[good], 0.0, None))
+    ang = np.floor((np.arctan2(gy[good], gx[good]) % np.pi) / (np.pi / 4) + 0.5).astype(int) % 4
+    by_dir = [np.median(s[ang == a]) for a in range(4) if (ang == a).sum() >= max(30, len(s) // 8)]
+    return float(np.median(s)), float(max(by_dir, default=np.median(s)))
+
+
+def half_window(psf_sigma_px: float) -> int:
+    """Half-width of the area sums for edges blurred by ``psf_sigma_px``: the window must
+    hold the whole transition."""
+    return int(np.clip(np.ceil(HALF_PER_SIGMA * psf_sigma_px + 1.0), HALF_MIN, HALF_MAX))
+
+
 _SCRATCH: dict = {}
 
 
-def silhouette(gray: np.ndarray, levels: Levels) -> Silhouette:
+def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
-    Outside the image counts as background, so a target cut by the border is closed
-    along the border (``Silhouette.border_points_px`` says where).
+    Outside the image counts as space, so a target cut by the border is closed along the
+    border (``Silhouette.border_points_px`` says where). ``psf_sigma_px``: the optics'
+    blur if known; by default measured on the image's own edges (``edge_psf_sigma``).
     """
     import cv2
 
     h, w = gray.shape
-    if gray.dtype == np.uint8 or gray.dtype == np.float32:
-        _, mask = cv2.threshold(gray, levels.threshold, 1, cv2.THRESH_BINARY)
-        mask = mask.astype(np.uint8, copy=False)
-    else:
-        mask = (gray > levels.threshold).astype(np.uint8)
+    if levels.flat(w, h):
+        if gray.dtype == np.uint8 or gray.dtype == np.float32:
+            _, mask = cv2.threshold(gray, levels.threshold, 1, cv2.THRESH_BINARY)
+            mask = mask.astype(np.uint8, copy=False)
+        else:
+            mask = (gray > levels.threshold).astype(np.uint8)
+    else:  # space glows across the frame: the threshold follows its plane
+        b0, bu, bv = levels.plane
+        thr = (b0 + levels.offset + bu * np.arange(w, dtype=np.float32))[None, :] \
+            + (bv * np.arange(h, dtype=np.float32))[:, None]
+        mask = (gray > thr).astype(np.uint8)
     contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     if not contours:
-        return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels)
+        return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels, np.zeros(0, np.uint8))
     bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+    sigma_med, sigma_hi = edge_psf_sigma(gray, bpix) if psf_sigma_px is None else (psf_sigma_px, psf_sigma_px)
+    half = half_window(sigma_hi)
     scratch = _SCRATCH.get((h, w))
     if scratch is None:  # reused from call to call: the kernel leaves it as it found it
         _SCRATCH.clear()
         scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8),)
     table, saddle = _case_table()
-    P, Q = boundary_segments(gray, mask, bpix, table, saddle, HALF, SLIDE, float(levels.background),
-                             float(levels.threshold), SLOPE_NOISE * float(levels.noise), *scratch)
-    return Silhouette(P, Q, mask, len(contours), levels)
+    j0 = -1 if half == HALF_MIN else 0  # sharp: the plateau starts at the window's last pixel
+    P, Q, fb = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset),
+                                 *scratch)
+    return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half)

@@ -14,9 +14,86 @@ from typing import Optional
 import numpy as np
 
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
-from ibs_force.estimator.contour import Silhouette, as_gray, estimate_levels, silhouette
-from ibs_force.estimator.method3 import force_from_segments, torque_from_force
+from ibs_force.estimator._kernels import ACROSS_BLURRED, PLATEAU_BLURRED, PLATEAU_SHARP
+from ibs_force.estimator.contour import HALF_MIN, Silhouette, as_gray, estimate_levels, silhouette
+from ibs_force.estimator.method3 import edge_sensitivity, force_from_segments, torque_from_force
 from ibs_force.estimator.thruster import Thruster
+
+
+#: the error model's systematic edge shift, px: a floor, and a share of the PSF's variance
+#: (residual blur bias: curvature, tails beyond the window), measured on the study's cases
+EDGE_BIAS_PX = 0.003
+EDGE_BIAS_PER_SIGMA2 = 0.004
+#: the error's floor, share of |F| (the integration's own accuracy on pixel-size segments),
+#: |F| taken at least as this share of the beam's thrust (a target the beam misses)
+ERR_FLOOR_REL = 1e-6
+ERR_FLOOR_THRUST = 1e-3
+#: neighbouring crossings share pixels: their noise is correlated, as if fewer were summed
+NOISE_CORRELATION = 1.5
+#: edges placed by the fallback (thin parts, corners): their shift, px, at least
+FALLBACK_SHIFT_PX = 0.3
+#: thresholds of the warnings
+THIN_SHARE_WARN = 1e-3  # share of |F|
+CONTRAST_WARN = 10.0  # noise deviations
+SATURATED_WARN = 0.01  # share of the target's pixels at full scale
+FILLS_VIEW_LEVEL = 0.06  # a uniform image brighter than this share of full scale: the target fills the view
+INVERTED_BORDER = 0.5  # the target covers more than this share of the border ...
+INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale: inverted?
+
+
+@dataclass
+class Quality:
+    """How far the force can be trusted.
+
+    Attributes
+    ----------
+    contrast_sigma : float
+        Target against space at the edges, in noise deviations (inf without noise).
+    psf_sigma_px : float
+        Blur of the image's edges (Gaussian sigma, pixels), measured on them.
+    background : float
+        Space's level at the image centre, fraction of full scale (``full_scale``).
+    gradient : float
+        Change of space's level across the frame, fraction of full scale.
+    noise : float
+        Noise of space, fraction of full scale.
+    full_scale : float
+        The data's full scale (255; 1023, 4095, 16383 or 65535 for 16-bit files by their
+        largest value; 1, 255 or 65535 for floats).
+    saturated : float
+        Share of the target's pixels at full scale.
+    thin_share : float
+        Share of |F| within the area-sum window of edges placed by the fallback: parts
+        thinner than the edge model needs, or corners.
+    dilation_N : ndarray, shape (3,)
+        Force change, N, frame T, for a 0.01 px dilation of the silhouette.
+    force_err_N : float
+        Estimated 1-sigma error of each force component, N.
+    flags : list of str
+        Short names of what was found wrong (``no_space_visible``, ``inverted``,
+        ``noise_only``, ``saturated``, ``thin_parts``, ``low_contrast``, ``border``,
+        ``cut_out_of_view``, ``no_target``).
+    """
+
+    contrast_sigma: float = float("inf")
+    psf_sigma_px: float = 0.0
+    background: float = 0.0
+    gradient: float = 0.0
+    noise: float = 0.0
+    full_scale: float = 255.0
+    saturated: float = 0.0
+    thin_share: float = 0.0
+    dilation_N: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    force_err_N: float = 0.0
+    flags: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = {k: getattr(self, k) for k in ("psf_sigma_px", "background", "gradient", "noise", "full_scale",
+                                            "saturated", "thin_share", "force_err_N")}
+        d["contrast_sigma"] = None if not np.isfinite(self.contrast_sigma) else float(self.contrast_sigma)
+        d["dilation_0.01px_N"] = self.dilation_N.tolist()
+        d["flags"] = list(self.flags)
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}
 
 
 @dataclass
@@ -33,6 +110,8 @@ class Estimate:
         Outlines and holes of the silhouette.
     warnings : list of str
         What may make the force wrong, each a sentence.
+    quality : Quality
+        Self-diagnosis: contrast, blur, levels, the error estimate ``force_err_N``.
     timings_ms : dict
         Milliseconds per stage.
     sil : Silhouette or None
@@ -43,14 +122,40 @@ class Estimate:
     torque_Nm: Optional[np.ndarray]
     n_contours: int
     warnings: list
+    quality: Quality = field(default_factory=Quality)
     timings_ms: dict = field(default_factory=dict)
     sil: Optional[Silhouette] = field(default=None, repr=False)
+
+    @property
+    def force_err_N(self) -> float:
+        """Estimated 1-sigma error of each force component, N."""
+        return self.quality.force_err_N
 
     def to_dict(self) -> dict:
         """Plain JSON-ready values (lists and floats)."""
         return {"force_N": self.force_N.tolist(),
                 "torque_Nm": None if self.torque_Nm is None else self.torque_Nm.tolist(),
-                "contours": self.n_contours, "warnings": list(self.warnings)}
+                "force_err_N": float(self.quality.force_err_N),
+                "contours": self.n_contours, "warnings": list(self.warnings),
+                "quality": self.quality.to_dict()}
+
+
+def data_full_scale(gray: np.ndarray) -> float:
+    """Full scale of an image's data, from its type and its largest value: 255 for 8
+    bits; for 16-bit containers the smallest of 10, 12, 14 and 16 bits that holds the data;
+    for floats 1, 255 or 65535 (or the largest value beyond)."""
+    if gray.dtype == np.uint8:
+        return 255.0
+    top = float(gray.max())
+    if np.issubdtype(gray.dtype, np.integer):
+        for bits in (10, 12, 14, 16):
+            if top <= (1 << bits) - 1:
+                return float((1 << bits) - 1)
+        return float(np.iinfo(gray.dtype).max)
+    for full in (1.0, 255.0, 65535.0):
+        if top <= full * (1 + 1e-6):
+            return full
+    return top
 
 
 def cut_circle_px(cam: Camera, th: Thruster, r: float = 1.0, n: int = 720) -> np.ndarray:
@@ -87,6 +192,9 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     threshold : grey level separating target from space; None picks it (estimate_levels).
     """
     t0 = time.perf_counter()
+    if th.model != "conical":
+        raise ValueError(f"the {th.model} beam cannot be estimated from an image: method 3's identity "
+                         "between a surface and its central projection holds for the conical beam only")
     gray = as_gray(image)
     if (gray.shape[1], gray.shape[0]) != tuple(cam.image_size):
         raise ValueError(f"image is {gray.shape[1]} x {gray.shape[0]} pixels but the camera file says "
@@ -97,27 +205,134 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     t1 = time.perf_counter()
     sil = silhouette(gray, levels)
     t2 = time.perf_counter()
+    full = data_full_scale(gray)
+    q = Quality(psf_sigma_px=sil.psf_sigma_px, background=levels.background / full,
+                gradient=(abs(levels.slope_u) * gray.shape[1] + abs(levels.slope_v) * gray.shape[0]) / full,
+                noise=levels.noise / full, full_scale=full)
     warnings = []
-    if len(sil.P_px) == 0:
-        warnings.append("no target found in the image: force is zero")
-        F = np.zeros(3)
+    n = len(sil.P_px)
+    if n == 0:
+        F = _no_edges(gray, levels, full, q, warnings, cam, th, cut)
         t3 = t4 = time.perf_counter()
     else:
         uv = np.concatenate([sil.P_px, sil.Q_px])
         xy = pixels_to_f_plane(cam, uv, th.f)
-        n = len(sil.P_px)
         t3 = time.perf_counter()
         F = force_from_segments(th, xy[:n], xy[n:], cut=cut, fast=True)
         t4 = time.perf_counter()
+        _diagnose(gray, sil, xy[:n], xy[n:], F, q, warnings, th, cut)
         if _border_inside_cut(sil, cam, th):
+            q.flags.append("border")
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "
                             "the force is a lower bound")
     if cut and not _cut_cone_in_view(cam, th):
+        q.flags.append("cut_out_of_view")
         warnings.append("the beam's cut cone leaves the camera's field of view: the force is a lower bound")
     T = None if com_T is None else torque_from_force(com_T, F)
     timings = {"segmentation": 1e3 * (t1 - t0), "contour": 1e3 * (t2 - t1), "projection": 1e3 * (t3 - t2),
                "integration": 1e3 * (t4 - t3)}
-    return Estimate(F, T, sil.n_contours, warnings, timings, sil)
+    return Estimate(F, T, sil.n_contours, warnings, q, timings, sil)
+
+
+def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: Thruster, cut: bool) -> np.ndarray:
+    """The force of an image without edges: zero (space only), or the whole beam in view
+    when the image is uniformly bright (the target fills the view), with a warning."""
+    spread = (levels.top - levels.background) / full
+    if levels.noise / full > 0.05 or spread > 0.2:
+        q.flags.append("noise_only")
+        warnings.append(f"no target found, and the image is noisy (noise {100 * levels.noise / full:.1f} % "
+                        "of full scale): it may be noise, not a view of space; force zero")
+        return np.zeros(3)
+    if levels.background / full >= FILLS_VIEW_LEVEL:
+        q.flags.append("no_space_visible")
+        w, h = cam.image_size
+        t = np.linspace(0.0, 1.0, 65)[:-1]
+        frame_px = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[0 * t + w - 1, t * (h - 1)],
+                                   np.c_[(1 - t) * (w - 1), 0 * t + h - 1], np.c_[0 * t, (1 - t) * (h - 1)]])
+        xy = pixels_to_f_plane(cam, frame_px, th.f)
+        F = force_from_segments(th, xy, np.roll(xy, -1, axis=0), cut=cut)
+        warnings.append(f"no space visible: the image is uniform at {100 * levels.background / full:.0f} % of "
+                        "full scale; taken as the target filling the whole view (if it does not, the force is wrong)")
+        q.force_err_N = float(np.max(np.abs(F)))
+        return F
+    q.flags.append("no_target")
+    warnings.append("no target found in the image: force is zero")
+    return np.zeros(3)
+
+
+def crossing_noise_px(half: int, noise: float, contrast: float) -> float:
+    """1-sigma noise of one crossing's position, pixels, for the area sum over 2 half + 1
+    pixels of noise ``noise`` against ``contrast`` (image units): the window's pixels, and
+    the target's level (a line fitted to the plateau's pixels, extrapolated over the
+    window's target side), by linear propagation (``estimator._kernels._area_sum``);
+    neighbouring crossings share pixels (``NOISE_CORRELATION``)."""
+    if contrast <= 0:
+        return 1.0
+    sharp = half == HALF_MIN
+    n = PLATEAU_SHARP if sharp else PLATEAU_BLURRED
+    navg = 1 if sharp else 2 * ACROSS_BLURRED + 1
+    j = np.arange(n) + (-1 if sharp else 0)  # the plateau's pixels, j = 0 just beyond the window
+    m = np.arange(1, half + 2)  # the window's target side: level(j = -m) weighs in with its coverage
+    w_m = np.where(m <= half, 1.0, 0.5)
+    dj = j - j.mean()
+    coef = (w_m[:, None] * (1.0 / n + np.outer(-m - j.mean(), dj) / (dj @ dj))).sum(axis=0)
+    lvl_var = float(coef @ coef) / navg  # the target side's summed level error, per noise^2
+    return float(NOISE_CORRELATION * noise / contrast * np.sqrt(2 * half + 1 + lvl_var))
+
+
+def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th: Thruster, cut: bool) -> None:
+    """Fill in the quality of an estimate: contrast, saturation, inversion, thin parts,
+    and the error model (per-segment sensitivities to an edge shift)."""
+    lv = sil.levels
+    full = q.full_scale
+    # the target's level at the edges: the mask's pixels, every 4th
+    tgt = gray[::4, ::4][sil.mask[::4, ::4] > 0]
+    contrast = float(np.median(tgt)) - lv.background if tgt.size else 0.0
+    q.contrast_sigma = contrast / lv.noise if lv.noise > 0 else float("inf")
+    if tgt.size:
+        q.saturated = float(np.mean(tgt >= full - 0.5 * lv.quantum))
+    # sensitivities, N per pixel of outward shift, per segment
+    P_n, Q_n = P_f / (th.f * th.tan_a0), Q_f / (th.f * th.tan_a0)
+    L_px = np.linalg.norm(sil.Q_px - sil.P_px, axis=1)
+    L_n = np.linalg.norm(Q_n - P_n, axis=1)
+    scale = np.where(L_px > 0, L_n / np.where(L_px > 0, L_px, 1.0), 0.0)  # normalised units per px
+    g = edge_sensitivity(th, P_n, Q_n, cut) * scale[:, None]
+    q.dilation_N = 0.01 * g.sum(axis=0)
+    fb = sil.fallback > 0
+    normF = float(np.linalg.norm(F)) or 1.0
+    q.thin_share = float(np.linalg.norm(np.abs(g[fb]).sum(axis=0)) * sil.half / normF) if fb.any() else 0.0
+    # the error model: a systematic shift common to all edges, noise per crossing, the fallback's
+    bias = EDGE_BIAS_PX + EDGE_BIAS_PER_SIGMA2 * sil.psf_sigma_px**2
+    if lv.noise < lv.quantum and contrast > 0:  # no dither: quantisation biases the area sums
+        bias += (sil.half + 0.5) * 0.25 * lv.quantum / contrast
+    sys_N = bias * np.abs(g.sum(axis=0))
+    sigma_pos = crossing_noise_px(sil.half, lv.noise, contrast)
+    rand_N = sigma_pos * np.sqrt((g**2).sum(axis=0))
+    fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * np.abs(g[fb]).sum(axis=0) if fb.any() else np.zeros(3)
+    if q.thin_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
+        fb_N = np.maximum(fb_N, 0.5 * q.thin_share * np.abs(F))
+    floor = ERR_FLOOR_REL * max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    q.force_err_N = float(max(np.max(np.sqrt(sys_N**2 + rand_N**2) + fb_N), floor))
+    # warnings
+    if q.contrast_sigma < CONTRAST_WARN:
+        q.flags.append("low_contrast")
+        warnings.append(f"low contrast: the target stands {q.contrast_sigma:.1f} noise deviations above space")
+    if q.saturated > SATURATED_WARN:
+        q.flags.append("saturated")
+        warnings.append(f"{100 * q.saturated:.1f} % of the target's pixels are saturated: edges next to them "
+                        "may be placed too far out")
+    if q.thin_share > THIN_SHARE_WARN:
+        q.flags.append("thin_parts")
+        warnings.append(f"parts thinner than the edge model needs ({2 * sil.half + 1} px at PSF sigma "
+                        f"{sil.psf_sigma_px:.2f} px) carry up to {100 * q.thin_share:.2f} % of the force inside "
+                        "the cut: their edges are less accurate")
+    m = sil.mask
+    border = np.concatenate([m[0], m[-1], m[:, 0], m[:, -1]])
+    if border.mean() > INVERTED_BORDER and q.background > INVERTED_SPACE:
+        q.flags.append("inverted")
+        warnings.append(f"the image may be inverted: what is taken as target covers {100 * border.mean():.0f} % "
+                        f"of the image border and what is taken as space is at {100 * q.background:.0f} % of "
+                        "full scale (space brighter than the target?); if so, the force is wrong")
 
 
 def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: bool = True,

@@ -1,0 +1,203 @@
+"""Images as a real camera takes them: blur, noise, bright and glowing space, any bit depth
+and data type, edge-sensitive scenes, bad images. Each accuracy test states how much a
+0.01 px dilation of the silhouette moves its force (the quality's ``dilation_0.01px_N``),
+so that a test that could not fail is seen to be one."""
+import numpy as np
+import pytest
+
+from ibs_force.estimator.camera import pixels_to_f_plane, validation_camera
+from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.method3 import force_exact, orient
+from ibs_force.estimator.thruster import Thruster
+from ibs_force.render.images import render_target
+from ibs_force.render.sensor import Sensor
+from ibs_force.render.targets import method1, study_target
+from ibs_force.study import get_case, rel_error
+from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15,
+                                  FORCE_REL_SCENE)
+from scenes import scenes
+
+CAM = validation_camera(1024)
+TH = Thruster()
+#: the study's cases whose force moves most with the edges, the only two above 5e-5 of |F|
+#: for a 0.01 px dilation (sphere 11: 1.4e-4, sphere 10: 1.1e-4; next cylinder 3 at 4.0e-5,
+#: cylinder 6 at 3.5e-5, the rest 2e-5 and below: their edges lie mostly outside the cut)
+SENSITIVE = [("sphere", 11), ("sphere", 10)]
+
+
+def otsu_force(img, cam=CAM, th=TH):
+    """The naive pipeline, for scale: Otsu's threshold, cv2.findContours' pixel-centre
+    polygons, exact method 3."""
+    import cv2
+
+    img8 = img if img.dtype == np.uint8 else cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    _, m = cv2.threshold(img8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    polys = [orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
+             for c, h in zip(cs, hier[0]) if len(c) >= 3]
+    return force_exact(th, polys)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return {k: method1(TH, study_target(k[0]), get_case(*k).pose).force_N for k in SENSITIVE}
+
+
+def _sensitivity(est, ref):
+    return float(np.max(np.abs(est.quality.dilation_N)) / np.linalg.norm(ref))
+
+
+SENSORS = {
+    "psf0.6": (Sensor.real_camera(seed=1), FORCE_REL_IMAGE_1024),
+    "psf1.0": (Sensor(psf_sigma_px=1.0, noise=0.005, seed=2), FORCE_REL_IMAGE_1024),
+    "psf1.5": (Sensor(psf_sigma_px=1.5, noise=0.005, seed=3), FORCE_REL_PSF15),
+    "bright_glow": (Sensor(psf_sigma_px=0.6, noise=0.005, background=0.3, gradient=0.2, gradient_deg=35, seed=4),
+                    FORCE_REL_IMAGE_1024),
+    "motion3px": (Sensor(psf_sigma_px=0.6, noise=0.005, motion_px=3.0, motion_deg=30.0, seed=5), FORCE_REL_PSF15),
+    "defocus2px": (Sensor(defocus_px=2.0, noise=0.005, seed=6), FORCE_REL_PSF15),
+}
+
+
+@pytest.mark.parametrize("name", SENSORS)
+@pytest.mark.parametrize("key", SENSITIVE, ids=lambda k: f"{k[0]}{k[1]}")
+def test_sensitive_cases_through_the_sensor(truth, name, key):
+    """Goals: PSF <= 1 px and a bright glowing space <= 2e-4 of |F|; PSF 1.5 px, a 3 px
+    smear and a 2 px defocus <= 5e-4 (all 27 cases: the slow test below and the README).
+    Each case moves by >= 5e-5 of |F| for a 0.01 px dilation; the error stays within
+    3x its own stated 1-sigma error."""
+    sensor, tol = SENSORS[name]
+    img = render_target(study_target(key[0]), get_case(*key).pose, CAM, sensor=sensor)
+    est = estimate_force(img, CAM, TH)
+    ref = truth[key]
+    assert _sensitivity(est, ref) >= DILATION_MIN
+    err = rel_error(est.force_N, ref, TH)
+    assert err < tol
+    assert np.max(np.abs(est.force_N - ref)) < ERR_HONEST_FACTOR * est.force_err_N
+    assert est.warnings == []
+    if not (sensor.motion_px or sensor.defocus_px):  # a Gaussian PSF: measured on the edges to 0.15 px
+        assert est.quality.psf_sigma_px == pytest.approx(sensor.psf_sigma_px, abs=0.15)
+
+
+def test_bit_depths_and_float_images_give_the_same_force(truth):
+    """One exposure stored five ways: 8 bits, 12 bits in a 16-bit file, 16 bits, float in
+    [0, 1] and float in [0, 255]: levels come from the data, not the container."""
+    key = ("sphere", 11)
+    c = get_case(*key)
+    hi = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor(psf_sigma_px=0.8, noise=0.005, bits=16, seed=7))
+    forms = {"16": hi, "12-in-16": (hi >> 4).astype(np.uint16), "8": (hi >> 8).astype(np.uint8),
+             "float01": hi.astype(np.float32) / 65535, "float255": hi.astype(np.float32) * (255 / 65535),
+             "int32": hi.astype(np.int32)}
+    F = {k: estimate_force(v, CAM, TH) for k, v in forms.items()}
+    for k, est in F.items():
+        assert rel_error(est.force_N, truth[key], TH) < FORCE_REL_IMAGE_1024, k
+        assert est.warnings == [], k
+    # the 12-bit data in its 16-bit file: full scale 4095, not 65535
+    assert F["12-in-16"].quality.full_scale == 4095
+    assert F["float01"].quality.full_scale == 1.0
+
+
+@pytest.mark.parametrize("psf", [0.6, 0.9, 1.2])
+@pytest.mark.parametrize("scene", scenes(), ids=lambda s: s.name)
+def test_edge_sensitive_scenes(scene, psf):
+    """Box-like targets whose edges cross the cut cone (a bus with a panel, a square frame
+    with the beam through its hole, two fragments, a back-lit face at 30 noise deviations,
+    three faces of different brightness meeting the silhouette), through a real camera
+    (PSF 0.6-1.2 px, 0.5 % noise, 3 % black level, 8 bits): <= 3e-4 of |F| against
+    the mesh's own projection, where a 0.01 px dilation moves the force by >= 5e-5
+    (measured 7.7e-5 to 1.5e-4); Otsu + findContours errs 5x more at least (measured
+    1.2e-3 to 6.7e-3)."""
+    img = render_target(scene.target, scene.pose, CAM, lighting=scene.lighting, face_levels=scene.face_levels,
+                        sensor=Sensor(psf_sigma_px=psf, noise=0.005, black_level=0.03, seed=11))
+    est = estimate_force(img, CAM, TH)
+    ref = scene.truth(TH)
+    assert _sensitivity(est, ref) >= DILATION_MIN
+    err = rel_error(est.force_N, ref, TH)
+    assert err < FORCE_REL_SCENE
+    assert rel_error(otsu_force(img), ref, TH) > 5 * err
+    assert np.max(np.abs(est.force_N - ref)) < ERR_HONEST_FACTOR * est.force_err_N
+    assert est.n_contours == (2 if scene.name in ("frame_hole", "two_fragments") else 1)
+
+
+def test_the_stated_error_is_honest_on_noise_realisations():
+    """The true error is within 3x force_err_N in at least 95 % of 40 noisy images of the
+    scenes and the sensitive cases (PSF 0.6-1.2 px, noise 0.5-1 %)."""
+    rng = np.random.default_rng(5)
+    items = [(s.target, s.pose, s.lighting, s.face_levels, s.truth(TH)) for s in scenes()]
+    items += [(study_target(k[0]), get_case(*k).pose, None, None, None) for k in SENSITIVE]
+    ratios = []
+    for i in range(40):
+        tgt, pose, light, fl, ref = items[i % len(items)]
+        if ref is None:
+            ref = method1(TH, tgt, pose).force_N
+        kw = {"lighting": light} if light is not None else {}
+        sensor = Sensor(psf_sigma_px=float(rng.uniform(0.6, 1.2)), noise=float(rng.uniform(0.005, 0.01)), seed=100 + i)
+        est = estimate_force(render_target(tgt, pose, CAM, sensor=sensor, face_levels=fl, **kw), CAM, TH)
+        ratios.append(np.max(np.abs(est.force_N - ref)) / est.force_err_N)
+    assert np.mean(np.array(ratios) <= ERR_HONEST_FACTOR) >= 0.95
+    # and not uselessly large: the median error is at least a tenth of the stated one
+    assert np.median(ratios) > 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SENSORS)
+def test_27_cases_through_the_sensor(name):
+    from ibs_force.study import CASES
+
+    sensor, tol = SENSORS[name]
+    for c in CASES:
+        ref = method1(TH, study_target(c.target), c.pose).force_N
+        est = estimate_force(render_target(study_target(c.target), c.pose, CAM, sensor=sensor), CAM, TH)
+        assert rel_error(est.force_N, ref, TH) < tol, (c.target, c.case)
+
+
+# --- bad images: a warning or an error, never a confident wrong force --------------------
+def _flags(img):
+    return estimate_force(img, CAM, TH).quality.flags
+
+
+def test_uniform_white_and_grey_images_say_no_space_is_visible():
+    for level in (255, 128):
+        est = estimate_force(np.full((1024, 1024), level, np.uint8), CAM, TH)
+        assert est.quality.flags == ["no_space_visible"] and len(est.warnings) == 1
+
+
+def test_pure_noise_is_not_a_target():
+    img = np.random.default_rng(1).normal(60, 25, (1024, 1024)).clip(0, 255).astype(np.uint8)
+    est = estimate_force(img, CAM, TH)
+    assert "noise_only" in est.quality.flags and not np.any(est.force_N)
+
+
+def test_inverted_image_is_flagged():
+    c = get_case("sphere", 10)
+    img = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor.real_camera())
+    assert "inverted" in _flags(255 - img)
+
+
+def test_saturated_target_is_flagged():
+    c = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), c.pose, CAM, sensor=Sensor(psf_sigma_px=0.6, noise=0.005))
+    sat = np.clip(img.astype(np.int32) * 3, 0, 255).astype(np.uint8)
+    assert "saturated" in _flags(sat)
+
+
+def test_thin_parts_inside_the_cut_are_flagged():
+    """A boom 1.5 px wide across the cut cone beside a box: its edges cannot be placed by the
+    area sums (the window is wider than the part), so the estimate says so."""
+    import trimesh
+
+    from ibs_force.render.targets import Target, combine
+
+    box = trimesh.creation.box((0.6, 0.6, 0.6))
+    boom = trimesh.creation.box((2.0, 0.004, 0.004))
+    tgt = combine(Target("box", box.vertices + [0.7, 0.4, 0], box.faces, True),
+                  Target("boom", boom.vertices, boom.faces, True), name="boom")
+    from ibs_force.study import Pose
+
+    est = estimate_force(render_target(tgt, Pose((0.0, 0.0, 6.0)), CAM, sensor=Sensor.real_camera()), CAM, TH)
+    assert "thin_parts" in est.quality.flags and est.quality.thin_share > 1e-3
+
+
+def test_non_conical_beam_is_refused():
+    img = np.zeros((1024, 1024), np.uint8)
+    with pytest.raises(ValueError, match="conical"):
+        estimate_force(img, CAM, TH.with_(model="selfsimilar", Te_eV=3.0))
