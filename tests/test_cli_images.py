@@ -68,13 +68,70 @@ def test_render_16_bit_and_lit(capsys, tmp_path):
     assert code == 0 and json.loads(out)["force_N"][2] > 0
 
 
+def test_real_camera_through_the_cli(capsys, tmp_path):
+    """The issue's failing image: bright space (30 % of full scale, a 20 % glow) through a
+    real lens and sensor, as a user renders it and estimates it: within 2e-4 of method 1,
+    no warning, the blur measured, and the stated error honest (sphere case 11: a 0.01 px
+    dilation moves its force by 1.4e-4 of |F|)."""
+    code, out, _ = run(capsys, "truth", "--target", "sphere", "--case", "11", "--json")
+    truth = json.loads(out)["force_N"]["method1"]
+    code, _, _ = run(capsys, "render", "--target", "sphere", "--case", "11", "--psf", "0.8", "--noise", "0.005",
+                     "--background", "0.3", "--gradient", "0.2", "--out", tmp_path / "s.png",
+                     "--camera-out", tmp_path / "c.json", "--quiet")
+    assert code == 0
+    code, out, err = run(capsys, "estimate", tmp_path / "s.png", "--camera", tmp_path / "c.json", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["warnings"] == [] and err == ""
+    assert rel_err(d["force_N"], truth) < FORCE_REL_IMAGE_1024
+    assert abs(d["quality"]["psf_sigma_px"] - 0.8) < 0.15 and abs(d["quality"]["background"] - 0.3) < 0.02
+    assert np.max(np.abs(np.subtract(d["force_N"], truth))) < 3 * d["force_err_N"]
+
+
+def test_noise_without_a_target_exits_3_with_a_warning(capsys, rendered, tmp_path):
+    import cv2
+
+    img = np.random.default_rng(0).normal(80, 30, (1024, 1024)).clip(0, 255).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "noise.png"), img)
+    code, out, err = run(capsys, "estimate", tmp_path / "noise.png", "--camera", rendered / "cam.json", "--json")
+    assert code == 3 and json.loads(out)["quality"]["flags"] == ["noise_only"] and "warning: no target" in err
+
+
+def test_inverted_image_warns(capsys, rendered, tmp_path):
+    import cv2
+
+    img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(tmp_path / "inv.png"), 255 - img)
+    code, out, err = run(capsys, "estimate", tmp_path / "inv.png", "--camera", rendered / "cam.json")
+    assert code == 0 and "may be inverted" in out
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["--threshold", "-1"], "--threshold must lie between 0"), (["--threshold", "300"], "full scale (255)"),
+    (["--set", "model=selfsimilar", "--set", "Te_eV=3"], "conical beam"),
+])
+def test_estimate_refuses_bad_options(capsys, rendered, argv, msg):
+    code, out, err = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json", *argv)
+    assert code == 2 and out == "" and msg in err and len(err.strip().splitlines()) == 1
+
+
+def test_overlay_onto_the_input_is_refused(capsys, rendered, tmp_path):
+    import shutil
+
+    img = tmp_path / "in.png"
+    shutil.copy(rendered / "s10.png", img)
+    before = img.read_bytes()
+    code, out, err = run(capsys, "estimate", img, "--camera", rendered / "cam.json", "--overlay", img)
+    assert code == 2 and "also an input" in err and img.read_bytes() == before
+
+
 @pytest.mark.slow
 def test_validate_json_small(capsys):
     code, out, _ = run(capsys, "validate", "--size", "256", "--json")
     d = json.loads(out)
     assert code == 0 and len(d["cases"]) == 27
     c = d["cases"][0]
-    assert set(c) == {"target", "case", "size_px", "force_N"} and set(c["force_N"]) == {"image", "method1"}
+    assert set(c) == {"target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
+                      "naive_rel_error", "warnings"} and set(c["force_N"]) == {"image", "method1"}
     assert c["size_px"] == 256
 
 

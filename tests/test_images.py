@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from ibs_force.cli.validate import naive_force
 from ibs_force.estimator.camera import Camera, camera_from_fov, pixels_to_f_plane, validation_camera, f_plane_to_pixels
 from ibs_force.estimator.contour import Levels, silhouette
 from ibs_force.estimator.estimate import estimate_force
@@ -105,24 +106,14 @@ def test_27_cases_at_1024(truth, case):
         assert est.warnings == []
 
 
-def naive_force(th, img, cam):
-    """cv2.findContours' pixel-centre polygons, as they come, through exact method 3."""
-    import cv2
-
-    _, m = cv2.threshold(img, 100, 1, cv2.THRESH_BINARY)
-    cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    polys = [orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
-             for c, h in zip(cs, hier[0]) if len(c) >= 3]
-    return force_exact(th, polys)
-
-
 @pytest.mark.parametrize("key", [("cylinder", 3), ("sphere", 11)])
 def test_naive_contour_misses_by_far(truth, key):
-    """Measured: the naive contour errs by 1.7e-3 (cylinder 3) and 6.1e-3 (sphere 11)."""
+    """Otsu + cv2.findContours' pixel-centre polygons (cli.validate.naive_force) err by
+    1.7e-3 (cylinder 3) and 6.1e-3 (sphere 11)."""
     th, ref = truth
     c = get_case(*key)
     img = render_target(study_target(c.target), c.pose, CAM)
-    assert rel_error(naive_force(th, img, CAM), ref[key], th) > 5 * FORCE_REL_IMAGE_1024
+    assert rel_error(naive_force(img, CAM, th), ref[key], th) > 5 * FORCE_REL_IMAGE_1024
     assert rel_error(estimate_force(img, CAM, th).force_N, ref[key], th) < FORCE_REL_IMAGE_1024 / 5
 
 

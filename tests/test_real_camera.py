@@ -5,9 +5,9 @@ so that a test that could not fail is seen to be one."""
 import numpy as np
 import pytest
 
-from ibs_force.estimator.camera import pixels_to_f_plane, validation_camera
+from ibs_force.cli.validate import naive_force
+from ibs_force.estimator.camera import validation_camera
 from ibs_force.estimator.estimate import estimate_force
-from ibs_force.estimator.method3 import force_exact, orient
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.render.images import render_target
 from ibs_force.render.sensor import Sensor
@@ -23,19 +23,6 @@ TH = Thruster()
 #: for a 0.01 px dilation (sphere 11: 1.4e-4, sphere 10: 1.1e-4; next cylinder 3 at 4.0e-5,
 #: cylinder 6 at 3.5e-5, the rest 2e-5 and below: their edges lie mostly outside the cut)
 SENSITIVE = [("sphere", 11), ("sphere", 10)]
-
-
-def otsu_force(img, cam=CAM, th=TH):
-    """The naive pipeline, for scale: Otsu's threshold, cv2.findContours' pixel-centre
-    polygons, exact method 3."""
-    import cv2
-
-    img8 = img if img.dtype == np.uint8 else cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    _, m = cv2.threshold(img8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    polys = [orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
-             for c, h in zip(cs, hier[0]) if len(c) >= 3]
-    return force_exact(th, polys)
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +100,7 @@ def test_edge_sensitive_scenes(scene, psf):
     assert _sensitivity(est, ref) >= DILATION_MIN
     err = rel_error(est.force_N, ref, TH)
     assert err < FORCE_REL_SCENE
-    assert rel_error(otsu_force(img), ref, TH) > 5 * err
+    assert rel_error(naive_force(img, CAM, TH), ref, TH) > 5 * err
     assert np.max(np.abs(est.force_N - ref)) < ERR_HONEST_FACTOR * est.force_err_N
     assert est.n_contours == (2 if scene.name in ("frame_hole", "two_fragments") else 1)
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+
 from ibs_force.cli.errors import UserError
 
 
@@ -82,42 +84,70 @@ def cmd_render(args) -> int:
     return 0
 
 
+#: exit status of ``estimate`` when the image holds no meaningful answer (noise, no target)
+EXIT_NO_ANSWER = 3
+NO_ANSWER_FLAGS = ("noise_only",)
+
+
 def cmd_estimate(args) -> int:
     from ibs_force.estimator.camera import load_camera
-    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.estimator.estimate import data_full_scale, estimate_force
     from ibs_force.estimator.io import read_image
     from ibs_force.cli.common import _floats, console, thruster_from_args
 
     th = thruster_from_args(args)
+    if th.model != "conical":
+        raise UserError(f"--set model={th.model}: estimate needs the conical beam (method 3's identity between "
+                        "a surface and its central projection holds for it only)")
     cam = load_camera(args.camera)
     img = read_image(args.image)
     com = _floats(args.com, 3, "--com") if args.com else None
+    if args.overlay:
+        from ibs_force.estimator.io import check_output_path
+
+        check_output_path(args.overlay, "--overlay", inputs=(args.image, args.camera))
+    if args.threshold is not None:
+        full = data_full_scale(img)
+        if not (0 < args.threshold < full):
+            raise UserError(f"--threshold must lie between 0 and the image's full scale ({full:g}), "
+                            f"got {args.threshold:g}")
     est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
     if args.overlay:
         from ibs_force.cli.overlay import write_overlay
 
         write_overlay(args.overlay, img, est, cam, th)
     if args.json:
-        print(json.dumps(est.to_dict()))
+        print(json.dumps(est.to_dict(), allow_nan=False))
+        for w in est.warnings:
+            print(f"warning: {w}", file=sys.stderr)
     else:
         con = console()
         F = est.force_N
         con.print(f"force  F = [{F[0]: .6e}, {F[1]: .6e}, {F[2]: .6e}] N  (frame T)")
+        con.print(f"        +- {est.force_err_N:.2e} N per component (1 sigma, {100 * est.force_err_N / max(np.linalg.norm(F), 1e-300):.3f} % of |F|)"
+                  if np.any(F) else f"        +- {est.force_err_N:.2e} N per component (1 sigma)")
         if est.torque_Nm is not None:
             T = est.torque_Nm
             con.print(f"torque T = [{T[0]: .6e}, {T[1]: .6e}, {T[2]: .6e}] N m  (about the CoM)")
-        con.print(f"contours: {est.n_contours}   time: " + ", ".join(f"{k} {v:.2f} ms" for k, v in est.timings_ms.items()))
+        q = est.quality
+        con.print(f"contours: {est.n_contours}   edge blur: sigma {q.psf_sigma_px:.2f} px   "
+                  f"space: {100 * q.background:.1f} % of full scale   noise: {100 * q.noise:.2f} %")
+        con.print("time: " + ", ".join(f"{k} {v:.2f} ms" for k, v in est.timings_ms.items()))
         for w in est.warnings:
-            con.print(f"[yellow]warning:[/yellow] {w}")
-    for w in est.warnings if args.json else ():
-        print(f"warning: {w}", file=sys.stderr)
-    return 0
+            con.print(f"[bold yellow]warning:[/bold yellow] {w}")
+    return EXIT_NO_ANSWER if any(f in NO_ANSWER_FLAGS for f in est.quality.flags) else 0
+
+
+#: PSF sigmas, px, of ``validate --plot``'s second panel
+PLOT_PSF_PX = (0.0, 0.5, 1.0, 1.5, 2.0)
 
 
 def cmd_validate(args) -> int:
     from rich.progress import Progress
 
-    from ibs_force.tolerances import FORCE_REL_IMAGE_1024
+    from dataclasses import replace
+
+    from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_PSF15
     from ibs_force.cli.common import console, sensor_from_args, thruster_from_args
     from ibs_force.cli.validate import plot_errors, validate
 
@@ -129,25 +159,38 @@ def cmd_validate(args) -> int:
         sizes = sorted({256, 512, 1024, 2048, args.size})
     lighting = lighting_from_args(args)
     sensor = sensor_from_args(args)
-    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
-        task = prog.add_task("rendering and estimating", total=27 * len(sizes))
-        rows = validate(th, sizes, args.supersample, lighting, sensor, progress=lambda: prog.advance(task))
     if args.plot:
-        plot_errors(rows, args.plot, FORCE_REL_IMAGE_1024)
+        from ibs_force.estimator.io import check_output_path
+
+        check_output_path(args.plot, "--plot")
+    psfs = PLOT_PSF_PX if args.plot else ()
+    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs)))
+        rows = validate(th, sizes, args.supersample, lighting, sensor, progress=lambda: prog.advance(task))
+        psf_rows = []
+        for psf in psfs:
+            psf_rows += validate(th, [args.size], args.supersample, lighting, replace(sensor, psf_sigma_px=psf),
+                                 progress=lambda: prog.advance(task), psf_sigma_px=psf)
+    if args.plot:
+        plot_errors(rows, psf_rows, args.plot, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15)
     main_rows = [r for r in rows if r["size_px"] == args.size]
     if args.json:
-        print(json.dumps({"cases": [{k: r[k] for k in ("target", "case", "size_px", "force_N")}
-                                    for r in (rows if args.plot else main_rows)]}))
+        keys = ("target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
+                "naive_rel_error", "warnings")
+        print(json.dumps({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot else main_rows)]},
+                         allow_nan=False))
         return 0
     from rich.table import Table
 
     t = Table(title=f"Image ({args.size} x {args.size} px) against mesh truth, N (frame T)")
-    for col in ("target", "case", "image fx", "image fy", "image fz", "method 1 fz", "error, % of |F|"):
+    for col in ("target", "case", "image fx", "image fy", "image fz", "method 1 fz", "error, % of |F|",
+                "stated 1-sigma, %", "Otsu + findContours, %", "warnings"):
         t.add_column(col, justify="right")
     for r in main_rows:
         Fi, F1 = r["force_N"]["image"], r["force_N"]["method1"]
         t.add_row(r["target"], str(r["case"]), *(f"{v: .4e}" for v in Fi), f"{F1[2]: .4e}",
-                  f"{100 * r['rel_error']:.5f}")
+                  f"{100 * r['rel_error']:.5f}", f"{100 * r['force_err_N'] / max(np.linalg.norm(F1), 1e-300):.5f}"
+                  if np.any(F1) else "-", f"{100 * r['naive_rel_error']:.4f}", str(len(r["warnings"])))
     con = console()
     con.print(t)
     worst = max(r["rel_error"] for r in main_rows)
@@ -189,7 +232,8 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("validate", help="the study's 27 cases rendered, estimated, compared with mesh truth")
     p.add_argument("--size", type=int, default=1024, help="image size, px (default 1024)")
-    p.add_argument("--plot", default=None, help="PNG: error against image size (256 to 2048 px)")
+    p.add_argument("--plot", default=None, metavar="PNG",
+                   help="PNG: error against image size (256 to 2048 px) and against the PSF's sigma (0 to 2 px)")
     p.add_argument("--json", action="store_true")
     add_lighting_options(p)
     add_beam_options(p)

@@ -1,45 +1,75 @@
 """``ibs-force validate``: the study's 27 cases rendered, estimated and compared with mesh truth."""
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ibs_force.estimator.camera import Camera, validation_camera
 from ibs_force.estimator.estimate import estimate_force
-from ibs_force.study import CASES
 from ibs_force.estimator.thruster import Thruster
-from ibs_force.study import rel_error
+from ibs_force.study import CASES, rel_error
+
+
+@lru_cache(maxsize=64)
+def _truth(th: Thruster, target: str, case: int) -> np.ndarray:
+    """Method 1's force for a study case (cached: validate --plot renders each case 9 times)."""
+    from ibs_force.render.targets import method1, study_target
+    from ibs_force.study import get_case
+
+    return method1(th, study_target(target), get_case(target, case).pose).force_N
+
+
+def naive_force(img: np.ndarray, cam: Camera, th: Thruster) -> np.ndarray:
+    """The naive pipeline, for scale: Otsu's threshold, ``cv2.findContours``' pixel-centre
+    polygons as they come, exact method 3. Force (3,), N, frame T."""
+    import cv2
+
+    from ibs_force.estimator.camera import pixels_to_f_plane
+    from ibs_force.estimator.method3 import force_exact, orient
+
+    img8 = img if img.dtype == np.uint8 else cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    _, m = cv2.threshold(img8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    if not cs:
+        return np.zeros(3)
+    polys = [orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
+             for c, h in zip(cs, hier[0]) if len(c) >= 3]
+    return force_exact(th, polys)
 
 
 def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, sensor=None, progress=None,
-             camera_for_size=validation_camera) -> list[dict]:
-    """For each case and image size: image force, method 1, their relative error."""
+             camera_for_size=validation_camera, psf_sigma_px=None) -> list[dict]:
+    """For each case and image size: image force, method 1, their relative error, the
+    stated 1-sigma error and the warnings (``psf_sigma_px``: a tag for the rows)."""
     from ibs_force.render.images import Lighting, render_target
     from ibs_force.render.sensor import Sensor
-    from ibs_force.render.targets import method1, study_target
+    from ibs_force.render.targets import study_target
 
     lighting = lighting or Lighting()
     sensor = sensor or Sensor()
-    truth = {}
     rows = []
     for size in sizes:
         cam: Camera = camera_for_size(size)
         for c in CASES:
-            tgt = study_target(c.target)
-            key = (c.target, c.case)
-            if key not in truth:
-                truth[key] = method1(th, tgt, c.pose).force_N
-            img = render_target(tgt, c.pose, cam, supersample=supersample, lighting=lighting, sensor=sensor)
+            ref = _truth(th, c.target, c.case)
+            img = render_target(study_target(c.target), c.pose, cam, supersample=supersample, lighting=lighting,
+                                sensor=sensor)
             est = estimate_force(img, cam, th)
             rows.append({"target": c.target, "case": c.case, "size_px": int(size),
-                         "force_N": {"image": est.force_N.tolist(), "method1": truth[key].tolist()},
-                         "rel_error": rel_error(est.force_N, truth[key], th), "warnings": est.warnings})
+                         "psf_sigma_px": sensor.psf_sigma_px if psf_sigma_px is None else psf_sigma_px,
+                         "force_N": {"image": est.force_N.tolist(), "method1": ref.tolist()},
+                         "rel_error": rel_error(est.force_N, ref, th),
+                         "naive_rel_error": rel_error(naive_force(img, cam, th), ref, th),
+                         "force_err_N": est.force_err_N, "warnings": est.warnings})
             if progress:
                 progress()
     return rows
 
 
-def plot_errors(rows: list[dict], path, limit: float) -> None:
-    """Error against image size, one line per case, the goal as a dashed line; PNG."""
+def plot_errors(rows: list[dict], psf_rows: list[dict], path, limit: float, limit_psf15: float) -> None:
+    """Two panels, one line per case: error against image size, and (if ``psf_rows``)
+    against the PSF's sigma at one size, the goals as dashed lines; PNG."""
     import io
 
     import matplotlib
@@ -49,25 +79,39 @@ def plot_errors(rows: list[dict], path, limit: float) -> None:
 
     from ibs_force.estimator.io import atomic_write
 
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     floor = 1e-9
-    for target, marker in (("cylinder", "o"), ("sphere", "s")):
-        for case in sorted({r["case"] for r in rows if r["target"] == target}):
-            rr = sorted((r for r in rows if r["target"] == target and r["case"] == case), key=lambda r: r["size_px"])
-            ax.plot([r["size_px"] for r in rr], [max(r["rel_error"], floor) for r in rr], marker=marker,
-                    lw=0.8, ms=3, alpha=0.7, color="C0" if target == "cylinder" else "C1")
+    fig, axes = plt.subplots(1, 2 if psf_rows else 1, figsize=(12 if psf_rows else 7, 4.5), dpi=120, squeeze=False)
+
+    def lines(ax, rr_all, key):
+        for target, marker in (("cylinder", "o"), ("sphere", "s")):
+            for case in sorted({r["case"] for r in rr_all if r["target"] == target}):
+                rr = sorted((r for r in rr_all if r["target"] == target and r["case"] == case), key=lambda r: r[key])
+                ax.plot([r[key] for r in rr], [max(r["rel_error"], floor) for r in rr], marker=marker,
+                        lw=0.8, ms=3, alpha=0.7, color="C0" if target == "cylinder" else "C1")
+        ax.plot([], [], "o-", color="C0", label="cylinder cases")
+        ax.plot([], [], "s-", color="C1", label="sphere cases")
+        ax.set_yscale("log")
+        ax.set_ylabel("|F_image - F_method1|_max / |F|")
+        ax.grid(True, which="both", alpha=0.3)
+
+    ax = axes[0, 0]
+    lines(ax, rows, "size_px")
     ax.axhline(limit, ls="--", color="k", lw=1, label=f"goal {limit:g} at 1024 px")
-    ax.plot([], [], "o-", color="C0", label="cylinder cases")
-    ax.plot([], [], "s-", color="C1", label="sphere cases")
     ax.set_xscale("log", base=2)
     sizes = sorted({r["size_px"] for r in rows})
     ax.set_xticks(sizes, [str(v) for v in sizes])
-    ax.set_yscale("log")
     ax.set_xlabel("image size (px)")
-    ax.set_ylabel("|F_image - F_method1|_max / |F|")
-    ax.set_title(f"Image force against mesh truth, 27 cases (errors below {floor:g} drawn at it)")
-    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title(f"against image size (errors below {floor:g} drawn at it)", fontsize=10)
     ax.legend(fontsize=8)
+    if psf_rows:
+        ax = axes[0, 1]
+        lines(ax, psf_rows, "psf_sigma_px")
+        ax.plot([0, 1], [limit, limit], "k--", lw=1, label=f"goal {limit:g} (sigma <= 1 px)")
+        ax.plot([1.5], [limit_psf15], "kv", label=f"goal {limit_psf15:g} (sigma 1.5 px)")
+        ax.set_xlabel(f"PSF sigma (px), {psf_rows[0]['size_px']} px images")
+        ax.set_title("against the optics' blur", fontsize=10)
+        ax.legend(fontsize=8)
+    fig.suptitle("Image force against mesh truth, the study's 27 cases")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)

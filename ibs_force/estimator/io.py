@@ -9,9 +9,10 @@ import numpy as np
 
 
 def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (temporary file, then rename)."""
+    """Write ``data`` to ``path`` whole or not at all (a temporary file beside it, its name
+    cut to 200 characters so that any legal name serves, then renamed)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.")
+    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name[:200]}.")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -23,6 +24,32 @@ def atomic_write(path: str | Path, data: bytes) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def check_output_path(path: str | Path, option: str, inputs=()) -> Path:
+    """The one check of an output path, before any work: a ``ValueError`` naming the
+    option and the path if it is empty, a folder, under a missing folder or a file, not
+    writable, too long a name for the file system, or one of the ``inputs``."""
+    if not str(path).strip():
+        raise ValueError(f"{option}: the output path is empty")
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {p}: is a folder; give a file name")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise ValueError(f"{option} {p}: the folder {parent} does not exist")
+    if not parent.is_dir():
+        raise ValueError(f"{option} {p}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {p}: the folder {parent} is not writable")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ValueError(f"{option} {p}: the file is read-only")
+    if len(p.name.encode()) > 255:
+        raise ValueError(f"{option} {p}: the file name is too long ({len(p.name)} characters)")
+    for inp in inputs:
+        if inp is not None and Path(inp).exists() and p.exists() and p.resolve() == Path(inp).resolve():
+            raise ValueError(f"{option} {p}: is also an input; choose another file")
+    return p
 
 
 def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
