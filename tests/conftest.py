@@ -2,7 +2,6 @@ import os
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-import numpy as np
 import pytest
 
 from ibs_force.estimator.thruster import Thruster

@@ -67,7 +67,7 @@ def test_truth_json_for_a_mesh_file(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv,msg", [
-    (["paper", "--rings", "0"], "positive"),
+    (["paper", "--rings", "0"], "between 1 and 1000"),
     (["paper", "--set", "alpha0_deg=-3"], "alpha0_deg"),
     (["paper", "--set", "colour=3"], "NAME=VALUE"),
     (["paper", "--te", "-1", "--convergence"], "--te"),

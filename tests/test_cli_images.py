@@ -185,7 +185,7 @@ def test_render_bad_input_writes_nothing(capsys, tmp_path):
     code, _, err = run(capsys, "render", "--case", "9", "--size", "10x10", "--out", out)
     assert code == 2 and "--size" in err and not out.exists()
     code, _, err = run(capsys, "render", "--com", "0,0,-3", "--out", out)
-    assert code == 2 and "behind" in err and not out.exists()
+    assert code == 2 and "ahead of the beam" in err and not out.exists()
     code, _, err = run(capsys, "render", "--case", "9", "--noise", "2", "--out", out)
     assert code == 2 and "noise" in err and not out.exists()
     assert list(tmp_path.iterdir()) == []

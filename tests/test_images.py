@@ -9,7 +9,6 @@ from ibs_force.estimator.camera import Camera, camera_from_fov, pixels_to_f_plan
 from ibs_force.estimator.contour import Levels, silhouette
 from ibs_force.estimator.estimate import estimate_force
 from ibs_force.estimator.frames import GL_FROM_CV, R_T_from_M_krylov, pose_gl_from_cv
-from ibs_force.estimator.method3 import force_exact, orient
 from ibs_force.study import CASES, Pose, get_case
 from ibs_force.tolerances import FORCE_REL_IMAGE_1024
 from ibs_force.study import rel_error

@@ -100,16 +100,14 @@ def calibrate_images(images: dict, board: Board, model: str = "radial", progress
     return Calibration(cam, float(rms), per, rejected, resid)
 
 
-def plot_residuals(cal: Calibration, path) -> None:
-    """Residual vectors of every corner, and each view's RMS; PNG."""
-    import io
-
+def residuals_png(cal: Calibration) -> bytes:
+    """Residual vectors of every corner, and each view's RMS: a PNG's bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ibs_force.estimator.io import atomic_write
+    from ibs_force.estimator.io import figure_png
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4.2), dpi=110)
     for d in cal.residuals_px.values():
@@ -129,7 +127,4 @@ def plot_residuals(cal: Calibration, path) -> None:
     b.set_ylabel("RMS (px)")
     b.set_title("per view")
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    plt.close(fig)
-    atomic_write(path, buf.getvalue())
+    return figure_png(fig)

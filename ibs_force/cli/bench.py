@@ -60,6 +60,8 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
         ("estimate_1024_projection_ms", "  projection onto the f-plane", "ms", ""),
         ("estimate_1024_integration_ms", "  integration (method 3 on the segments)", "ms", ""),
+        ("estimate_1024_real_ms", "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)", "ms",
+         "must be <= 2 ms"),
         ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
         ("estimate_over_naive", "estimate / baseline", "", ""),
     ]
@@ -100,4 +102,8 @@ def bench_estimate(th, repeat: int) -> dict:
 
     out["naive_contour_1024_ms"] = 1e3 * _median_time(naive, repeat)
     out["estimate_over_naive"] = out["estimate_1024_ms"] / out["naive_contour_1024_ms"]
+    from ibs_force.render.sensor import Sensor
+
+    real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
+    out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
     return out

@@ -1,45 +1,53 @@
 """Subcommands of the camera: calibrate, render-board, camera."""
 from __future__ import annotations
 
-import json
+import os
 import sys
 
+from ibs_force.cli.common import print_json
 from ibs_force.cli.errors import UserError
 
 
 def _board(args):
+    import math
+
     from ibs_force.calib.board import Board
 
     try:
         cols, rows = (int(v) for v in args.board.lower().split("x"))
-        return Board(cols, rows, args.square)
-    except ValueError as exc:
-        raise UserError(f"--board takes COLSxROWS inner corners and --square a side in metres: {exc}") from None
+    except ValueError:
+        raise UserError(f"--board takes COLSxROWS inner corners, e.g. 9x6, got {args.board!r}") from None
+    if not (2 <= cols <= 100 and 2 <= rows <= 100):
+        raise UserError(f"--board: 2 to 100 inner corners each way, got {args.board!r}")
+    if not (math.isfinite(args.square) and 1e-4 <= args.square <= 10):
+        raise UserError(f"--square: a square's side in metres, 1e-4 to 10, got {args.square}")
+    return Board(cols, rows, args.square)
 
 
 def cmd_calibrate(args) -> int:
     from rich.progress import Progress
 
-    from ibs_force.calib.calibrate import calibrate_images, plot_residuals
-    from ibs_force.estimator.camera import save_camera
-    from ibs_force.estimator.io import read_image
+    from ibs_force.calib.calibrate import calibrate_images, residuals_png
+    from ibs_force.estimator.camera import camera_bytes
+    from ibs_force.estimator.io import check_output_path, read_image, write_all
     from ibs_force.cli.common import console
 
     board = _board(args)
-    images = {}
-    for p in args.images:
-        try:
-            images[p] = read_image(p, gray=True)
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
+    check_output_path(args.output, "-o", args.images)
+    if args.plot:
+        check_output_path(args.plot, "--plot", args.images)
+        if os.path.abspath(args.plot) == os.path.abspath(args.output):
+            raise UserError("--plot and -o name the same file")
+    images = {p: read_image(p, gray=True) for p in args.images}
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("finding corners", total=len(images))
         cal = calibrate_images(images, board, args.model, progress=lambda: prog.advance(task))
-    save_camera(cal.camera, args.output)
+    outputs = {args.output: camera_bytes(cal.camera)}
     if args.plot:
-        plot_residuals(cal, args.plot)
+        outputs[args.plot] = residuals_png(cal)
+    write_all(outputs)
     if args.json:
-        print(json.dumps(cal.to_json()))
+        print_json(cal.to_json())
         return 0
     con = console()
     K, d = cal.camera.K, cal.camera.dist
@@ -60,34 +68,59 @@ def cmd_render_board(args) -> int:
     from pathlib import Path
 
     from ibs_force.calib.board import render_board_views
+    from ibs_force.cli.image_cmds import _check_int
     from ibs_force.estimator.camera import load_camera
     from ibs_force.cli.common import sensor_from_args
-    from ibs_force.estimator.io import write_png
+    from ibs_force.estimator.io import check_output_path, png_bytes, write_all
 
-    if not 1 <= args.n <= 500:
-        raise UserError("-n must lie between 1 and 500")
-    cam = load_camera(args.camera)
+    _check_int(args.n, 1, 500, "-n")
+    _check_int(args.supersample, 1, 8, "--supersample")
+    board = _board(args)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    views, _ = render_board_views(_board(args), cam, args.n, args.seed, args.supersample,
-                                  sensor_from_args(args, black_level=0.08 if args.black_level is None else args.black_level))
-    for k, img in enumerate(views):
-        write_png(out / f"board_{k:02d}.png", img)
+    if not str(args.out).strip():
+        raise UserError("--out: the folder name is empty")
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: is a file, not a folder")
+    names = [out / f"board_{k:02d}.png" for k in range(args.n)]
+    if out.is_dir():
+        for p in names:
+            check_output_path(p, "--out", [args.camera])
+    else:
+        check_output_path(out, "--out", [args.camera])  # its parent must exist and be writable
+    cam = load_camera(args.camera)
+    sensor = sensor_from_args(args, black_level=0.08 if args.black_level is None else args.black_level)
+    views, _ = render_board_views(board, cam, args.n, args.seed, args.supersample, sensor)
+    blobs = {p: png_bytes(img, str(p)) for p, img in zip(names, views)}
+    made = not out.exists()
+    out.mkdir(exist_ok=True)
+    try:
+        write_all(blobs)
+    except BaseException:
+        if made:
+            out.rmdir()
+        raise
     print(f"wrote {len(views)} views to {out}/")
     return 0
 
 
 def cmd_camera(args) -> int:
     from ibs_force.estimator.camera import camera_from_fov, save_camera
+    from ibs_force.estimator.io import check_output_path
     from ibs_force.cli.common import _floats
     from ibs_force.cli.image_cmds import _size
 
+    check_output_path(args.output, "-o")
     w, h = _size(args.size)
     dist = _floats(args.dist, 5, "--dist") if args.dist else (0.0,) * 5
     off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
     cam = camera_from_fov(w, h, args.fov, aspect=args.aspect, principal_offset_px=off, dist=dist)
     save_camera(cam, args.output)
     print(f"wrote {args.output}")
+    from ibs_force.estimator.camera import distortion_warning
+
+    warn = distortion_warning(cam)
+    if warn:
+        print(f"warning: {warn}", file=sys.stderr)
     return 0
 
 

@@ -20,6 +20,19 @@ def _floats(text: str, n: int, what: str) -> tuple:
     return vals
 
 
+def print_json(obj) -> None:
+    """One JSON object on stdout; a result that is not finite (NaN, infinity) is an error,
+    never printed."""
+    import json
+
+    try:
+        text = json.dumps(obj, allow_nan=False)
+    except ValueError:
+        raise UserError("the result is not finite (NaN or infinity): a parameter or the camera file is out of "
+                        "the range the models hold for") from None
+    print(text)
+
+
 def thruster_from_args(args, **overrides):
     """Thruster from ``--set NAME=VALUE`` options (the study's values by default)."""
     from dataclasses import fields
@@ -67,6 +80,8 @@ def target_from_args(args):
     from ibs_force.cli.truth import resolve_target
 
     com = _floats(args.com, 3, "--com") if args.com else None
+    if com is not None and com[2] <= 0:
+        raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
     ang = _floats(args.angles, 3, "--angles") if args.angles else None
     com_M = _floats(args.com_mesh, 3, "--com-mesh") if args.com_mesh else None
     if args.case is None and com is None and args.target in ("cylinder", "sphere"):

@@ -1,11 +1,12 @@
 """Subcommands on images: render, estimate, validate."""
 from __future__ import annotations
 
-import json
+import os
 import sys
 
 import numpy as np
 
+from ibs_force.cli.common import print_json
 from ibs_force.cli.errors import UserError
 
 
@@ -24,6 +25,8 @@ def lighting_from_args(args):
     from ibs_force.cli.common import _floats
 
     kw = {"mode": args.lighting}
+    if args.lighting != "sun" and (args.sun or args.ambient is not None):
+        raise UserError("--sun and --ambient shade a sunlit target: add --lighting sun")
     if args.sun:
         kw["sun_dir_T"] = _floats(args.sun, 3, "--sun")
     if args.ambient is not None:
@@ -46,13 +49,29 @@ def add_lighting_options(p) -> None:
     add_sensor_options(p)
 
 
+def _check_int(value: int, lo: int, hi: int, option: str) -> int:
+    if not lo <= value <= hi:
+        raise UserError(f"{option} must lie between {lo} and {hi}, got {value}")
+    return value
+
+
 def cmd_render(args) -> int:
-    from ibs_force.estimator.camera import camera_from_fov, load_camera, save_camera, validation_camera
-    from ibs_force.cli.common import console, sensor_from_args, target_from_args, thruster_from_args
-    from ibs_force.estimator.io import write_png
+    import math
+
+    from ibs_force.estimator.camera import camera_bytes, camera_from_fov, load_camera, validation_camera
+    from ibs_force.cli.common import _floats, console, sensor_from_args, target_from_args, thruster_from_args
+    from ibs_force.estimator.io import check_output_path, png_bytes, write_all
     from ibs_force.render.images import render_target
 
+    inputs = [p for p in (args.camera, args.target) if p]
+    check_output_path(args.out, "--out", inputs)
+    if args.camera_out:
+        check_output_path(args.camera_out, "--camera-out", inputs)
+        if os.path.abspath(args.camera_out) == os.path.abspath(args.out):
+            raise UserError("--camera-out and --out name the same file")
+    _check_int(args.supersample, 1, 8, "--supersample")
     th = thruster_from_args(args)
+    lighting, sensor = lighting_from_args(args), sensor_from_args(args)
     target, pose = target_from_args(args)
     if args.camera:
         cam = load_camera(args.camera)
@@ -60,18 +79,18 @@ def cmd_render(args) -> int:
         w, h = _size(args.size)
         if args.fov is None:
             base = validation_camera(w, th.alpha0_deg)
-            fov = 2 * __import__("math").degrees(__import__("math").atan(w / 2 / base.K[0, 0]))
+            fov = 2 * math.degrees(math.atan(w / 2 / base.K[0, 0]))
         else:
             fov = args.fov
-        from ibs_force.cli.common import _floats
-
+        if not (math.isfinite(args.aspect) and 0.1 <= args.aspect <= 10):
+            raise UserError(f"--aspect (fy / fx) must lie between 0.1 and 10, got {args.aspect}")
         off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
         cam = camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
-    img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting_from_args(args),
-                        sensor=sensor_from_args(args))
-    write_png(args.out, img)
+    img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting, sensor=sensor)
+    outputs = {args.out: png_bytes(img, args.out)}
     if args.camera_out:
-        save_camera(cam, args.camera_out)
+        outputs[args.camera_out] = camera_bytes(cam)
+    write_all(outputs)
     if not args.quiet:
         con = console()
         con.print(f"wrote {args.out} ({cam.width} x {cam.height}, {args.bits}-bit)"
@@ -92,7 +111,7 @@ NO_ANSWER_FLAGS = ("noise_only",)
 def cmd_estimate(args) -> int:
     from ibs_force.estimator.camera import load_camera
     from ibs_force.estimator.estimate import data_full_scale, estimate_force
-    from ibs_force.estimator.io import read_image
+    from ibs_force.estimator.io import atomic_write, check_output_path, read_image
     from ibs_force.cli.common import _floats, console, thruster_from_args
 
     th = thruster_from_args(args)
@@ -102,9 +121,9 @@ def cmd_estimate(args) -> int:
     cam = load_camera(args.camera)
     img = read_image(args.image)
     com = _floats(args.com, 3, "--com") if args.com else None
+    if com is not None and com[2] <= 0:
+        raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
     if args.overlay:
-        from ibs_force.estimator.io import check_output_path
-
         check_output_path(args.overlay, "--overlay", inputs=(args.image, args.camera))
     if args.threshold is not None:
         full = data_full_scale(img)
@@ -113,11 +132,11 @@ def cmd_estimate(args) -> int:
                             f"got {args.threshold:g}")
     est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
     if args.overlay:
-        from ibs_force.cli.overlay import write_overlay
+        from ibs_force.cli.overlay import overlay_png
 
-        write_overlay(args.overlay, img, est, cam, th)
+        atomic_write(args.overlay, overlay_png(img, est, cam, th))
     if args.json:
-        print(json.dumps(est.to_dict(), allow_nan=False))
+        print_json(est.to_dict())
         for w in est.warnings:
             print(f"warning: {w}", file=sys.stderr)
     else:
@@ -149,7 +168,8 @@ def cmd_validate(args) -> int:
 
     from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_PSF15
     from ibs_force.cli.common import console, sensor_from_args, thruster_from_args
-    from ibs_force.cli.validate import plot_errors, validate
+    from ibs_force.cli.validate import errors_png, validate
+    from ibs_force.estimator.io import atomic_write, check_output_path
 
     th = thruster_from_args(args)
     if args.size < 64 or args.size > 4096:
@@ -160,9 +180,8 @@ def cmd_validate(args) -> int:
     lighting = lighting_from_args(args)
     sensor = sensor_from_args(args)
     if args.plot:
-        from ibs_force.estimator.io import check_output_path
-
         check_output_path(args.plot, "--plot")
+    _check_int(args.supersample, 1, 8, "--supersample")
     psfs = PLOT_PSF_PX if args.plot else ()
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs)))
@@ -172,13 +191,12 @@ def cmd_validate(args) -> int:
             psf_rows += validate(th, [args.size], args.supersample, lighting, replace(sensor, psf_sigma_px=psf),
                                  progress=lambda: prog.advance(task), psf_sigma_px=psf)
     if args.plot:
-        plot_errors(rows, psf_rows, args.plot, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15)
+        atomic_write(args.plot, errors_png(rows, psf_rows, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15))
     main_rows = [r for r in rows if r["size_px"] == args.size]
     if args.json:
         keys = ("target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
                 "naive_rel_error", "warnings")
-        print(json.dumps({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot else main_rows)]},
-                         allow_nan=False))
+        print_json({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot else main_rows)]})
         return 0
     from rich.table import Table
 

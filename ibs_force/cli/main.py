@@ -1,11 +1,9 @@
 """The ``ibs-force`` command. Each subcommand imports what it needs when it runs."""
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 
-from ibs_force.cli.common import (add_beam_options, add_target_options, console, target_from_args,
+from ibs_force.cli.common import (add_beam_options, add_target_options, console, print_json, target_from_args,
                                   thruster_from_args)
 from ibs_force.cli.errors import UserError
 
@@ -17,8 +15,8 @@ def cmd_paper(args) -> int:
     from ibs_force.cli import paper
     from ibs_force.cli.report import paper_tables
 
-    if args.rings < 1 or (args.sectors is not None and args.sectors < 1):
-        raise UserError("--rings and --sectors must be positive integers")
+    if not 1 <= args.rings <= 1000 or (args.sectors is not None and not 1 <= args.sectors <= 2000):
+        raise UserError("--rings must lie between 1 and 1000 and --sectors between 1 and 2000")
     th = thruster_from_args(args)
     m1_th = None
     if args.te is not None:
@@ -30,9 +28,9 @@ def cmd_paper(args) -> int:
         case = paper.default_convergence_case()
         ref, rows = paper.convergence(th, case, cut=cut)
         if args.json:
-            print(json.dumps({"target": case.target, "case": case.case, "method3_exact": ref.tolist(),
-                              "rows": [{"rings": I, "sectors": 2 * I, "force_N": F.tolist(), "rel_error": e}
-                                       for I, F, e in rows]}))
+            print_json({"target": case.target, "case": case.case, "method3_exact": ref.tolist(),
+                        "rows": [{"rings": I, "sectors": 2 * I, "force_N": F.tolist(), "rel_error": e}
+                                 for I, F, e in rows]})
         else:
             from ibs_force.cli.report import convergence_tables
 
@@ -45,7 +43,7 @@ def cmd_paper(args) -> int:
         results = paper.compute_all(th, progress=lambda: prog.advance(task), rings=args.rings,
                                     sectors=args.sectors, cut=cut, method1_thruster=m1_th)
     if args.json:
-        print(json.dumps({"cases": [r.to_json() for r in results]}))
+        print_json({"cases": [r.to_json() for r in results]})
     else:
         paper_tables(console(), results, th, args.rings, args.sectors or 2 * args.rings, cut, args.te)
     return 0
@@ -53,13 +51,17 @@ def cmd_paper(args) -> int:
 
 # --- truth ----------------------------------------------------------------------------
 def cmd_truth(args) -> int:
+    import numpy as np
+
     from ibs_force.cli.truth import truth
 
-    th = thruster_from_args(args, **({"model": "selfsimilar", "Te_eV": args.te} if args.te else {}))
+    if args.te is not None and not (args.te > 0 and np.isfinite(args.te)):
+        raise UserError(f"--te must be a positive number of eV, got {args.te}")
+    th = thruster_from_args(args, **({"model": "selfsimilar", "Te_eV": args.te} if args.te is not None else {}))
     target, pose = target_from_args(args)
     out = truth(th, target, pose, cut=not args.no_cut)
     if args.json:
-        print(json.dumps(out))
+        print_json(out)
     else:
         con = console()
         con.print(f"{out['target']} at B = {out['com_m']} m, angles {out['angles_deg']} deg "
@@ -75,9 +77,11 @@ def cmd_truth(args) -> int:
 def cmd_bench(args) -> int:
     from ibs_force.cli.bench import run_bench
 
+    if not 1 <= args.repeat <= 100000:
+        raise UserError(f"--repeat must lie between 1 and 100000, got {args.repeat}")
     out = run_bench(repeat=args.repeat, quick=args.quick)
     if args.json:
-        print(json.dumps({k: v for k, v in out.items() if not k.startswith("_")}))
+        print_json({k: v for k, v in out.items() if not k.startswith("_")})
     else:
         from ibs_force.cli.report import bench_report
 
@@ -85,14 +89,16 @@ def cmd_bench(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="ibs-force", description=(
+def build_parser():
+    from ibs_force.cli.errors import OneLineParser
+
+    ap = OneLineParser(prog="ibs-force", description=(
         "Force of an ion beam shepherd's plume on a space-debris target, from its central "
         "projection (Fokov & Khoroshylov, 2016)."))
     from ibs_force import __version__
 
     ap.add_argument("--version", action="version", version=f"ibs-force {__version__}")
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
 
     p = sub.add_parser("paper", help="reproduce the study's tables (methods 1, 2, 3)")
     p.add_argument("--rings", type=int, default=20, help="I, rings of the grid method 3 (default 20)")
@@ -127,16 +133,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    import os
+
+    from ibs_force.cli.errors import report
+
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (UserError, ValueError, FileNotFoundError) as exc:
-        print(f"ibs-force {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("ibs-force: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # the one error boundary (cli.errors)
+        if os.environ.get("IBS_FORCE_DEBUG"):
+            raise
+        return report(args.command, exc)
 
 
 if __name__ == "__main__":

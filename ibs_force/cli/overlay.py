@@ -4,11 +4,13 @@ from __future__ import annotations
 import numpy as np
 
 
-def write_overlay(path, img: np.ndarray, est, cam, th) -> None:
+def overlay_png(img: np.ndarray, est, cam, th) -> bytes:
+    """The image with the sub-pixel contour (green), the beam's rings at 1/4 ... 1 of the
+    cut cone (orange, red), the axis, the force and the warnings: a PNG's bytes."""
     import cv2
 
     from ibs_force.estimator.estimate import cut_circle_px
-    from ibs_force.estimator.io import write_png
+    from ibs_force.estimator.io import png_bytes
 
     g = img.astype(np.float32)
     if g.ndim == 3:
@@ -32,4 +34,4 @@ def write_overlay(path, img: np.ndarray, est, cam, th) -> None:
     for k, w in enumerate(est.warnings):
         cv2.putText(out, "warning: " + w[:90], (8, 40 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1,
                     cv2.LINE_AA)
-    write_png(path, out)
+    return png_bytes(out, "overlay")

@@ -67,17 +67,15 @@ def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, s
     return rows
 
 
-def plot_errors(rows: list[dict], psf_rows: list[dict], path, limit: float, limit_psf15: float) -> None:
+def errors_png(rows: list[dict], psf_rows: list[dict], limit: float, limit_psf15: float) -> bytes:
     """Two panels, one line per case: error against image size, and (if ``psf_rows``)
-    against the PSF's sigma at one size, the goals as dashed lines; PNG."""
-    import io
-
+    against the PSF's sigma at one size, the goals as dashed lines: a PNG's bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ibs_force.estimator.io import atomic_write
+    from ibs_force.estimator.io import figure_png
 
     floor = 1e-9
     fig, axes = plt.subplots(1, 2 if psf_rows else 1, figsize=(12 if psf_rows else 7, 4.5), dpi=120, squeeze=False)
@@ -112,7 +110,4 @@ def plot_errors(rows: list[dict], psf_rows: list[dict], path, limit: float, limi
         ax.set_title("against the optics' blur", fontsize=10)
         ax.legend(fontsize=8)
     fig.suptitle("Image force against mesh truth, the study's 27 cases")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    atomic_write(path, buf.getvalue())
+    return figure_png(fig)

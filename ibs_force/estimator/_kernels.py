@@ -61,7 +61,7 @@ def _bit(mask, r, c):
 #: shading's slope, extrapolated across the window, dominates there)
 PLATEAU_SHARP = 2
 PLATEAU_BLURRED = 3
-ACROSS_BLURRED = 2
+ACROSS_BLURRED = 1
 
 
 @njit(cache=True, error_model="numpy")

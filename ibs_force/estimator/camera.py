@@ -16,6 +16,16 @@ import numpy as np
 from ibs_force.estimator.io import atomic_write
 
 
+#: what a camera file may hold: fields of view (degrees), distortion coefficients
+FOV_MIN_DEG = 0.01
+FOV_MAX_DEG = 179.0
+DIST_MAX = 1e4
+#: a distortion is invertible across the image if undistorting and distorting again
+#: returns every pixel to within this many pixels
+DIST_ROUND_TRIP_PX = 0.01
+CAMERA_FILE_MAX_BYTES = 1 << 20
+
+
 @dataclass(frozen=True, eq=False)  # arrays inside: identity is the only equality that holds
 class Camera:
     """image_size: (w, h) pixels. K: (3, 3). dist: (5,) k1, k2, p1, p2, k3.
@@ -64,14 +74,49 @@ def _check_camera(cam: Camera) -> None:
     fx, fy = cam.K[0, 0], cam.K[1, 1]
     if fx <= 0 or fy <= 0 or cam.K[0, 1] != 0 or cam.K[1, 0] != 0 or not np.allclose(cam.K[2], [0, 0, 1]):
         raise ValueError("camera K must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
+    for name, f, n in (("fx", fx, w), ("fy", fy, h)):  # a field of view between FOV_MIN and FOV_MAX
+        fov = 2 * math.degrees(math.atan(n / (2 * f)))
+        if not FOV_MIN_DEG <= fov <= FOV_MAX_DEG:
+            raise ValueError(f"camera {name} = {f:g} px gives a field of view of {fov:.3g} degrees over "
+                             f"{n} pixels; it must lie between {FOV_MIN_DEG:g} and {FOV_MAX_DEG:g}")
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    if not (-w <= cx <= 2 * w and -h <= cy <= 2 * h):
+        raise ValueError(f"camera principal point ({cx:g}, {cy:g}) lies more than an image width or height "
+                         f"outside the {w} x {h} image")
     if cam.dist.shape != (5,) or not np.all(np.isfinite(cam.dist)):
         raise ValueError("camera dist must hold 5 finite numbers (k1, k2, p1, p2, k3)")
+    if np.any(np.abs(cam.dist) > DIST_MAX):
+        raise ValueError(f"camera dist coefficients must lie within +-{DIST_MAX:g}, got {cam.dist.tolist()}")
     R = cam.R_T_from_cam
     if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
             or np.linalg.det(R) < 0:
         raise ValueError("camera R_T_from_cam must be a 3 x 3 rotation matrix")
     if cam.t_T_cam.shape != (3,) or not np.all(np.isfinite(cam.t_T_cam)):
         raise ValueError("camera t_T_cam must hold 3 finite numbers (metres)")
+
+
+def distortion_warning(cam: Camera, n: int = 33) -> str | None:
+    """A sentence if the camera's distortion cannot be inverted across its image (undistort
+    then distort again misses an n x n grid of pixels, border included, by more than
+    DIST_ROUND_TRIP_PX), else None."""
+    if not cam.distorted:
+        return None
+    import cv2
+
+    w, h = cam.image_size
+    u, v = np.meshgrid(np.linspace(-0.5, w - 0.5, n), np.linspace(-0.5, h - 0.5, n))
+    uv = np.c_[u.ravel(), v.ravel()]
+    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
+                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
+    back, _ = cv2.projectPoints(np.c_[xy, np.ones(len(xy))].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K,
+                                cam.dist)
+    miss = np.linalg.norm(back.reshape(-1, 2) - uv, axis=1)
+    miss = np.where(np.isfinite(miss), miss, np.inf)
+    k = int(np.argmax(miss))
+    if miss[k] <= DIST_ROUND_TRIP_PX:
+        return None
+    return (f"the camera's distortion cannot be inverted across the image: at pixel ({uv[k, 0]:.0f}, {uv[k, 1]:.0f}) "
+            f"undistorting and distorting again misses by {miss[k]:.3g} px; edges there are placed wrongly")
 
 
 def camera_from_fov(width: int, height: int, fov_deg: float, R_T_from_cam=None, t_T_cam=None,
@@ -102,11 +147,21 @@ def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) 
 def load_camera(path: str | Path) -> Camera:
     """Read a camera file (JSON, physics notes §6). Raises ValueError with a clear message."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"camera file {path}: is a folder, not a file")
+    if not path.is_file():
+        raise ValueError(f"camera file not found: {path}")
+    if path.stat().st_size > CAMERA_FILE_MAX_BYTES:
+        raise ValueError(f"camera file {path}: {path.stat().st_size} bytes, too large for a camera file")
     try:
         d = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"camera file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except PermissionError:
+        raise ValueError(f"camera file {path}: no permission to read it") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"camera file {path} is not text (JSON)") from None
+    except RecursionError:
+        raise ValueError(f"camera file {path}: nested too deeply to be a camera file") from None
+    except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"camera file {path} is not valid JSON: {exc}") from None
     if not isinstance(d, dict):
         raise ValueError(f"camera file {path}: expected a JSON object")
@@ -120,7 +175,10 @@ def load_camera(path: str | Path) -> Camera:
         arrays = {}
         for k, shape in (("K", (3, 3)), ("dist", (5,)), ("R_T_from_cam", (3, 3)), ("t_T_cam", (3,))):
             if k in d:
-                a = np.asarray(d[k], dtype=float)
+                try:
+                    a = np.asarray(d[k], dtype=float)
+                except (ValueError, TypeError):
+                    raise ValueError(f"{k} must be {' x '.join(map(str, shape))} numbers") from None
                 if a.shape != shape:
                     raise ValueError(f"{k} must have shape {shape}, got {a.shape}")
                 arrays[k] = a
@@ -135,8 +193,14 @@ def load_camera(path: str | Path) -> Camera:
         raise ValueError(f"camera file {path}: {exc}") from None
 
 
+def camera_bytes(cam: Camera) -> bytes:
+    """The camera file's text (JSON), encoded."""
+    return (json.dumps(cam.to_json(), indent=2) + "\n").encode()
+
+
 def save_camera(cam: Camera, path: str | Path) -> None:
-    atomic_write(path, (json.dumps(cam.to_json(), indent=2) + "\n").encode())
+    """Write a camera file whole or not at all."""
+    atomic_write(path, camera_bytes(cam))
 
 
 def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:

@@ -19,10 +19,11 @@ from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator._kernels import boundary_segments
+from ibs_force.estimator._kernels import ACROSS_BLURRED, boundary_segments
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
-HALF_PER_SIGMA = 3.0  # ... and over +-(HALF_PER_SIGMA PSF sigma + 1) pixels on blurred ones
+SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
+HALF_PER_SIGMA = 3.0  # blurred ones: +-(HALF_PER_SIGMA sigma + ACROSS_BLURRED) pixels (half_window)
 HALF_MAX = 8
 THRESHOLD_NOISE = 6.0  # the mask's threshold: this many noise deviations above space ...
 THRESHOLD_RANGE = 0.04  # ... and at least this fraction of the way to the bright end
@@ -317,9 +318,14 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 512) -> tuple[fl
 
 
 def half_window(psf_sigma_px: float) -> int:
-    """Half-width of the area sums for edges blurred by ``psf_sigma_px``: the window must
-    hold the whole transition."""
-    return int(np.clip(np.ceil(HALF_PER_SIGMA * psf_sigma_px + 1.0), HALF_MIN, HALF_MAX))
+    """Half-width of the area sums for edges blurred by ``psf_sigma_px``: HALF_MIN on
+    sharp images; on blurred ones the window must hold the whole transition and keep the
+    plateau's pixels, averaged across the line (``_kernels.ACROSS_BLURRED``), clear of it:
+    on a 45-degree edge the outermost of them lies ACROSS_BLURRED pixels nearer the edge,
+    plus half a pixel of its own and half a pixel of the edge's offset."""
+    if psf_sigma_px <= SHARP_SIGMA_PX:
+        return HALF_MIN
+    return int(np.clip(np.ceil(HALF_PER_SIGMA * psf_sigma_px + ACROSS_BLURRED), HALF_MIN + 1, HALF_MAX))
 
 
 _SCRATCH: dict = {}

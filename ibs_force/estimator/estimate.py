@@ -38,7 +38,8 @@ CONTRAST_WARN = 10.0  # noise deviations
 SATURATED_WARN = 0.01  # share of the target's pixels at full scale
 FILLS_VIEW_LEVEL = 0.06  # a uniform image brighter than this share of full scale: the target fills the view
 INVERTED_BORDER = 0.5  # the target covers more than this share of the border ...
-INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale: inverted?
+INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale, and what is
+# taken as space is the more convex of the two (its largest blob's solidity): inverted?
 
 
 @dataclass
@@ -72,7 +73,7 @@ class Quality:
     flags : list of str
         Short names of what was found wrong (``no_space_visible``, ``inverted``,
         ``noise_only``, ``saturated``, ``thin_parts``, ``low_contrast``, ``border``,
-        ``cut_out_of_view``, ``no_target``).
+        ``cut_out_of_view``, ``distortion``, ``no_target``).
     """
 
     contrast_sigma: float = float("inf")
@@ -174,6 +175,14 @@ def _cut_cone_in_view(cam: Camera, th: Thruster) -> bool:
     return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)))
 
 
+@lru_cache(maxsize=64)
+def _distortion_warning(cam: Camera):
+    """camera.distortion_warning, cached per camera object."""
+    from ibs_force.estimator.camera import distortion_warning
+
+    return distortion_warning(cam)
+
+
 def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
     """True if the silhouette's closure along the image border enters the beam's cut cone."""
     uv = sil.border_points_px()
@@ -225,6 +234,10 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
             q.flags.append("border")
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "
                             "the force is a lower bound")
+    dist_warn = _distortion_warning(cam)
+    if dist_warn:
+        q.flags.append("distortion")
+        warnings.append(dist_warn)
     if cut and not _cut_cone_in_view(cam, th):
         q.flags.append("cut_out_of_view")
         warnings.append("the beam's cut cone leaves the camera's field of view: the force is a lower bound")
@@ -328,11 +341,24 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
                         "the cut: their edges are less accurate")
     m = sil.mask
     border = np.concatenate([m[0], m[-1], m[:, 0], m[:, -1]])
-    if border.mean() > INVERTED_BORDER and q.background > INVERTED_SPACE:
+    if border.mean() > INVERTED_BORDER and q.background > INVERTED_SPACE and _solidity(1 - m) > _solidity(m) + 0.05:
         q.flags.append("inverted")
         warnings.append(f"the image may be inverted: what is taken as target covers {100 * border.mean():.0f} % "
                         f"of the image border and what is taken as space is at {100 * q.background:.0f} % of "
                         "full scale (space brighter than the target?); if so, the force is wrong")
+
+
+def _solidity(mask: np.ndarray) -> float:
+    """Area over convex-hull area of the largest blob of a 0/1 mask (1 for none): a target
+    is mostly convex, space around it is not."""
+    import cv2
+
+    cs, _ = cv2.findContours(np.ascontiguousarray(mask, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not cs:
+        return 1.0
+    c = max(cs, key=cv2.contourArea)
+    hull = cv2.contourArea(cv2.convexHull(c))
+    return float(cv2.contourArea(c) / hull) if hull > 0 else 1.0
 
 
 def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: bool = True,

@@ -9,21 +9,42 @@ import numpy as np
 
 
 def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` whole or not at all (a temporary file beside it, its name
-    cut to 200 characters so that any legal name serves, then renamed)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name[:200]}.")
+    """Write ``data`` to ``path`` whole or not at all (see ``write_all``)."""
+    write_all({path: data})
+
+
+def write_all(outputs: dict) -> None:
+    """Write several files, {path: bytes}, all or none: each goes to a temporary file beside
+    it first (its name cut to 200 characters so that any legal name serves); only when all
+    are written are they renamed into place."""
+    staged = []
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a user expects of an output
-        os.replace(tmp, path)
+        for path, data in outputs.items():
+            path = Path(path)
+            fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name[:200]}.")
+            staged.append((tmp, path))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 is not what a user expects of an output
+        for tmp, path in staged:
+            os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for tmp, _ in staged:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
         raise
+
+
+def png_bytes(img: np.ndarray, what="image") -> bytes:
+    """An 8- or 16-bit grey PNG's bytes."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise ValueError(f"cannot encode the {what} as PNG")
+    return buf.tobytes()
 
 
 def check_output_path(path: str | Path, option: str, inputs=()) -> Path:
@@ -58,11 +79,19 @@ def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     import cv2
 
     p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"image {p}: is a folder, not an image file")
     if not p.is_file():
         raise ValueError(f"image file not found: {p}")
+    if not os.access(p, os.R_OK):
+        raise ValueError(f"image file {p}: no permission to read it")
     if p.stat().st_size == 0:
         raise ValueError(f"image file is empty: {p}")
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a declared size beyond OpenCV's pixel limit
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "OpenCV refused it"
+        raise ValueError(f"cannot read image {p}: {msg}") from None
     if img is None or img.size == 0:
         raise ValueError(f"cannot read image {p}: not an image format OpenCV reads, or corrupt")
     if img.dtype not in (np.uint8, np.uint16, np.float32):
@@ -70,11 +99,18 @@ def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     return img
 
 
+def figure_png(fig) -> bytes:
+    """A matplotlib figure's PNG bytes; the figure is closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
+    plt.close(fig)
+    return buf.getvalue()
+
+
 def write_png(path, img: np.ndarray) -> None:
     """Write an 8- or 16-bit grey PNG whole or not at all."""
-    import cv2
-
-    ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise ValueError(f"cannot encode {path} as PNG")
-    atomic_write(path, buf.tobytes())
+    atomic_write(path, png_bytes(img, str(path)))

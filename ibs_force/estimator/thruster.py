@@ -46,6 +46,13 @@ class Thruster:
             raise ValueError(f"alpha0_deg must lie in (0, 60) degrees, got {self.alpha0_deg}")
         if self.model not in BEAM_MODELS:
             raise ValueError(f"beam model must be one of {BEAM_MODELS}, got {self.model!r}")
+        try:
+            scales = (self.K, self.M0, self.total_thrust())
+        except (OverflowError, ZeroDivisionError):
+            scales = (math.inf,)
+        if not all(math.isfinite(v) and v > 0 for v in scales):
+            raise ValueError("thruster parameters out of range: the force scale m_ion n0 u0^2 R0^2 or the Mach "
+                             "number is not a finite positive number")
 
     def with_(self, **changes) -> "Thruster":
         """A copy with some parameters changed (validated again)."""

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Optional
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 

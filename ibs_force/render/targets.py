@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+import os
 from pathlib import Path
 from typing import Optional
 
@@ -60,12 +61,17 @@ def load_target(path: str | Path, com_M=None) -> Target:
     import trimesh
 
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"mesh {path}: is a folder, not a mesh file")
     if not path.is_file():
         raise ValueError(f"mesh file not found: {path}")
+    if not os.access(path, os.R_OK):
+        raise ValueError(f"mesh file {path}: no permission to read it")
     try:
         tm = trimesh.load(path, force="mesh")
-    except Exception as exc:  # trimesh raises many kinds on bad files
-        raise ValueError(f"cannot load mesh {path}: {exc}") from None
+    except Exception as exc:  # trimesh raises many kinds on bad files, some naming its own internals
+        why = "" if isinstance(exc, ImportError) else f": {' '.join(str(exc).split())[:120]}"
+        raise ValueError(f"cannot load mesh {path}: not a mesh file trimesh reads (STL, OBJ, PLY, GLB, ...){why}") from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
         raise ValueError(f"cannot load mesh {path}: no triangles in it")
     if not np.all(np.isfinite(tm.vertices)):
