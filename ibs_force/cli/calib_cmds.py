@@ -34,7 +34,7 @@ def cmd_calibrate(args) -> int:
 
     board = _board(args)
     check_output_path(args.output, "-o", args.images)
-    if args.plot:
+    if args.plot is not None:
         check_output_path(args.plot, "--plot", args.images)
         if os.path.abspath(args.plot) == os.path.abspath(args.output):
             raise UserError("--plot and -o name the same file")
@@ -43,7 +43,7 @@ def cmd_calibrate(args) -> int:
         task = prog.add_task("finding corners", total=len(images))
         cal = calibrate_images(images, board, args.model, progress=lambda: prog.advance(task))
     outputs = {args.output: camera_bytes(cal.camera)}
-    if args.plot:
+    if args.plot is not None:
         outputs[args.plot] = residuals_png(cal)
     write_all(outputs)
     if args.json:
@@ -59,7 +59,7 @@ def cmd_calibrate(args) -> int:
         con.print(f"  {name}: {e:.4f} px")
     for name, why in cal.rejected.items():
         con.print(f"[yellow]  not used:[/yellow] {name}: {why}")
-    if args.plot:
+    if args.plot is not None:
         con.print(f"wrote {args.plot}")
     return 0
 

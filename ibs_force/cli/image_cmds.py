@@ -65,7 +65,7 @@ def cmd_render(args) -> int:
 
     inputs = [p for p in (args.camera, args.target) if p]
     check_output_path(args.out, "--out", inputs)
-    if args.camera_out:
+    if args.camera_out is not None:
         check_output_path(args.camera_out, "--camera-out", inputs)
         if os.path.abspath(args.camera_out) == os.path.abspath(args.out):
             raise UserError("--camera-out and --out name the same file")
@@ -88,7 +88,7 @@ def cmd_render(args) -> int:
         cam = camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
     img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting, sensor=sensor)
     outputs = {args.out: png_bytes(img, args.out)}
-    if args.camera_out:
+    if args.camera_out is not None:
         outputs[args.camera_out] = camera_bytes(cam)
     write_all(outputs)
     if not args.quiet:
@@ -123,7 +123,7 @@ def cmd_estimate(args) -> int:
     com = _floats(args.com, 3, "--com") if args.com else None
     if com is not None and com[2] <= 0:
         raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
-    if args.overlay:
+    if args.overlay is not None:
         check_output_path(args.overlay, "--overlay", inputs=(args.image, args.camera))
     if args.threshold is not None:
         full = data_full_scale(img)
@@ -131,7 +131,7 @@ def cmd_estimate(args) -> int:
             raise UserError(f"--threshold must lie between 0 and the image's full scale ({full:g}), "
                             f"got {args.threshold:g}")
     est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
-    if args.overlay:
+    if args.overlay is not None:
         from ibs_force.cli.overlay import overlay_png
 
         atomic_write(args.overlay, overlay_png(img, est, cam, th))
@@ -175,14 +175,14 @@ def cmd_validate(args) -> int:
     if args.size < 64 or args.size > 4096:
         raise UserError("--size must lie between 64 and 4096 pixels")
     sizes = [args.size]
-    if args.plot:
+    if args.plot is not None:
         sizes = sorted({256, 512, 1024, 2048, args.size})
     lighting = lighting_from_args(args)
     sensor = sensor_from_args(args)
-    if args.plot:
+    if args.plot is not None:
         check_output_path(args.plot, "--plot")
     _check_int(args.supersample, 1, 8, "--supersample")
-    psfs = PLOT_PSF_PX if args.plot else ()
+    psfs = PLOT_PSF_PX if args.plot is not None else ()
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs)))
         rows = validate(th, sizes, args.supersample, lighting, sensor, progress=lambda: prog.advance(task))
@@ -190,13 +190,13 @@ def cmd_validate(args) -> int:
         for psf in psfs:
             psf_rows += validate(th, [args.size], args.supersample, lighting, replace(sensor, psf_sigma_px=psf),
                                  progress=lambda: prog.advance(task), psf_sigma_px=psf)
-    if args.plot:
+    if args.plot is not None:
         atomic_write(args.plot, errors_png(rows, psf_rows, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15))
     main_rows = [r for r in rows if r["size_px"] == args.size]
     if args.json:
         keys = ("target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
                 "naive_rel_error", "warnings")
-        print_json({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot else main_rows)]})
+        print_json({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot is not None else main_rows)]})
         return 0
     from rich.table import Table
 
@@ -213,7 +213,7 @@ def cmd_validate(args) -> int:
     con.print(t)
     worst = max(r["rel_error"] for r in main_rows)
     con.print(f"largest error: {worst:.2e} of |F| (goal at 1024 px: {FORCE_REL_IMAGE_1024:g})")
-    if args.plot:
+    if args.plot is not None:
         con.print(f"wrote {args.plot}")
     return 0
 

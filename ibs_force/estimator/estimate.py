@@ -349,16 +349,17 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
 
 
 def _solidity(mask: np.ndarray) -> float:
-    """Area over convex-hull area of the largest blob of a 0/1 mask (1 for none): a target
-    is mostly convex, space around it is not."""
+    """Pixels over convex-hull area of the largest blob of a 0/1 mask, holes counted out
+    (1 for none): a target is mostly convex, space around it is not."""
     import cv2
 
-    cs, _ = cv2.findContours(np.ascontiguousarray(mask, np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    if not cs:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(mask, np.uint8), connectivity=8)
+    if n < 2:
         return 1.0
-    c = max(cs, key=cv2.contourArea)
-    hull = cv2.contourArea(cv2.convexHull(c))
-    return float(cv2.contourArea(c) / hull) if hull > 0 else 1.0
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    pts = cv2.findNonZero((labels == k).astype(np.uint8))
+    hull = cv2.contourArea(cv2.convexHull(pts)) + 0.5 * cv2.arcLength(cv2.convexHull(pts), True) + 1.0
+    return float(stats[k, cv2.CC_STAT_AREA] / hull)
 
 
 def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: bool = True,

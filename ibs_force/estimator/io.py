@@ -54,6 +54,8 @@ def check_output_path(path: str | Path, option: str, inputs=()) -> Path:
     if not str(path).strip():
         raise ValueError(f"{option}: the output path is empty")
     p = Path(path)
+    if any(len(part.encode()) > 255 for part in p.parts):
+        raise ValueError(f"{option}: a name in the path is longer than the file system allows (255 bytes)")
     if p.is_dir():
         raise ValueError(f"{option} {p}: is a folder; give a file name")
     parent = p.parent if str(p.parent) else Path(".")
@@ -65,8 +67,6 @@ def check_output_path(path: str | Path, option: str, inputs=()) -> Path:
         raise ValueError(f"{option} {p}: the folder {parent} is not writable")
     if p.exists() and not os.access(p, os.W_OK):
         raise ValueError(f"{option} {p}: the file is read-only")
-    if len(p.name.encode()) > 255:
-        raise ValueError(f"{option} {p}: the file name is too long ({len(p.name)} characters)")
     for inp in inputs:
         if inp is not None and Path(inp).exists() and p.exists() and p.resolve() == Path(inp).resolve():
             raise ValueError(f"{option} {p}: is also an input; choose another file")
@@ -90,8 +90,9 @@ def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     try:
         img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:  # e.g. a declared size beyond OpenCV's pixel limit
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "OpenCV refused it"
-        raise ValueError(f"cannot read image {p}: {msg}") from None
+        why = ("it declares more pixels than OpenCV reads (2^30)" if "MAX_IMAGE_PIXELS" in str(exc)
+               else "OpenCV refused it")
+        raise ValueError(f"cannot read image {p}: {why}") from None
     if img is None or img.size == 0:
         raise ValueError(f"cannot read image {p}: not an image format OpenCV reads, or corrupt")
     if img.dtype not in (np.uint8, np.uint16, np.float32):
