@@ -97,3 +97,17 @@ def test_bench_json_quick(capsys):
     for k in ("method3_exact_us", "method3_grid_I20_us", "method1_cylinder_s"):
         assert np.isfinite(d[k]) and d[k] > 0
     assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED
+
+
+def test_every_subcommand_and_option_explains_itself():
+    import argparse
+
+    from ibs_force.cli.main import build_parser
+
+    ap = build_parser()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        assert p.description and len(p.description) > 20, name
+        for a in p._actions:
+            if not isinstance(a, argparse._HelpAction):
+                assert a.help and len(a.help) > 5, (name, a.option_strings or a.dest)

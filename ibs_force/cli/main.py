@@ -114,13 +114,13 @@ def build_parser():
     p = sub.add_parser("truth", help="mesh truth (method 1) and exact method 3 for any target at any pose")
     add_target_options(p)
     p.add_argument("--te", type=float, default=None, metavar="EV", help="self-similar beam at this Te (method 1)")
-    p.add_argument("--no-cut", action="store_true")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-cut", action="store_true", help="count ions outside the cone at alpha0 too")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     add_beam_options(p)
     p.set_defaults(func=cmd_truth)
 
     p = sub.add_parser("bench", help="benchmarks (ratios against baselines of the same run)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--repeat", type=int, default=200, help="repetitions of the fast timings")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.set_defaults(func=cmd_bench)
@@ -129,6 +129,9 @@ def build_parser():
 
     image_cmds.add_parsers(sub)
     calib_cmds.add_parsers(sub)
+    for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
+        sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help[0].upper() + \
+            choice.help[1:] + "."
     return ap
 
 

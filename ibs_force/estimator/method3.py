@@ -15,7 +15,6 @@ from __future__ import annotations
 from typing import Iterable, Sequence
 
 import numpy as np
-from scipy.special import erf, erfc, owens_t
 
 from ibs_force.estimator.thruster import Thruster
 
@@ -71,6 +70,8 @@ def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
 
 def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     """erf(x1) - erf(x0) without cancellation far out in the tails."""
+    from scipy.special import erf, erfc  # deferred: most frames never reach it (start-up)
+
     out = erf(x1) - erf(x0)
     pos, neg = x0 > 0, x1 < 0
     if pos.any():
@@ -90,6 +91,8 @@ def _inside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
     (Owen's T, u the abscissa along the line). Int xi g dA = Oint Gt dy and
     Int eta g dA = -Oint Gt dx with Gt = -e^{-a r^2} / (2a): erf along the line.
     """
+    from scipy.special import owens_t  # deferred: most frames never reach it (start-up)
+
     d = Q - P
     L = np.hypot(d[:, 0], d[:, 1])
     nz = L > 0
