@@ -176,6 +176,13 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     add("unknown option", ["truth", "--wings", "2"])
     add("no subcommand", [])
 
+    (d / "emptyfolder").mkdir()
+    add("estimate: an empty folder", ["estimate", d / "emptyfolder", "--camera", cam])
+    add("estimate: a stream with --overlay", ["estimate", img, img, "--camera", cam, "--overlay", d / "o.png"])
+    add("estimate: --format on one image", ["estimate", img, "--camera", cam, "--format", "csv"])
+    add("estimate: --format unknown", ["estimate", img, img, "--camera", cam, "--format", "xml"])
+    add("estimate: a stream of missing files", ["estimate", img, d / "nope.png", "--camera", cam])
+
     # --- 3. camera files ------------------------------------------------------------------
     def camfile(name, text):
         p = d / f"cam_{name}.json"

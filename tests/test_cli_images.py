@@ -189,3 +189,48 @@ def test_render_bad_input_writes_nothing(capsys, tmp_path):
     code, _, err = run(capsys, "render", "--case", "9", "--noise", "2", "--out", out)
     assert code == 2 and "noise" in err and not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_estimate_on_a_stream_of_frames(capsys, rendered, tmp_path):
+    """A folder of frames (one of them corrupt) and a lossless video, one process: a record
+    per frame in order, each force equal to the one-image estimate of the same frame, the
+    video's timestamps from its container, the corrupt frame an error record, CSV too."""
+    import cv2
+
+    img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
+    rng = np.random.default_rng(3)
+    frames = [np.clip(img + rng.normal(0, 1.5, img.shape), 0, 255).astype(np.uint8) for _ in range(3)]
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(folder / f"f{k}.png"), f)
+    (folder / "f9.png").write_bytes(b"not a png")
+    video = tmp_path / "v.mkv"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 5.0, img.shape[::-1], isColor=False)
+    for f in frames:
+        w.write(f)
+    w.release()
+    code, out, err = run(capsys, "estimate", folder, video, "--camera", rendered / "cam.json")
+    recs = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and [r["frame"] for r in recs] == list(range(7))
+    assert recs[3]["error"].startswith("cannot read image") and recs[3]["force_N"] is None
+    assert "1 of 7 frames refused" in err
+    for k, f in enumerate(frames):
+        code1, out1, _ = run(capsys, "estimate", folder / f"f{k}.png", "--camera", rendered / "cam.json", "--json")
+        assert recs[k]["force_N"] == json.loads(out1)["force_N"]
+        assert recs[4 + k]["force_N"] == recs[k]["force_N"]  # FFV1 is lossless
+        assert recs[4 + k]["timestamp_s"] == pytest.approx(k / 5.0)
+    code, out, _ = run(capsys, "estimate", video, "--camera", rendered / "cam.json", "--format", "csv")
+    rows = out.splitlines()
+    assert code == 0 and rows[0].startswith("frame,source,timestamp_s,fx_N") and len(rows) == 4
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["EMPTY"], "holds no image files"), (["EMPTY", "--overlay", "o.png"], "one image"),
+    (["ONE", "--format", "csv"], "stream of frames"),
+])
+def test_stream_bad_input(capsys, rendered, tmp_path, argv, msg):
+    (tmp_path / "empty").mkdir()
+    argv = [{"EMPTY": tmp_path / "empty", "ONE": rendered / "s10.png"}.get(a, a) for a in argv]
+    code, out, err = run(capsys, "estimate", *argv, "--camera", rendered / "cam.json")
+    assert code == 2 and out == "" and msg in err

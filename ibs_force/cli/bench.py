@@ -63,6 +63,11 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("estimate_1024_real_ms", "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)", "ms",
          "must be <= 2 ms"),
         ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
+        ("stream_ms_per_frame", "a stream of real-camera frames in one process, per frame beyond decoding", "ms",
+         "goal <= 3 ms"),
+        ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
+        ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
+        ("startup_over_numpy", "  estimate / baseline", "", ""),
         ("estimate_over_naive", "estimate / baseline", "", ""),
     ]
     return out
@@ -106,4 +111,49 @@ def bench_estimate(th, repeat: int) -> dict:
 
     real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
     out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
+    out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000))
+    return out
+
+
+def bench_stream(th, cam, case, n_frames: int) -> dict:
+    """A stream of ``n_frames`` real-camera frames (8 noise realisations, decoded) through
+    the stream loop of ``estimate`` in one process, records written to memory: ms per frame
+    beyond decoding. And the start-up of a one-image ``estimate`` process, against a bare
+    ``python -c 'import numpy'`` of the same interpreter."""
+    import io
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from ibs_force.cli import stream
+    from ibs_force.estimator.camera import save_camera
+    from ibs_force.estimator.io import write_png
+    from ibs_force.render.images import render_target
+    from ibs_force.render.sensor import Sensor
+    from ibs_force.render.targets import study_target
+
+    frames = [render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera(seed=k))
+              for k in range(8)]
+    feed = ((k, "memory", None, frames[k % len(frames)]) for k in range(n_frames))
+    t0 = time.perf_counter()
+    done, _ = stream.run_stream(feed, cam, th, None, True, None, stream.Writer(io.StringIO(), "jsonl"))
+    out = {"stream_frames": done, "stream_ms_per_frame": 1e3 * (time.perf_counter() - t0) / n_frames}
+    with tempfile.TemporaryDirectory() as d:
+        img, cam_file = Path(d) / "f.png", Path(d) / "c.json"
+        write_png(img, frames[0])
+        save_camera(cam, cam_file)
+
+        def wall(argv):
+            ts = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                subprocess.run(argv, check=True, capture_output=True)
+                ts.append(time.perf_counter() - t0)
+            return float(np.median(ts))
+
+        out["startup_s"] = wall([sys.executable, "-m", "ibs_force.cli", "estimate", str(img), "--camera", str(cam_file),
+                                 "--json"])
+        out["python_numpy_startup_s"] = wall([sys.executable, "-c", "import numpy"])
+    out["startup_over_numpy"] = out["startup_s"] / out["python_numpy_startup_s"]
     return out

@@ -1,6 +1,7 @@
 """Subcommands on images: render, estimate, validate."""
 from __future__ import annotations
 
+import math
 import os
 import sys
 
@@ -118,16 +119,28 @@ def cmd_estimate(args) -> int:
     if th.model != "conical":
         raise UserError(f"--set model={th.model}: estimate needs the conical beam (method 3's identity between "
                         "a surface and its central projection holds for it only)")
-    cam = load_camera(args.camera)
-    img = read_image(args.image)
+    from ibs_force.cli import stream
+
     com = _floats(args.com, 3, "--com") if args.com else None
     if com is not None and com[2] <= 0:
         raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
+    if args.threshold is not None and not (math.isfinite(args.threshold) and args.threshold > 0):
+        raise UserError(f"--threshold must be a positive grey level, got {args.threshold:g}")
+    many = stream.is_stream(args.image)
+    if many and args.overlay is not None:
+        raise UserError("--overlay draws one image: give one image, not a stream of frames")
+    if args.format is not None and not many:
+        raise UserError("--format is for a stream of frames (several images, a folder or a video); "
+                        "one image prints --json")
     if args.overlay is not None:
-        check_output_path(args.overlay, "--overlay", inputs=(args.image, args.camera))
+        check_output_path(args.overlay, "--overlay", inputs=(*args.image, args.camera))
+    cam = load_camera(args.camera)
+    if many:
+        return _estimate_stream(args, cam, th, com)
+    img = read_image(args.image[0])
     if args.threshold is not None:
         full = data_full_scale(img)
-        if not (0 < args.threshold < full):
+        if not args.threshold < full:
             raise UserError(f"--threshold must lie between 0 and the image's full scale ({full:g}), "
                             f"got {args.threshold:g}")
     est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
@@ -159,6 +172,28 @@ def cmd_estimate(args) -> int:
 
 #: PSF sigmas, px, of ``validate --plot``'s second panel
 PLOT_PSF_PX = (0.0, 0.5, 1.0, 1.5, 2.0)
+
+
+def _estimate_stream(args, cam, th, com) -> int:
+    """estimate on many frames: one record per frame on stdout (JSON lines or CSV), a
+    progress bar on a terminal, a summary line on stderr; status 2 if no frame could be
+    estimated."""
+    from rich.progress import Progress
+
+    from ibs_force.cli import stream
+    from ibs_force.cli.common import console
+
+    sources = stream.expand_sources(args.image)
+    writer = stream.Writer(sys.stdout, args.format or "jsonl")
+    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
+        task = prog.add_task("frames", total=stream.frame_count(sources))
+        done, bad = stream.run_stream(stream.iter_frames(sources), cam, th, com, not args.no_cut, args.threshold,
+                                      writer, progress=lambda: prog.advance(task))
+    if done == 0:
+        raise UserError(f"no frame could be estimated ({bad} refused: see their records' \"error\")")
+    if bad:
+        print(f"warning: {bad} of {done + bad} frames refused (their records say why)", file=sys.stderr)
+    return 0
 
 
 def cmd_validate(args) -> int:
@@ -238,13 +273,16 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("estimate", help="force on the target an image shows")
-    p.add_argument("image", help="the camera's image (PNG, TIFF, ...: 8 or 16 bits, float, grey or colour)")
+    p.add_argument("image", nargs="+", help="the camera's image (PNG, TIFF, ...: 8 or 16 bits, float, grey or "
+                   "colour); several images, a folder of them or a video make a stream: one record per frame")
     p.add_argument("--camera", required=True, help="camera file (JSON)")
     p.add_argument("--com", default=None, help="CoM in T, metres, for the torque: x,y,z")
     p.add_argument("--threshold", type=float, default=None, help="grey level of the target (default: automatic)")
     p.add_argument("--no-cut", action="store_true", help="count ions outside the cone at alpha0 too")
     p.add_argument("--overlay", default=None, help="PNG with the contour and the beam's rings drawn on the image")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout (warnings on stderr)")
+    p.add_argument("--format", choices=("jsonl", "csv"), default=None,
+                   help="a stream's records: JSON lines (default) or CSV with a header")
     add_beam_options(p)
     p.set_defaults(func=cmd_estimate)
 
