@@ -105,6 +105,7 @@ def test_edge_sensitive_scenes(scene, psf):
     assert est.n_contours == (2 if scene.name in ("frame_hole", "two_fragments") else 1)
 
 
+@pytest.mark.slow
 def test_the_stated_error_is_honest_on_noise_realisations():
     """The true error is within 3x force_err_N in at least 95 % of 40 noisy images of the
     scenes and the sensitive cases (PSF 0.6-1.2 px, noise 0.5-1 %)."""
@@ -143,8 +144,9 @@ def _flags(img):
 
 
 def test_uniform_white_and_grey_images_say_no_space_is_visible():
-    for level in (255, 128):
-        est = estimate_force(np.full((1024, 1024), level, np.uint8), CAM, TH)
+    noisy = np.random.default_rng(2).normal(200, 1.3, (1024, 1024)).clip(0, 255).astype(np.uint8)
+    for img in (np.full((1024, 1024), 255, np.uint8), np.full((1024, 1024), 128, np.uint8), noisy):
+        est = estimate_force(img, CAM, TH)
         assert est.quality.flags == ["no_space_visible"] and len(est.warnings) == 1
 
 

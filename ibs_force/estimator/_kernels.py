@@ -190,16 +190,39 @@ def _crossing(img, r, c, dr, dc, half, j0, bgp, thr):
     return _mid_level(img, r, c, dr, dc, half, bgp, thr), 0.0, False
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _memo_crossing(ids, kind, ki, kj, store, touched, counts, img, r, c, dr, dc, half, j0, bgp, thr):
+    """``_crossing`` of the line of pixel centres ``kind`` (0: a row, from (r, c) along +u;
+    1: a column, along +v) through pixel (ki - 1, kj - 1), computed once per call of
+    ``boundary_segments``: the two cells that share it read it from ``store``.
+    counts : (2,) int64, entries of store and of touched used."""
+    idx = ids[kind, ki, kj]
+    if idx >= 0:
+        return store[idx, 0], store[idx, 1], store[idx, 2] > 0.0
+    a, x, ok = _crossing(img, r, c, dr, dc, half, j0, bgp, thr)
+    n = counts[0]
+    store[n, 0] = a
+    store[n, 1] = x
+    store[n, 2] = 1.0 if ok else 0.0
+    ids[kind, ki, kj] = n
+    touched[counts[1]] = (kind * ids.shape[1] + ki) * ids.shape[2] + kj
+    counts[0] = n + 1
+    counts[1] += 1
+    return a, x, ok
+
+
 @njit(cache=True, error_model="numpy")
-def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited):
+def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited, ids):
     """Oriented boundary segments (target on the left) of marching squares over the cells
-    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once.
+    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once, each crossing
+    once (``_memo_crossing``).
 
     img, mask : (H, W) image and its 0/1 mask (outside: space). table : (16, 2, 2) edge
     pairs per code (-1: none); saddle : the same with a lit centre. half, j0 : the area
     sums' half-window and the plateau's start (``_area_sum``). bgp : (3,) space's level
     as a plane b0 + b_u u + b_v v; thr : the mask's threshold above it.
-    visited : (H + 1, W + 1) uint8 scratch, all zero, left all zero.
+    visited : (H + 1, W + 1) uint8 scratch, all zero; ids : (2, H + 2, W + 2) int32
+    scratch, all -1; both left as they were found.
     Returns P, Q (m, 2) in (u, v) pixels, and fallback (m,) uint8: how many of the
     segment's two ends came from the fallback (thin parts, corners).
     """
@@ -208,6 +231,9 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
     Q = np.empty((8 * n, 2))
     fb = np.empty(8 * n, np.uint8)
     seen = np.empty(4 * n, np.int64)
+    store = np.empty((16 * n, 3))
+    touched = np.empty(16 * n, np.int64)
+    counts = np.zeros(2, np.int64)
     n_seen = 0
     pts = np.empty((4, 2))
     bad = np.zeros(4, np.uint8)
@@ -230,22 +256,26 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
                 if code == 0 or code == 15:
                     continue
                 if b0 != b1:  # row i, from (i, j) along +u
-                    a, x, ok = _crossing(img, i, j, 0, 1, half, j0, bgp, thr)
+                    a, x, ok = _memo_crossing(ids, 0, i + 1, j + 1, store, touched, counts, img, i, j, 0, 1, half,
+                                              j0, bgp, thr)
                     pts[0, 0] = j + a
                     pts[0, 1] = i + x
                     bad[0] = 0 if ok else 1
                 if b1 != b2:  # column j + 1, from (i, j + 1) along +v
-                    a, x, ok = _crossing(img, i, j + 1, 1, 0, half, j0, bgp, thr)
+                    a, x, ok = _memo_crossing(ids, 1, i + 1, j + 2, store, touched, counts, img, i, j + 1, 1, 0, half,
+                                              j0, bgp, thr)
                     pts[1, 0] = j + 1 + x
                     pts[1, 1] = i + a
                     bad[1] = 0 if ok else 1
                 if b3 != b2:  # row i + 1
-                    a, x, ok = _crossing(img, i + 1, j, 0, 1, half, j0, bgp, thr)
+                    a, x, ok = _memo_crossing(ids, 0, i + 2, j + 1, store, touched, counts, img, i + 1, j, 0, 1, half,
+                                              j0, bgp, thr)
                     pts[2, 0] = j + a
                     pts[2, 1] = i + 1 + x
                     bad[2] = 0 if ok else 1
                 if b0 != b3:  # column j
-                    a, x, ok = _crossing(img, i, j, 1, 0, half, j0, bgp, thr)
+                    a, x, ok = _memo_crossing(ids, 1, i + 1, j + 1, store, touched, counts, img, i, j, 1, 0, half,
+                                              j0, bgp, thr)
                     pts[3, 0] = j + x
                     pts[3, 1] = i + a
                     bad[3] = 0 if ok else 1
@@ -269,6 +299,9 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
     flat = visited.ravel()
     for k in range(n_seen):
         flat[seen[k]] = 0
+    flat_ids = ids.ravel()
+    for k in range(counts[1]):
+        flat_ids[touched[k]] = -1
     return P[:m], Q[:m], fb[:m]
 
 

@@ -29,7 +29,7 @@ THRESHOLD_NOISE = 6.0  # the mask's threshold: this many noise deviations above 
 THRESHOLD_RANGE = 0.04  # ... and at least this fraction of the way to the bright end
 SPACE_BLOCKS = 4  # space's level is fitted as a plane to blocks of a 4 x 4 grid
 GLOW_MAX = 0.5  # a glow changes space's level by at most this share of the data's range
-SAMPLES = 128  # the statistics use about this many samples per image side
+SAMPLES = 64  # the statistics use about this many samples per image side
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
 PIXEL_VAR = 0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
@@ -85,13 +85,28 @@ def as_gray(img: np.ndarray) -> np.ndarray:
 
 
 def _fit_plane(u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Least-squares plane z = a + b u + c v, (3,); a constant where the points do not
-    span a plane."""
+    """Least-squares plane z = a + b u + c v, (3,) (normal equations about the points'
+    mean, in float64); a constant where the points do not span a plane."""
     if len(z) < 3 or np.ptp(u) == 0 or np.ptp(v) == 0:
         return np.array([float(np.median(z)) if len(z) else 0.0, 0.0, 0.0])
-    A = np.c_[np.ones_like(u), u, v]
-    sol, *_ = np.linalg.lstsq(A, z, rcond=None)
-    return sol
+    u = u.astype(np.float64)
+    v = v.astype(np.float64)
+    z = z.astype(np.float64)
+    um, vm, zm = u.mean(), v.mean(), z.mean()
+    du, dv, dz = u - um, v - vm, z - zm
+    M = np.array([[du @ du, du @ dv], [du @ dv, dv @ dv]])
+    if abs(np.linalg.det(M)) <= 1e-12 * (M[0, 0] * M[1, 1] + 1e-300):
+        return np.array([float(np.median(z)), 0.0, 0.0])
+    b, c = np.linalg.solve(M, [du @ dz, dv @ dz])
+    return np.array([zm - b * um - c * vm, b, c])
+
+
+@lru_cache(maxsize=4)
+def _triplets(k: int) -> np.ndarray:
+    """All (i, j, m), i < j < m < k: (C(k, 3), 3) int."""
+    import itertools
+
+    return np.array(list(itertools.combinations(range(k), 3)), dtype=np.int64).reshape(-1, 3)
 
 
 def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tuple) -> np.ndarray:
@@ -100,45 +115,57 @@ def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tu
     three (either percentile), those that no block's 1st percentile lies below by more
     than ``tol`` (space is the darkest thing in view: a sliver of it in a block is enough)
     and that change by at most ``tilt_max`` over the frame (a glow, not an edge), the one
-    that holds the most block levels within ``tol``, then the one nearest them."""
-    import itertools
-
+    that holds the most block levels within ``tol``, then the one nearest them. The planes
+    are tried only where the blocks the best constant holds show a glow (a plane fitted to
+    them changes by more than ``tol`` over the frame)."""
     k = len(pts)
-    cands = [np.array([z, 0.0, 0.0]) for z in np.r_[pts[:, 2], pts[:, 3]]]
-    for col in (2, 3):
-        for i, j, m in itertools.combinations(range(k), 3):
-            A = np.c_[np.ones(3), pts[[i, j, m], 0], pts[[i, j, m], 1]]
-            if abs(np.linalg.det(A)) > 1e-9 * max(size) ** 2:
-                cands.append(np.linalg.solve(A, pts[[i, j, m], col]))
-    C = np.array(cands)
     w, h = size
-    tilt = np.abs(C[:, 1]) * w + np.abs(C[:, 2]) * h
-    at = C[:, 0:1] + C[:, 1:2] * pts[None, :, 0] + C[:, 2:3] * pts[None, :, 1]
-    valid = ((pts[None, :, 3] - at).min(axis=1) >= -tol) & (tilt <= tilt_max)
-    if not valid.any():
-        return np.array([float(pts[:, 3].min()), 0.0, 0.0])
-    res = np.concatenate([pts[None, :, 2] - at, pts[None, :, 3] - at], axis=1)
-    inl = np.abs(res) <= tol
-    score = inl.sum(axis=1) - np.where(inl, np.abs(res), 0.0).sum(axis=1) / (tol * (2 * k + 1))
-    best = int(np.argmax(np.where(valid, score, -np.inf)))
-    return C[best]
+
+    def best(C):
+        tilt = np.abs(C[:, 1]) * w + np.abs(C[:, 2]) * h
+        at = C[:, 0:1] + C[:, 1:2] * pts[None, :, 0] + C[:, 2:3] * pts[None, :, 1]
+        valid = ((pts[None, :, 3] - at).min(axis=1) >= -tol) & (tilt <= tilt_max)
+        if not valid.any():
+            return None, None
+        res = np.concatenate([pts[None, :, 2] - at, pts[None, :, 3] - at], axis=1)
+        inl = np.abs(res) <= tol
+        score = inl.sum(axis=1) - np.where(inl, np.abs(res), 0.0).sum(axis=1) / (tol * (2 * k + 1))
+        i = int(np.argmax(np.where(valid, score, -np.inf)))
+        return C[i], inl[i, k:]  # the blocks whose 1st percentile it holds
+
+    # the constants first: if the blocks they hold show no glow, space is flat
+    plane, held = best(np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))])
+    if plane is not None and held.sum() >= 3:
+        fit = _fit_plane(pts[held, 0], pts[held, 1], pts[held, 3])
+        if abs(fit[1]) * w + abs(fit[2]) * h <= tol:
+            return plane
+    tri = _triplets(k)  # (t, 3) block indices
+    A = np.stack([np.ones(tri.shape), pts[tri, 0], pts[tri, 1]], axis=-1)  # (t, 3, 3)
+    ok = np.abs(np.linalg.det(A)) > 1e-9 * max(size) ** 2
+    planes = [np.linalg.solve(A[ok], pts[tri[ok], col][..., None])[..., 0] for col in (2, 3)]
+    C = np.concatenate([np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))], *planes])
+    plane, _ = best(C)
+    return np.array([float(pts[:, 3].min()), 0.0, 0.0]) if plane is None else plane
 
 
 def _refine_space(u, v, z, plane, noise, quantum, tilt_max, size):
-    """Refit space's plane (3,) to the samples (u, v, z) (k,) within a band of it, three
-    times (a constant where the plane would change by more than ``tilt_max`` over the
+    """Refit space's plane (3,) to the samples (u, v, z) (k,) within a band of it, up to
+    three times, until the band holds the same samples (a constant where the plane would change by more than ``tilt_max`` over the
     frame of ``size`` (w, h): a few samples in a corner span no glow); the noise is their
     spread (MAD; within a few grey steps, where the MAD moves in whole steps, the RMS,
     less the grey step's own below one step). Returns (plane, noise)."""
+    prev = None
     for _ in range(3):
         band = 4 * noise + 2 * quantum
         near = np.abs(z - (plane[0] + plane[1] * u + plane[2] * v)) < band
-        if near.sum() < 3:
-            break
-        plane = _fit_plane(u[near], v[near], z[near])
+        if near.sum() < 3 or (prev is not None and np.array_equal(near, prev)):
+            break  # too few, or the same samples as before: converged
+        prev = near
+        un, vn, zn = u[near], v[near], z[near]
+        plane = _fit_plane(un, vn, zn)
         if abs(plane[1]) * size[0] + abs(plane[2]) * size[1] > tilt_max:
-            plane = np.array([float(np.median(z[near])), 0.0, 0.0])
-        res = z[near] - (plane[0] + plane[1] * u[near] + plane[2] * v[near])
+            plane = np.array([float(np.median(zn)), 0.0, 0.0])
+        res = zn - (plane[0] + plane[1] * un + plane[2] * vn)
         noise = float(1.4826 * np.median(np.abs(res - np.median(res))))
         if noise < MAD_QUANTA * quantum:  # quantised: the MAD takes whole grey steps
             rms = float(np.sqrt(np.mean(res**2)))  # a band of 4 deviations holds 99.99 %
@@ -157,7 +184,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     them, twice, and their spread is the noise (MAD). The threshold sits 6 noise
     deviations above space and at least 4 % of the way to the bright end (99.9th
     percentile): low enough to keep a target's dark side; the sub-pixel positions do not
-    depend on it. Statistics come from about 128 x 128 samples.
+    depend on it. Statistics come from about 64 x 64 samples.
     """
     h, w = gray.shape
     step = max(1, min(h, w) // SAMPLES)
@@ -176,18 +203,14 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     # 1. the lower envelope of the blocks
     nb = SPACE_BLOCKS
     bh, bw = max(1, sub.shape[0] // nb), max(1, sub.shape[1] // nb)
-    pts, spread = [], []
-    for i in range(nb):
-        for j in range(nb):
-            blk = sub[i * bh:(i + 1) * bh, j * bw:(j + 1) * bw]
-            if blk.size:
-                q01, q10, q50 = np.percentile(blk, (1, 10, 50))
-                pts.append(((j + 0.5) * bw * step, (i + 0.5) * bh * step, float(q10), float(q01)))
-                spread.append(float(q50 - q10) / 1.2816)  # a Gaussian's sigma if the block is space
-    pts = np.array(pts)
+    blocks = sub[:bh * nb, :bw * nb].reshape(nb, bh, nb, bw).transpose(0, 2, 1, 3).reshape(nb * nb, bh * bw)
+    q01, q10, q50 = np.percentile(blocks, (1, 10, 50), axis=1)
+    jj, ii = np.meshgrid(np.arange(nb), np.arange(nb))
+    pts = np.c_[(jj.ravel() + 0.5) * bw * step, (ii.ravel() + 0.5) * bh * step, q10, q01]
+    spread = (q50 - q10) / 1.2816  # a Gaussian's sigma if the block is space
     tol = max(THRESHOLD_RANGE * (top - lo), 4 * quantum)
     plane = _lower_envelope_plane(pts, tol, GLOW_MAX * (top - lo), (w, h))
-    noise0 = max(min(spread), quantum)
+    noise0 = max(float(spread.min()), quantum)
     # 2. the pixels near the plane are space: refit, noise from their spread
     plane, noise = _refine_space(uu.ravel(), vv.ravel(), z, plane, noise0, quantum, GLOW_MAX * (top - lo), (w, h))
     # 3. space is the darkest thing in view: where pixels lie far below that plane, space
@@ -255,7 +278,7 @@ class Silhouette:
         return uv[out]
 
 
-def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 512) -> tuple[float, float]:
+def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[float, float]:
     """The blur of the image's own edges, pixels, over up to ``n`` boundary pixels
     ``bpix`` (k, 2) (x, y): (median over all edges, the largest of the medians over four
     ranges of the edges' direction: a motion smear blurs some directions only).
@@ -273,10 +296,11 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 512) -> tuple[fl
         return 0.0, 0.0
     idx = np.linspace(0, len(bpix) - 1, min(n, len(bpix))).astype(np.int64)
     c, r = bpix[idx, 0], bpix[idx, 1]
-    img = gray.astype(np.float32, copy=False)
+    img = gray  # indexed as it is, the samples converted (a whole-image copy costs more than the rest)
     cl = lambda a, m: np.clip(a, 0, m - 1)  # noqa: E731
-    gx = img[r, cl(c + 1, w)] - img[r, cl(c - 1, w)]
-    gy = img[cl(r + 1, h), c] - img[cl(r - 1, h), c]
+    f32 = np.float32
+    gx = img[r, cl(c + 1, w)].astype(f32) - img[r, cl(c - 1, w)]
+    gy = img[cl(r + 1, h), c].astype(f32) - img[cl(r - 1, h), c]
     g2 = gx * gx + gy * gy
     ok = g2 > 0
     along_u = np.abs(gx) >= np.abs(gy)
@@ -288,7 +312,7 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 512) -> tuple[fl
         k = np.arange(-W, W + 1)
         rows = np.where(along_u[:, None], r[:, None], cl(r[:, None] + k, h))
         cols = np.where(along_u[:, None], cl(c[:, None] + k, w), c[:, None])
-        prof = img[rows, cols]
+        prof = img[rows, cols].astype(f32)
         d = np.diff(prof, axis=1)
         kd = 0.5 * (k[:-1] + k[1:])
         tot = d.sum(axis=1)
@@ -361,7 +385,7 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
     scratch = _SCRATCH.get((h, w))
     if scratch is None:  # reused from call to call: the kernel leaves it as it found it
         _SCRATCH.clear()
-        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8),)
+        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8), np.full((2, h + 2, w + 2), -1, np.int32))
     table, saddle = _case_table()
     j0 = -1 if half == HALF_MIN else 0  # sharp: the plateau starts at the window's last pixel
     P, Q, fb = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset),

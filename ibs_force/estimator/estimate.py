@@ -37,6 +37,8 @@ THIN_SHARE_WARN = 1e-3  # share of |F|
 CONTRAST_WARN = 10.0  # noise deviations
 SATURATED_WARN = 0.01  # share of the target's pixels at full scale
 FILLS_VIEW_LEVEL = 0.06  # a uniform image brighter than this share of full scale: the target fills the view
+NO_SPACE_WARNING = ("no space visible: the image is uniform at {} % of full scale; taken as the target filling "
+                    "the whole view (if it does not, the force is wrong)")
 INVERTED_BORDER = 0.5  # the target covers more than this share of the border ...
 INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale, and what is
 # taken as space is the more convex of the two (its largest blob's solidity): inverted?
@@ -229,7 +231,12 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         t3 = time.perf_counter()
         F = force_from_segments(th, xy[:n], xy[n:], cut=cut, fast=True)
         t4 = time.perf_counter()
-        _diagnose(gray, sil, xy[:n], xy[n:], F, q, warnings, th, cut)
+        if int(sil.mask.min()) == 1:  # every pixel is target: the levels found are not space's
+            q.flags.append("no_space_visible")
+            warnings.append(NO_SPACE_WARNING.format(f"{100 * float(np.median(gray[::8, ::8])) / full:.0f}"))
+            q.force_err_N = float(np.max(np.abs(F)))
+        else:
+            _diagnose(gray, sil, xy[:n], xy[n:], F, q, warnings, th, cut)
         if _border_inside_cut(sil, cam, th):
             q.flags.append("border")
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "
@@ -264,8 +271,7 @@ def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: T
                                    np.c_[(1 - t) * (w - 1), 0 * t + h - 1], np.c_[0 * t, (1 - t) * (h - 1)]])
         xy = pixels_to_f_plane(cam, frame_px, th.f)
         F = force_from_segments(th, xy, np.roll(xy, -1, axis=0), cut=cut)
-        warnings.append(f"no space visible: the image is uniform at {100 * levels.background / full:.0f} % of "
-                        "full scale; taken as the target filling the whole view (if it does not, the force is wrong)")
+        warnings.append(NO_SPACE_WARNING.format(f"{100 * levels.background / full:.0f}"))
         q.force_err_N = float(np.max(np.abs(F)))
         return F
     q.flags.append("no_target")
@@ -298,8 +304,8 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
     and the error model (per-segment sensitivities to an edge shift)."""
     lv = sil.levels
     full = q.full_scale
-    # the target's level at the edges: the mask's pixels, every 4th
-    tgt = gray[::4, ::4][sil.mask[::4, ::4] > 0]
+    # the target's level: the mask's pixels, every 8th
+    tgt = gray[::8, ::8][sil.mask[::8, ::8] > 0]
     contrast = float(np.median(tgt)) - lv.background if tgt.size else 0.0
     q.contrast_sigma = contrast / lv.noise if lv.noise > 0 else float("inf")
     if tgt.size:
