@@ -190,6 +190,55 @@ def _crossing(img, r, c, dr, dc, half, j0, bgp, thr):
     return _mid_level(img, r, c, dr, dc, half, bgp, thr), 0.0, False
 
 
+@njit(cache=True, error_model="numpy")
+def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
+    """Per boundary pixel (r[k], c[k]): the variance across the edge (``contour.edge_psf_sigma``)
+    from the profile of 2 W + 1 pixels along the row (along_u) or the column: the spread of
+    its derivative on the space side of the derivative's peak, times cos2, less pixel_var.
+    Returns (sig2 (n,), good (n,) bool)."""
+    n = r.shape[0]
+    h, w = img.shape
+    sig2 = np.zeros(n)
+    good = np.zeros(n, np.bool_)
+    prof = np.empty(2 * W + 1)
+    d = np.empty(2 * W)
+    for k in range(n):
+        for q in range(-W, W + 1):
+            if along_u[k]:
+                rr, cc = r[k], min(max(c[k] + q, 0), w - 1)
+            else:
+                rr, cc = min(max(r[k] + q, 0), h - 1), c[k]
+            prof[q + W] = img[rr, cc]
+        tot = 0.0
+        for q in range(2 * W):
+            d[q] = prof[q + 1] - prof[q]
+            tot += d[q]
+        if tot == 0.0 or cos2[k] <= 0.0:
+            continue
+        sgn = 1.0 if tot > 0 else -1.0  # rising towards the target
+        jmax = 0
+        for q in range(2 * W):
+            d[q] *= sgn
+            if d[q] > d[jmax]:
+                jmax = q
+        j = min(max(jmax, 1), 2 * W - 2)
+        y0, y1, y2 = d[j - 1], d[j], d[j + 1]
+        den = y0 - 2 * y1 + y2
+        mu = (j - W + 0.5) + (0.5 * (y0 - y2) / den if den < 0 else 0.0)
+        side = 1.0 if prof[2 * W] >= prof[0] else -1.0  # towards space from the peak: the darker side
+        mass = 0.0
+        mom = 0.0
+        for q in range(2 * W):
+            dist = ((q - W + 0.5) - mu) * side
+            wgt = 1.0 if dist < -0.5 else (0.5 - dist if dist < 0.5 else 0.0)  # the peak's bin split
+            mass += d[q] * wgt
+            mom += d[q] * wgt * dist * dist
+        if mass > 0:
+            sig2[k] = mom / mass * cos2[k] - pixel_var
+            good[k] = True
+    return sig2, good
+
+
 @njit(cache=True, inline="always", error_model="numpy")
 def _memo_crossing(ids, kind, ki, kj, store, touched, counts, img, r, c, dr, dc, half, j0, bgp, thr):
     """``_crossing`` of the line of pixel centres ``kind`` (0: a row, from (r, c) along +u;

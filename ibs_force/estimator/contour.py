@@ -298,41 +298,19 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[fl
     c, r = bpix[idx, 0], bpix[idx, 1]
     img = gray  # indexed as it is, the samples converted (a whole-image copy costs more than the rest)
     cl = lambda a, m: np.clip(a, 0, m - 1)  # noqa: E731
-    f32 = np.float32
+    f32 = np.float32  # the per-sample profiles: estimator._kernels.edge_spreads
     gx = img[r, cl(c + 1, w)].astype(f32) - img[r, cl(c - 1, w)]
     gy = img[cl(r + 1, h), c].astype(f32) - img[cl(r - 1, h), c]
     g2 = gx * gx + gy * gy
-    ok = g2 > 0
     along_u = np.abs(gx) >= np.abs(gy)
-    cos2 = np.where(along_u, gx * gx, gy * gy) / np.where(ok, g2, 1.0)
-    sig2 = np.zeros(len(idx))
-    for W in (6, None):
-        if W is None:
-            W = int(np.clip(np.ceil(4 * np.sqrt(max(np.median(sig2[ok]) if ok.any() else 0.0, 0.0))) + 2, 3, EDGE_WINDOW_MAX))
-        k = np.arange(-W, W + 1)
-        rows = np.where(along_u[:, None], r[:, None], cl(r[:, None] + k, h))
-        cols = np.where(along_u[:, None], cl(c[:, None] + k, w), c[:, None])
-        prof = img[rows, cols].astype(f32)
-        d = np.diff(prof, axis=1)
-        kd = 0.5 * (k[:-1] + k[1:])
-        tot = d.sum(axis=1)
-        good = ok & (np.abs(tot) > 0)
-        d = d * np.sign(np.where(good, tot, 1.0))[:, None]  # rising towards the target
-        # the edge's centre: the derivative's peak (parabola through its neighbours); the
-        # spread from the space side of it only (the target's shading is on the other)
-        j = np.clip(np.argmax(d, axis=1), 1, d.shape[1] - 2)
-        rr = np.arange(len(d))
-        y0, y1, y2 = d[rr, j - 1], d[rr, j], d[rr, j + 1]
-        den = y0 - 2 * y1 + y2
-        mu = kd[j] + np.where(den < 0, 0.5 * (y0 - y2) / np.where(den < 0, den, -1.0), 0.0)
-        # towards space from the peak: the side whose profile is darker
-        dist = (kd[None, :] - mu[:, None]) * np.where(prof[:, -1] >= prof[:, 0], 1.0, -1.0)[:, None]
-        wgt = np.where(dist < -0.5, 1.0, np.where(dist < 0.5, 0.5 - dist, 0.0))  # the peak's bin split
-        dd = d * wgt
-        mass = dd.sum(axis=1)
-        good = good & (mass > 0)
-        var = (dd * dist**2).sum(axis=1) / np.where(mass > 0, mass, 1.0)
-        sig2 = var * cos2 - PIXEL_VAR
+    cos2 = np.where(along_u, gx * gx, gy * gy) / np.where(g2 > 0, g2, 1.0)
+    from ibs_force.estimator._kernels import edge_spreads
+
+    sig2, good = edge_spreads(img, r, c, along_u, cos2, 6, PIXEL_VAR)  # a first look, then a window to fit
+    W = int(np.clip(np.ceil(4 * np.sqrt(max(np.median(sig2[good]) if good.any() else 0.0, 0.0))) + 2, 3,
+                    EDGE_WINDOW_MAX))
+    if W != 6:
+        sig2, good = edge_spreads(img, r, c, along_u, cos2, W, PIXEL_VAR)
     if not good.any():
         return 0.0, 0.0
     s = np.sqrt(np.clip(sig2[good], 0.0, None))
