@@ -13,7 +13,7 @@ from test_method3 import REF_VALUES
 
 
 def run(capsys, *argv):
-    code = main(list(argv))
+    code = main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -111,3 +111,19 @@ def test_every_subcommand_and_option_explains_itself():
         for a in p._actions:
             if not isinstance(a, argparse._HelpAction):
                 assert a.help and len(a.help) > 5, (name, a.option_strings or a.dest)
+
+
+def test_mesh_in_millimetres(capsys, tmp_path):
+    """A box in millimetres: refused with a hint without --units, then the same force as the
+    box in metres with --units mm (and --scale 0.001)."""
+    import trimesh
+
+    trimesh.creation.box((1000, 800, 600)).export(tmp_path / "mm.stl")
+    trimesh.creation.box((1.0, 0.8, 0.6)).export(tmp_path / "m.stl")
+    code, out, err = run(capsys, "truth", "--target", tmp_path / "mm.stl", "--com", "0.1,0,6")
+    assert code == 2 and "--units mm" in err
+    ref = json.loads(run(capsys, "truth", "--target", tmp_path / "m.stl", "--com", "0.1,0,6", "--json")[1])
+    for opt in (["--units", "mm"], ["--scale", "0.001"]):
+        d = json.loads(run(capsys, "truth", "--target", tmp_path / "mm.stl", "--com", "0.1,0,6", "--json", *opt)[1])
+        # STL holds float32 coordinates (6e-8 relative): the two files differ by that rounding
+        assert rel_err(d["force_N"]["method1"], ref["force_N"]["method1"]) < 1e-6

@@ -157,3 +157,23 @@ def test_selfsimilar_h_solves_its_ode(th):
     fd = (h_profile(hot, z + eps)[0] - h_profile(hot, z - eps)[0]) / (2 * eps) * hot.R0
     np.testing.assert_allclose(fd, dh, rtol=1e-6)
     assert h_profile(hot, np.array([hot.zN]))[0][0] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_method1_takes_the_first_surface_whatever_the_winding(th):
+    """A box with a third of its faces wound the wrong way: through the rays (a mesh not
+    known to be convex) its force is the consistent box's to 1e-9; taken as convex, with
+    its normals believed, it would be far off (the faces that point away are dropped)."""
+    import trimesh
+
+    from ibs_force.render.targets import Target, method1
+    from ibs_force.study import Pose
+
+    b = trimesh.creation.box((1.0, 0.8, 0.6))
+    flipped = b.faces.copy()
+    flipped[::3] = flipped[::3, ::-1]
+    pose = Pose((0.2, 0.1, 6.0), (20.0, 30.0, 10.0))
+    ref = method1(th, Target("box", b.vertices, b.faces, convex=True), pose).force_N
+    F = method1(th, Target("flipped", b.vertices, flipped, convex=False), pose).force_N
+    assert np.max(np.abs(F - ref)) < 1e-9 * np.linalg.norm(ref)  # the same faces, another path: 3e-12 measured
+    believed = method1(th, Target("flipped", b.vertices, flipped, convex=True), pose).force_N
+    assert np.max(np.abs(believed - ref)) > 1e-2 * np.linalg.norm(ref)

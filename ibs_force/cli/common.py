@@ -74,6 +74,10 @@ def add_target_options(p) -> None:
     p.add_argument("--com", default=None, help="CoM in T, metres: x,y,z")
     p.add_argument("--angles", default=None, help="Krylov angles theta,phi,psi in degrees")
     p.add_argument("--com-mesh", default=None, help="the CoM in the mesh file's coordinates (default: its centre of mass)")
+    p.add_argument("--units", choices=("m", "cm", "mm", "in", "ft"), default="m",
+                   help="length unit of the mesh file's coordinates (default m)")
+    p.add_argument("--scale", type=float, default=None, metavar="M_PER_UNIT",
+                   help="metres per unit of the mesh file, instead of --units")
 
 
 def target_from_args(args):
@@ -86,7 +90,14 @@ def target_from_args(args):
     com_M = _floats(args.com_mesh, 3, "--com-mesh") if args.com_mesh else None
     if args.case is None and com is None and args.target in ("cylinder", "sphere"):
         args.case = 9 if args.target == "cylinder" else 10
-    return resolve_target(args.target, args.case, com, ang, com_M)
+    from ibs_force.render.targets import UNITS_M
+
+    if args.scale is not None and args.units != "m":
+        raise UserError("give --units or --scale, not both")
+    scale = UNITS_M[args.units] if args.scale is None else args.scale
+    if not (scale > 0 and scale < 1e6):
+        raise UserError(f"--scale must be a positive number of metres per unit, got {args.scale}")
+    return resolve_target(args.target, args.case, com, ang, com_M, scale)
 
 
 def add_sensor_options(p, default_bits: int = 8) -> None:

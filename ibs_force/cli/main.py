@@ -147,6 +147,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("ibs-force: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader (head, less) has gone: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except Exception as exc:  # the one error boundary (cli.errors)
         if os.environ.get("IBS_FORCE_DEBUG"):
             raise

@@ -7,15 +7,15 @@ from ibs_force.estimator.method3 import force_exact, torque_from_force
 from ibs_force.study import Pose, get_case
 
 
-def resolve_target(spec: str, case: int | None, com, angles, com_M=None):
-    """(Target, Pose) from --target/--case/--com/--angles. ``spec`` is cylinder, sphere
-    or a mesh file's path."""
+def resolve_target(spec: str, case: int | None, com, angles, com_M=None, scale: float = 1.0):
+    """(Target, Pose) from --target/--case/--com/--angles/--units. ``spec`` is cylinder,
+    sphere or a mesh file's path (its coordinates times ``scale`` are metres)."""
     from ibs_force.render.targets import load_target, study_target
 
     if spec in ("cylinder", "sphere"):
         target = study_target(spec)
     else:
-        target = load_target(spec, com_M)
+        target = load_target(spec, com_M, scale)
     if case is not None:
         if spec not in ("cylinder", "sphere"):
             raise ValueError("--case takes the study's targets (cylinder or sphere)")
@@ -26,6 +26,12 @@ def resolve_target(spec: str, case: int | None, com, angles, com_M=None):
         if com is None:
             raise ValueError("give --case K (study targets) or --com x,y,z")
         pose = Pose(tuple(com), tuple(angles or (0.0, 0.0, 0.0)))
+    if np.any(pose.to_T(target.V_M)[:, 2] <= 0):
+        size = float(np.ptp(target.V_M, axis=0).max())
+        hint = (f"; the mesh is {size:.3g} m across: is the file in millimetres (--units mm)?"
+                if size > 50 else "")
+        raise ValueError(f"target lies (partly) behind the beam's apex (z_T <= 0) at --com {','.join(map(str, pose.com_T))}"
+                         + hint)
     return target, pose
 
 

@@ -141,11 +141,13 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
                first_hit: Optional[FirstHit] = None, quad: Quadrature = Quadrature()) -> Method1Result:
     """Method 1 on a triangle mesh placed in T.
 
-    V_T : (nv, 3) float, vertices in T, metres. faces : (nf, 3) int, counter-clockwise
-    seen from outside (outward normals). com_T : (3,) CoM in T for the torque, or None.
-    first_hit : for a non-convex mesh, a function of ray directions (n, 3) from the apex
-    that returns the index of the first face hit (-1 for none); None means the mesh is
-    convex, so that every front face is wholly lit.
+    V_T : (nv, 3) float, vertices in T, metres. faces : (nf, 3) int; counter-clockwise
+    seen from outside (outward normals) where first_hit is None. com_T : (3,) CoM in T for
+    the torque, or None. first_hit : for a non-convex mesh, a function of ray directions
+    (n, 3) from the apex that returns the index of the first face hit (-1 for none): every
+    face then counts where it is hit first, whatever its winding (non-watertight and
+    multi-body meshes included); None means the mesh is convex with outward normals, so
+    that every face towards the apex is wholly lit.
     """
     V_T = np.asarray(V_T, float)
     faces = np.asarray(faces)
@@ -160,7 +162,12 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     nn = np.linalg.norm(nu, axis=1)
     keep = nn > 0
     nu = nu / np.where(keep, nn, 1.0)[:, None]
-    front = keep & (np.einsum("ij,ij->i", nu, tri3.mean(axis=1)) < 0)
+    facing = np.einsum("ij,ij->i", nu, tri3.mean(axis=1)) < 0
+    if first_hit is None:  # convex, outward normals: the faces towards the apex are lit
+        front = keep & facing
+    else:  # whatever the winding: every face, its normal towards the apex; the rays tell the first surface
+        front = keep
+        nu = np.where(facing[:, None], nu, -nu)
     idx = np.nonzero(front)[0]
     tri = tri3[idx, :, :2] / tri3[idx, :, 2:3] / th.tan_a0  # (n, 3, 2) normalised plane
     # front faces project counter-clockwise only if seen from their outer side: make sure
@@ -170,6 +177,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
 
     F, T, n_nodes = np.zeros(3), np.zeros(3), 0
     parent = idx  # mesh face of each piece
+    seen_lit = np.zeros(len(faces), bool)  # faces that some ray hits first (non-convex meshes)
     for depth in range(quad.max_shadow_depth + 1):
         xi, w, piece = _nodes(tri, cut, quad)
         if len(xi) == 0:
@@ -180,6 +188,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
         last = first_hit is None or depth == quad.max_shadow_depth
         if first_hit is not None:
             lit = first_hit(omega) == f
+            seen_lit[f[lit]] = True
             n_lit = np.bincount(piece, lit, minlength=len(tri))
             n_all = np.bincount(piece, minlength=len(tri))
             mixed = (n_lit > 0) & (n_lit < n_all)
@@ -194,7 +203,8 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
         if last or not mixed.any():
             break
         tri, parent = _split4(tri[mixed]), np.repeat(parent[mixed], 4)
-    return Method1Result(F, None if com is None else T, len(idx), n_nodes)
+    n_front = len(idx) if first_hit is None else int(seen_lit.sum())
+    return Method1Result(F, None if com is None else T, n_front, n_nodes)
 
 
 def _split4(tri: np.ndarray) -> np.ndarray:

@@ -53,11 +53,18 @@ def study_target(name: str, resolution: Optional[int] = None) -> Target:
     return Target(name, V, F, convex=True)
 
 
-def load_target(path: str | Path, com_M=None) -> Target:
-    """A mesh file (STL, OBJ, GLB, PLY, ... whatever trimesh loads), metres.
+#: metres per unit of a mesh file
+UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+
+
+def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
+    """A mesh file (STL, OBJ, GLB, PLY, ... whatever trimesh loads) whose coordinates
+    times ``scale`` are metres (``UNITS_M``: 0.001 for a file in millimetres).
 
     com_M : (3,) the CoM in the file's coordinates; default the mesh's centre of mass.
     """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"mesh scale must be a positive number of metres per unit, got {scale}")
     import trimesh
 
     path = Path(path)
@@ -80,7 +87,7 @@ def load_target(path: str | Path, com_M=None) -> Target:
         trimesh.repair.fix_normals(tm)
     if com_M is None:
         com_M = tm.center_mass if tm.is_watertight and tm.is_volume else tm.triangles_center.mean(axis=0)
-    V = np.asarray(tm.vertices, float) - np.asarray(com_M, float)
+    V = (np.asarray(tm.vertices, float) - np.asarray(com_M, float)) * scale
     return Target(path.stem, V, np.asarray(tm.faces, np.int64), convex=bool(tm.is_convex))
 
 
