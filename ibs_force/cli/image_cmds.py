@@ -125,7 +125,7 @@ def cmd_estimate(args) -> int:
     if com is not None and com[2] <= 0:
         raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
     if args.threshold is not None and not (math.isfinite(args.threshold) and args.threshold > 0):
-        raise UserError(f"--threshold must be a positive grey level, got {args.threshold:g}")
+        raise UserError(f"--threshold must lie between 0 and the image's full scale, got {args.threshold:g}")
     many = stream.is_stream(args.image)
     if many and args.overlay is not None:
         raise UserError("--overlay draws one image: give one image, not a stream of frames")

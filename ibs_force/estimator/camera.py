@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibs_force.estimator.io import atomic_write
+from ibs_force.estimator.io import atomic_write, check_input_path
 
 
 #: what a camera file may hold: fields of view (degrees), distortion coefficients
@@ -146,17 +146,11 @@ def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) 
 
 def load_camera(path: str | Path) -> Camera:
     """Read a camera file (JSON, physics notes §6). Raises ValueError with a clear message."""
-    path = Path(path)
-    if path.is_dir():
-        raise ValueError(f"camera file {path}: is a folder, not a file")
-    if not path.is_file():
-        raise ValueError(f"camera file not found: {path}")
+    path = check_input_path(path, "camera file")
     if path.stat().st_size > CAMERA_FILE_MAX_BYTES:
         raise ValueError(f"camera file {path}: {path.stat().st_size} bytes, too large for a camera file")
     try:
         d = json.loads(path.read_text())
-    except PermissionError:
-        raise ValueError(f"camera file {path}: no permission to read it") from None
     except UnicodeDecodeError:
         raise ValueError(f"camera file {path} is not text (JSON)") from None
     except RecursionError:

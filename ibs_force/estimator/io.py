@@ -73,18 +73,25 @@ def check_output_path(path: str | Path, option: str, inputs=()) -> Path:
     return p
 
 
+def check_input_path(path: str | Path, what: str) -> Path:
+    """The one check of an input file: a ``ValueError`` naming ``what`` ("image file",
+    "camera file", "mesh file") and the path if it is a folder, missing or not readable."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {p}: is a folder, not a file")
+    if not p.is_file():
+        raise ValueError(f"{what} not found: {p}")
+    if not os.access(p, os.R_OK):
+        raise ValueError(f"{what} {p}: no permission to read it")
+    return p
+
+
 def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
     """An image file as an array ((h, w) grey, or as stored: uint8, uint16 or float32);
     ValueError with a one-line message if it is missing, empty or not an image."""
     import cv2
 
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"image {p}: is a folder, not an image file")
-    if not p.is_file():
-        raise ValueError(f"image file not found: {p}")
-    if not os.access(p, os.R_OK):
-        raise ValueError(f"image file {p}: no permission to read it")
+    p = check_input_path(path, "image file")
     if p.stat().st_size == 0:
         raise ValueError(f"image file is empty: {p}")
     try:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-import os
 from pathlib import Path
 from typing import Optional
 
@@ -67,13 +66,9 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
         raise ValueError(f"mesh scale must be a positive number of metres per unit, got {scale}")
     import trimesh
 
-    path = Path(path)
-    if path.is_dir():
-        raise ValueError(f"mesh {path}: is a folder, not a mesh file")
-    if not path.is_file():
-        raise ValueError(f"mesh file not found: {path}")
-    if not os.access(path, os.R_OK):
-        raise ValueError(f"mesh file {path}: no permission to read it")
+    from ibs_force.estimator.io import check_input_path
+
+    path = check_input_path(path, "mesh file")
     try:
         tm = trimesh.load(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds on bad files, some naming its own internals
