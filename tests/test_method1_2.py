@@ -177,3 +177,19 @@ def test_method1_takes_the_first_surface_whatever_the_winding(th):
     assert np.max(np.abs(F - ref)) < 1e-9 * np.linalg.norm(ref)  # the same faces, another path: 3e-12 measured
     believed = method1(th, Target("flipped", b.vertices, flipped, convex=True), pose).force_N
     assert np.max(np.abs(believed - ref)) > 1e-2 * np.linalg.norm(ref)
+
+
+def test_convex_silhouette_is_the_union_of_the_faces(th):
+    """truth's silhouette of a convex target (the hull of its projected vertices) against
+    the union of its projected faces (the general path): the same force to 1e-9."""
+    import dataclasses
+
+    from ibs_force.estimator.method3 import force_exact
+    from ibs_force.render.targets import mesh_silhouette_f, study_target
+    from ibs_force.study import get_case
+
+    tgt = study_target("cylinder", 64)
+    pose = get_case("cylinder", 9).pose
+    hull = force_exact(th, mesh_silhouette_f(th, tgt, pose))
+    union = force_exact(th, mesh_silhouette_f(th, dataclasses.replace(tgt, convex=False, _tm=None), pose))
+    assert np.max(np.abs(hull - union)) < 1e-9 * np.linalg.norm(union)

@@ -121,12 +121,18 @@ def method1(th: Thruster, target: Target, pose: Pose, cut: bool = True,
 
 def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarray]:
     """Central projection of a mesh on the f-plane as oriented contours (metres):
-    counter-clockwise outlines, clockwise holes (shapely union of the projected faces)."""
+    counter-clockwise outlines, clockwise holes. A convex target's projection is the
+    convex hull of its projected vertices (one outline); any other's, the shapely union
+    of its projected faces."""
     import shapely
     from shapely.geometry import Polygon
 
     from ibs_force.estimator.method3 import orient, project_to_f_plane
 
+    if target.convex:
+        from ibs_force.study import convex_silhouette_f
+
+        return [convex_silhouette_f(pose.to_T(target.V_M), th.f)]
     xy = project_to_f_plane(th, pose.to_T(target.V_M))
     tri = xy[target.faces]
     area2 = np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
