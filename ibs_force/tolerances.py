@@ -8,8 +8,9 @@ unless its name says otherwise.
 #: the 0.4 % by which the study's own methods disagree.
 FORCE_REL_CONVERGED = 1e-4
 
-#: Method 2 (spherical cap, no cut) against method 1 without cut.
-FORCE_REL_METHOD2 = 1e-3
+#: Method 2 (spherical cap, exact for the sphere, no cut) against method 1 without cut on
+#: the study's sphere mesh (converged to 2.4e-5): measured 6.5e-5 at worst over the 12 cases.
+FORCE_REL_METHOD2 = 1e-4
 
 #: Spread of the study's own methods in fz (physics notes §5: "up to 0.4 %").
 STUDY_SPREAD_FZ = 4e-3

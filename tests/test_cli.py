@@ -94,9 +94,12 @@ def test_bench_json_quick(capsys):
     code, out, _ = run(capsys, "bench", "--json", "--quick")
     d = json.loads(out)
     assert code == 0
-    for k in ("method3_exact_us", "method3_grid_I20_us", "method1_cylinder_s"):
-        assert np.isfinite(d[k]) and d[k] > 0
+    # what the bench claims, each able to fail: the exact method 3 beats the grid, method 1
+    # is converged, the stream estimated every frame, the start-up was measured
+    assert d["method3_exact_over_grid"] < 1
     assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED
+    assert d["stream_frames"] == 100 and np.isfinite(d["stream_ms_per_frame"])
+    assert d["startup_s"] > d["python_numpy_startup_s"]
 
 
 def test_every_subcommand_and_option_explains_itself():

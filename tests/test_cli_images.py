@@ -234,3 +234,28 @@ def test_stream_bad_input(capsys, rendered, tmp_path, argv, msg):
     argv = [{"EMPTY": tmp_path / "empty", "ONE": rendered / "s10.png"}.get(a, a) for a in argv]
     code, out, err = run(capsys, "estimate", *argv, "--camera", rendered / "cam.json")
     assert code == 2 and out == "" and msg in err
+
+
+def test_a_legal_long_output_name_is_written(capsys, tmp_path):
+    """254 characters: legal, though the temporary name beside it would not be if it grew
+    with the name."""
+    out = tmp_path / ("n" * 250 + ".png")
+    code, _, err = run(capsys, "render", "--size", "64x64", "--out", out, "--quiet")
+    assert code == 0 and out.stat().st_size > 0 and err == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+
+
+def test_distortion_that_cannot_be_inverted_warns(capsys, tmp_path):
+    """k1 = -0.6 over a 60-degree view folds the image's corners back: the camera command
+    and every estimate through that camera say so."""
+    import cv2
+
+    code, _, err = run(capsys, "camera", "--size", "256x256", "--fov", "60", "--dist=-0.6,0,0,0,0",
+                       "-o", tmp_path / "c.json")
+    assert code == 0 and "cannot be inverted" in err
+    cv2.imwrite(str(tmp_path / "i.png"), np.full((256, 256), 5, np.uint8))
+    code, out, err = run(capsys, "estimate", tmp_path / "i.png", "--camera", tmp_path / "c.json", "--json")
+    assert code == 0 and "distortion" in json.loads(out)["quality"]["flags"] and "cannot be inverted" in err
+    code, _, err = run(capsys, "camera", "--size", "256x256", "--fov", "60", "--dist=-0.2,0,0,0,0",
+                       "-o", tmp_path / "ok.json")
+    assert code == 0 and err == ""
