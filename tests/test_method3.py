@@ -128,6 +128,7 @@ def test_grid_method3_reproduces_the_study_at_I20(th, case, study_fz):
     assert abs(F[2] - study_fz) / study_fz < STUDY_SPREAD_FZ
 
 
+@pytest.mark.slow
 def test_grid_method3_converges_to_exact(th):
     sil = study_silhouette_f(get_case("sphere", 11), th.f)
     ref = force_exact(th, [sil])

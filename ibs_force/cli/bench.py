@@ -111,12 +111,12 @@ def bench_estimate(th, repeat: int) -> dict:
 
     real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
     out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
-    out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000))
+    out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
 
 
-def bench_stream(th, cam, case, n_frames: int) -> dict:
-    """A stream of ``n_frames`` real-camera frames (8 noise realisations, decoded) through
+def bench_stream(th, cam, case, n_frames: int, quick: bool = False) -> dict:
+    """A stream of ``n_frames`` real-camera frames (8 noise realisations, 2 if ``quick``) through
     the stream loop of ``estimate`` in one process, records written to memory: ms per frame
     beyond decoding. And the start-up of a one-image ``estimate`` process, against a bare
     ``python -c 'import numpy'`` of the same interpreter."""
@@ -134,7 +134,7 @@ def bench_stream(th, cam, case, n_frames: int) -> dict:
     from ibs_force.render.targets import study_target
 
     frames = [render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera(seed=k))
-              for k in range(8)]
+              for k in range(2 if quick else 8)]
     feed = ((k, "memory", None, frames[k % len(frames)]) for k in range(n_frames))
     t0 = time.perf_counter()
     done, _ = stream.run_stream(feed, cam, th, None, True, None, stream.Writer(io.StringIO(), "jsonl"))
@@ -146,7 +146,7 @@ def bench_stream(th, cam, case, n_frames: int) -> dict:
 
         def wall(argv):
             ts = []
-            for _ in range(3):
+            for _ in range(1 if quick else 3):
                 t0 = time.perf_counter()
                 subprocess.run(argv, check=True, capture_output=True)
                 ts.append(time.perf_counter() - t0)
