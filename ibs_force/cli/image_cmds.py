@@ -111,14 +111,12 @@ NO_ANSWER_FLAGS = ("noise_only",)
 
 def cmd_estimate(args) -> int:
     from ibs_force.estimator.camera import load_camera
-    from ibs_force.estimator.estimate import data_full_scale, estimate_force
+    from ibs_force.estimator.estimate import check_conical, data_full_scale, estimate_force
     from ibs_force.estimator.io import atomic_write, check_output_path, read_image
     from ibs_force.cli.common import _floats, console, thruster_from_args
 
     th = thruster_from_args(args)
-    if th.model != "conical":
-        raise UserError(f"--set model={th.model}: estimate needs the conical beam (method 3's identity between "
-                        "a surface and its central projection holds for it only)")
+    check_conical(th)
     from ibs_force.cli import stream
 
     com = _floats(args.com, 3, "--com") if args.com else None

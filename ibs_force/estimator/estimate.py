@@ -37,8 +37,6 @@ THIN_SHARE_WARN = 1e-3  # share of |F|
 CONTRAST_WARN = 10.0  # noise deviations
 SATURATED_WARN = 0.01  # share of the target's pixels at full scale
 FILLS_VIEW_LEVEL = 0.06  # a uniform image brighter than this share of full scale: the target fills the view
-NO_SPACE_WARNING = ("no space visible: the image is uniform at {} % of full scale; taken as the target filling "
-                    "the whole view (if it does not, the force is wrong)")
 INVERTED_BORDER = 0.5  # the target covers more than this share of the border ...
 INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale, and what is
 # taken as space is the more convex of the two (its largest blob's solidity): inverted?
@@ -194,6 +192,22 @@ def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
     return bool(np.any(np.einsum("ij,ij->i", xy, xy) <= 1.0))
 
 
+def check_conical(th: Thruster) -> None:
+    """ValueError unless the beam is conical: method 3's identity between a surface and its
+    central projection holds for it only (physics notes §4)."""
+    if th.model != "conical":
+        raise ValueError(f"the {th.model} beam (--set model={th.model}) cannot be estimated from an image: method "
+                         "3's identity between a surface and its central projection holds for the conical beam only")
+
+
+def _no_space(q: Quality, warnings: list, level_share: float, F: np.ndarray) -> None:
+    """Flag an image without space: the target taken as filling the view, its force in doubt."""
+    q.flags.append("no_space_visible")
+    warnings.append(f"no space visible: the image is uniform at {100 * level_share:.0f} % of full scale; taken as "
+                    "the target filling the whole view (if it does not, the force is wrong)")
+    q.force_err_N = float(np.max(np.abs(F)))
+
+
 def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), com_T=None,
                    threshold: float | None = None, cut: bool = True) -> Estimate:
     """Force on the target that ``image`` shows, frame T, N (conical beam, method 3).
@@ -203,9 +217,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     threshold : grey level separating target from space; None picks it (estimate_levels).
     """
     t0 = time.perf_counter()
-    if th.model != "conical":
-        raise ValueError(f"the {th.model} beam cannot be estimated from an image: method 3's identity "
-                         "between a surface and its central projection holds for the conical beam only")
+    check_conical(th)
     gray = as_gray(image)
     if (gray.shape[1], gray.shape[0]) != tuple(cam.image_size):
         raise ValueError(f"image is {gray.shape[1]} x {gray.shape[0]} pixels but the camera file says "
@@ -232,9 +244,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         F = force_from_segments(th, xy[:n], xy[n:], cut=cut, fast=True)
         t4 = time.perf_counter()
         if int(sil.mask.min()) == 1:  # every pixel is target: the levels found are not space's
-            q.flags.append("no_space_visible")
-            warnings.append(NO_SPACE_WARNING.format(f"{100 * float(np.median(gray[::8, ::8])) / full:.0f}"))
-            q.force_err_N = float(np.max(np.abs(F)))
+            _no_space(q, warnings, float(np.median(gray[::8, ::8])) / full, F)
         else:
             _diagnose(gray, sil, xy[:n], xy[n:], F, q, warnings, th, cut)
         if _border_inside_cut(sil, cam, th):
@@ -264,15 +274,13 @@ def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: T
                         "of full scale): it may be noise, not a view of space; force zero")
         return np.zeros(3)
     if levels.background / full >= FILLS_VIEW_LEVEL:
-        q.flags.append("no_space_visible")
         w, h = cam.image_size
         t = np.linspace(0.0, 1.0, 65)[:-1]
         frame_px = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[0 * t + w - 1, t * (h - 1)],
                                    np.c_[(1 - t) * (w - 1), 0 * t + h - 1], np.c_[0 * t, (1 - t) * (h - 1)]])
         xy = pixels_to_f_plane(cam, frame_px, th.f)
         F = force_from_segments(th, xy, np.roll(xy, -1, axis=0), cut=cut)
-        warnings.append(NO_SPACE_WARNING.format(f"{100 * levels.background / full:.0f}"))
-        q.force_err_N = float(np.max(np.abs(F)))
+        _no_space(q, warnings, levels.background / full, F)
         return F
     q.flags.append("no_target")
     warnings.append("no target found in the image: force is zero")
