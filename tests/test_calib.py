@@ -84,13 +84,14 @@ def test_calibrate_bad_input(boards, tmp_path, capsys):
 
     d, views = boards
     few = sorted(d.glob("*.png"))[:2]
-    blank = tmp_path / "blank.png"
-    cv2.imwrite(str(blank), np.zeros((960, 1280), np.uint8))
+    blanks = [tmp_path / f"blank{k}.png" for k in range(3)]
+    for blank in blanks:
+        cv2.imwrite(str(blank), np.zeros((960, 1280), np.uint8))
     small = tmp_path / "small.png"
     cv2.imwrite(str(small), views[0][:480, :640])
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"nope")
-    for argv, msg in (([*few], "at least 3"), ([blank, blank], "no 9 x 6 chessboard"),
+    for argv, msg in (([*few], "at least 3"), (blanks, "no 9 x 6 chessboard"),
                       ([*few, small], "mixed sizes"), ([junk], "cannot read")):
         out = tmp_path / "cam.json"
         code = main(["calibrate", *map(str, argv), "-o", str(out)])
@@ -108,3 +109,17 @@ def test_unusable_views_are_reported(boards, tmp_path, capsys):
     code = main(["calibrate", *map(str, sorted(d.glob("*.png"))[:6]), str(blank), "-o", str(tmp_path / "c.json")])
     out = capsys.readouterr().out
     assert code == 0 and "not used" in out and "blank.png" in out
+
+
+def test_a_corrupt_file_among_the_views_is_skipped(boards, tmp_path, capsys):
+    """One unreadable file among good views: the calibration goes on without it and says
+    so on one line; the camera file is written."""
+    d, _ = boards
+    junk = tmp_path / "junk.png"
+    junk.write_bytes(b"not a png")
+    out = tmp_path / "c.json"
+    code = main(["calibrate", *map(str, sorted(d.glob("*.png"))[:6]), str(junk), "-o", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0 and out.exists()
+    assert [ln for ln in err.splitlines() if "junk.png" in ln] == [ln for ln in err.splitlines() if "not used" in ln]
+    assert len([ln for ln in err.splitlines() if "not used" in ln]) == 1

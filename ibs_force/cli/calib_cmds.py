@@ -38,10 +38,21 @@ def cmd_calibrate(args) -> int:
         check_output_path(args.plot, "--plot", args.images)
         if os.path.abspath(args.plot) == os.path.abspath(args.output):
             raise UserError("--plot and -o name the same file")
-    images = {p: read_image(p, gray=True) for p in args.images}
+    images, unreadable = {}, {}
+    for p in args.images:  # a view that cannot be read is skipped, with its reason
+        try:
+            images[p] = read_image(p, gray=True)
+        except ValueError as exc:
+            unreadable[p] = str(exc)
+    if len(images) < 3:
+        why = "; ".join(unreadable.values()) if unreadable else "give at least 3 views of the board"
+        raise UserError(f"only {len(images)} readable image(s) of {len(args.images)}; calibration needs at least 3 "
+                        f"({why})")
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("finding corners", total=len(images))
         cal = calibrate_images(images, board, args.model, progress=lambda: prog.advance(task))
+    for p, why in unreadable.items():
+        print(f"warning: not used: {why}", file=sys.stderr)
     outputs = {args.output: camera_bytes(cal.camera)}
     if args.plot is not None:
         outputs[args.plot] = residuals_png(cal)
