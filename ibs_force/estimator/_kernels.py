@@ -111,11 +111,17 @@ def _area_sum(img, r, c, dr, dc, half, j0, bgp, thr):
     if abs(slope) * (half + 1) > 0.25 * contrast:
         slope = 0.0  # not a plateau (second edge, thin part)
     s = 0.0
-    for k in range(-half, half + 1):  # k counts from the bright end's side
-        level = contrast + (k + half + 1) * slope
-        if level <= 0.0:
-            return 0.0, False
-        s += (_px(img, r + sgn * k * dr, c + sgn * k * dc, bgp) - _bg(bgp, r + sgn * k * dr, c + sgn * k * dc)) / level
+    bg_step = sgn * (bgp[1] * dc + bgp[2] * dr)  # space's plane along the line
+    if slope == 0.0:  # one level for the window: one division
+        for k in range(-half, half + 1):  # k counts from the bright end's side
+            s += _px(img, r + sgn * k * dr, c + sgn * k * dc, bgp) - (bg + k * bg_step)
+        s /= contrast
+    else:
+        for k in range(-half, half + 1):
+            level = contrast + (k + half + 1) * slope
+            if level <= 0.0:
+                return 0.0, False
+            s += (_px(img, r + sgn * k * dr, c + sgn * k * dc, bgp) - (bg + k * bg_step)) / level
     e = s - (half + 0.5)
     return (e if lo_fg else -e), True
 
@@ -188,6 +194,112 @@ def _crossing(img, r, c, dr, dc, half, j0, bgp, thr):
     if ok1 and ok2:
         return 0.5, 0.5 * (x1 + x2), True
     return _mid_level(img, r, c, dr, dc, half, bgp, thr), 0.0, False
+
+
+@njit(cache=True, error_model="numpy")
+def edge_sums(P_n, Q_n, L_px, fallback, C, tan_a0, cut):
+    """``method3.edge_sensitivity_sums``' loop: per segment P_n -> Q_n (n, 2) of the
+    normalised plane, g = (tan a0 m_x, tan a0 m_y, 1) exp(-C |m|^2 / 2) L_n^2 / L_px (m its
+    midpoint, L its length; zero outside the cut circle if cut), the force change per pixel
+    of outward shift over K. Returns (sum g, sum g^2, sum |g| where fallback), each (3,)."""
+    sg = np.zeros(3)
+    sg2 = np.zeros(3)
+    sfb = np.zeros(3)
+    for k in range(P_n.shape[0]):
+        mx = 0.5 * (P_n[k, 0] + Q_n[k, 0])
+        my = 0.5 * (P_n[k, 1] + Q_n[k, 1])
+        r2 = mx * mx + my * my
+        if (cut and r2 > 1.0) or L_px[k] <= 0.0:
+            continue
+        dx = Q_n[k, 0] - P_n[k, 0]
+        dy = Q_n[k, 1] - P_n[k, 1]
+        e = math.exp(-0.5 * C * r2) * (dx * dx + dy * dy) / L_px[k]
+        g0, g1, g2 = tan_a0 * mx * e, tan_a0 * my * e, e
+        sg[0] += g0
+        sg[1] += g1
+        sg[2] += g2
+        sg2[0] += g0 * g0
+        sg2[1] += g1 * g1
+        sg2[2] += g2 * g2
+        if fallback[k]:
+            sfb[0] += abs(g0)
+            sfb[1] += abs(g1)
+            sfb[2] += abs(g2)
+    return sg, sg2, sfb
+
+
+@njit(cache=True, error_model="numpy")
+def fit_plane(u, v, z, sel):
+    """Least-squares plane z = a + b u + c v over the samples where sel (k,) bool:
+    (3,) (normal equations about the samples' mean); the median, flat, where they do not
+    span a plane (``contour._refine_space``)."""
+    n = 0
+    su = sv = sz = 0.0
+    for k in range(z.shape[0]):
+        if sel[k]:
+            n += 1
+            su += u[k]
+            sv += v[k]
+            sz += z[k]
+    out = np.zeros(3)
+    if n == 0:
+        return out
+    um, vm, zm = su / n, sv / n, sz / n
+    a11 = a12 = a22 = b1 = b2 = 0.0
+    for k in range(z.shape[0]):
+        if sel[k]:
+            du, dv, dz = u[k] - um, v[k] - vm, z[k] - zm
+            a11 += du * du
+            a12 += du * dv
+            a22 += dv * dv
+            b1 += du * dz
+            b2 += dv * dz
+    det = a11 * a22 - a12 * a12
+    if n < 3 or det <= 1e-12 * (a11 * a22 + 1e-300):
+        out[0] = np.median(z[sel])
+        return out
+    b = (a22 * b1 - a12 * b2) / det
+    c = (a11 * b2 - a12 * b1) / det
+    out[0] = zm - b * um - c * vm
+    out[1] = b
+    out[2] = c
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def refine_space(u, v, z, plane, noise, quantum, tilt_max, w, h, mad_quanta):
+    """``contour._refine_space``, compiled: (plane (3,), noise)."""
+    plane = plane.copy()
+    prev = np.zeros(z.shape[0], np.bool_)
+    near = np.zeros(z.shape[0], np.bool_)
+    for it in range(3):
+        band = 4 * noise + 2 * quantum
+        same = it > 0
+        cnt = 0
+        for k in range(z.shape[0]):
+            near[k] = abs(z[k] - (plane[0] + plane[1] * u[k] + plane[2] * v[k])) < band
+            cnt += near[k]
+            if near[k] != prev[k]:
+                same = False
+        if cnt < 3 or same:
+            break  # too few, or the same samples as before: converged
+        prev[:] = near
+        plane = fit_plane(u, v, z, near)
+        if abs(plane[1]) * w + abs(plane[2]) * h > tilt_max:
+            plane[:] = 0.0
+            plane[0] = np.median(z[near])
+        res = np.empty(cnt)
+        m = 0
+        for k in range(z.shape[0]):
+            if near[k]:
+                res[m] = z[k] - (plane[0] + plane[1] * u[k] + plane[2] * v[k])
+                m += 1
+        med = np.median(res)
+        noise = 1.4826 * np.median(np.abs(res - med))
+        if noise < mad_quanta * quantum:  # quantised: the MAD takes whole grey steps
+            rms = math.sqrt(np.mean(res * res))  # a band of 4 deviations holds 99.99 %
+            noise = rms if rms >= quantum else math.sqrt(max(rms * rms - quantum * quantum / 12, 0.0))
+    return plane, noise
 
 
 @njit(cache=True, error_model="numpy")

@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator._kernels import ACROSS_BLURRED, boundary_segments
+from ibs_force.estimator._kernels import ACROSS_BLURRED, boundary_segments, fit_plane, refine_space
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
 SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
@@ -85,20 +85,10 @@ def as_gray(img: np.ndarray) -> np.ndarray:
 
 
 def _fit_plane(u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Least-squares plane z = a + b u + c v, (3,) (normal equations about the points'
-    mean, in float64); a constant where the points do not span a plane."""
-    if len(z) < 3 or np.ptp(u) == 0 or np.ptp(v) == 0:
-        return np.array([float(np.median(z)) if len(z) else 0.0, 0.0, 0.0])
-    u = u.astype(np.float64)
-    v = v.astype(np.float64)
-    z = z.astype(np.float64)
-    um, vm, zm = u.mean(), v.mean(), z.mean()
-    du, dv, dz = u - um, v - vm, z - zm
-    M = np.array([[du @ du, du @ dv], [du @ dv, dv @ dv]])
-    if abs(np.linalg.det(M)) <= 1e-12 * (M[0, 0] * M[1, 1] + 1e-300):
-        return np.array([float(np.median(z)), 0.0, 0.0])
-    b, c = np.linalg.solve(M, [du @ dz, dv @ dz])
-    return np.array([zm - b * um - c * vm, b, c])
+    """Least-squares plane z = a + b u + c v, (3,); a constant (the median) where the
+    points do not span a plane (compiled: ``_kernels.fit_plane``)."""
+    z = np.asarray(z, np.float64)
+    return fit_plane(np.asarray(u, np.float64), np.asarray(v, np.float64), z, np.ones(len(z), np.bool_))
 
 
 @lru_cache(maxsize=4)
@@ -150,27 +140,14 @@ def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tu
 
 def _refine_space(u, v, z, plane, noise, quantum, tilt_max, size):
     """Refit space's plane (3,) to the samples (u, v, z) (k,) within a band of it, up to
-    three times, until the band holds the same samples (a constant where the plane would change by more than ``tilt_max`` over the
-    frame of ``size`` (w, h): a few samples in a corner span no glow); the noise is their
-    spread (MAD; within a few grey steps, where the MAD moves in whole steps, the RMS,
-    less the grey step's own below one step). Returns (plane, noise)."""
-    prev = None
-    for _ in range(3):
-        band = 4 * noise + 2 * quantum
-        near = np.abs(z - (plane[0] + plane[1] * u + plane[2] * v)) < band
-        if near.sum() < 3 or (prev is not None and np.array_equal(near, prev)):
-            break  # too few, or the same samples as before: converged
-        prev = near
-        un, vn, zn = u[near], v[near], z[near]
-        plane = _fit_plane(un, vn, zn)
-        if abs(plane[1]) * size[0] + abs(plane[2]) * size[1] > tilt_max:
-            plane = np.array([float(np.median(zn)), 0.0, 0.0])
-        res = zn - (plane[0] + plane[1] * un + plane[2] * vn)
-        noise = float(1.4826 * np.median(np.abs(res - np.median(res))))
-        if noise < MAD_QUANTA * quantum:  # quantised: the MAD takes whole grey steps
-            rms = float(np.sqrt(np.mean(res**2)))  # a band of 4 deviations holds 99.99 %
-            noise = rms if rms >= quantum else float(np.sqrt(max(rms**2 - quantum**2 / 12, 0.0)))
-    return plane, noise
+    three times, until the band holds the same samples (a constant where the plane would
+    change by more than ``tilt_max`` over the frame of ``size`` (w, h): a few samples in a
+    corner span no glow); the noise is their spread (MAD; within a few grey steps, where
+    the MAD moves in whole steps, the RMS, less the grey step's own below one step).
+    Returns (plane, noise). Compiled: ``_kernels.refine_space``."""
+    return refine_space(np.asarray(u, np.float64), np.asarray(v, np.float64), np.asarray(z, np.float64),
+                        np.asarray(plane, np.float64), float(noise), float(quantum), float(tilt_max),
+                        float(size[0]), float(size[1]), float(MAD_QUANTA))
 
 
 def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:

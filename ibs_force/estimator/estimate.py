@@ -16,7 +16,7 @@ import numpy as np
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
 from ibs_force.estimator._kernels import ACROSS_BLURRED, PLATEAU_BLURRED, PLATEAU_SHARP
 from ibs_force.estimator.contour import HALF_MIN, Silhouette, as_gray, estimate_levels, silhouette
-from ibs_force.estimator.method3 import edge_sensitivity, force_from_segments, torque_from_force
+from ibs_force.estimator.method3 import edge_sensitivity_sums, force_from_segments, torque_from_force
 from ibs_force.estimator.thruster import Thruster
 
 
@@ -185,6 +185,9 @@ def _distortion_warning(cam: Camera):
 
 def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
     """True if the silhouette's closure along the image border enters the beam's cut cone."""
+    m = sil.mask
+    if not (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()):
+        return False  # the target does not touch the border
     uv = sil.border_points_px()
     if len(uv) == 0:
         return False
@@ -318,24 +321,22 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
     q.contrast_sigma = contrast / lv.noise if lv.noise > 0 else float("inf")
     if tgt.size:
         q.saturated = float(np.mean(tgt >= full - 0.5 * lv.quantum))
-    # sensitivities, N per pixel of outward shift, per segment
+    # sensitivities: the force's change per pixel of outward shift, summed over the segments
     P_n, Q_n = P_f / (th.f * th.tan_a0), Q_f / (th.f * th.tan_a0)
-    L_px = np.linalg.norm(sil.Q_px - sil.P_px, axis=1)
-    L_n = np.linalg.norm(Q_n - P_n, axis=1)
-    scale = np.where(L_px > 0, L_n / np.where(L_px > 0, L_px, 1.0), 0.0)  # normalised units per px
-    g = edge_sensitivity(th, P_n, Q_n, cut) * scale[:, None]
-    q.dilation_N = 0.01 * g.sum(axis=0)
+    d_px = sil.Q_px - sil.P_px
     fb = sil.fallback > 0
+    sum_g, sum_g2, sum_fb = edge_sensitivity_sums(th, P_n, Q_n, np.hypot(d_px[:, 0], d_px[:, 1]), fb, cut)
+    q.dilation_N = 0.01 * sum_g
     normF = float(np.linalg.norm(F)) or 1.0
-    q.thin_share = float(np.linalg.norm(np.abs(g[fb]).sum(axis=0)) * sil.half / normF) if fb.any() else 0.0
+    q.thin_share = float(np.linalg.norm(sum_fb) * sil.half / normF)
     # the error model: a systematic shift common to all edges, noise per crossing, the fallback's
     bias = EDGE_BIAS_PX + EDGE_BIAS_PER_SIGMA2 * sil.psf_sigma_px**2
     if lv.noise < lv.quantum and contrast > 0:  # no dither: quantisation biases the area sums
         bias += (sil.half + 0.5) * 0.25 * lv.quantum / contrast
-    sys_N = bias * np.abs(g.sum(axis=0))
+    sys_N = bias * np.abs(sum_g)
     sigma_pos = crossing_noise_px(sil.half, lv.noise, contrast)
-    rand_N = sigma_pos * np.sqrt((g**2).sum(axis=0))
-    fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * np.abs(g[fb]).sum(axis=0) if fb.any() else np.zeros(3)
+    rand_N = sigma_pos * np.sqrt(sum_g2)
+    fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * sum_fb
     if q.thin_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
         fb_N = np.maximum(fb_N, 0.5 * q.thin_share * np.abs(F))
     floor = ERR_FLOOR_REL * max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))

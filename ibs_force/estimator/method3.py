@@ -196,18 +196,20 @@ def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: boo
     return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
 
 
-def edge_sensitivity(th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, cut: bool = True) -> np.ndarray:
-    """How the force moves when the boundary moves: for each oriented segment P_n->Q_n
-    (n, 2) of the normalised plane, the force change (n, 3), N, per unit outward shift of
-    the segment (normalised units), the pressure at its midpoint times its length. A
-    uniform dilation by d changes the force by d times their sum."""
-    m = 0.5 * (P_n + Q_n)
-    L = np.linalg.norm(Q_n - P_n, axis=1)
-    r2 = np.einsum("ij,ij->i", m, m)
-    g = np.exp(-0.5 * th.C * r2) * L
-    if cut:
-        g = np.where(r2 <= 1.0, g, 0.0)
-    return th.K * np.c_[th.tan_a0 * m[:, 0] * g, th.tan_a0 * m[:, 1] * g, g]
+def edge_sensitivity_sums(th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, L_px: np.ndarray,
+                          fallback: np.ndarray, cut: bool = True):
+    """How the force moves when the boundary moves. For each oriented segment P_n->Q_n
+    (n, 2) of the normalised plane, L_px (n,) its length in pixels, the force change g
+    (3,), N, per pixel of outward shift: the pressure at its midpoint times its length
+    (K (tan a0 m, 1) exp(-C |m|^2 / 2) L_n), times L_n / L_px normalised units per pixel.
+    A uniform dilation by d px changes the force by d sum g. Returns (sum g, sum g^2, sum
+    |g| over the segments where ``fallback``), each (3,) (compiled: ``_kernels.edge_sums``)."""
+    from ibs_force.estimator._kernels import edge_sums
+
+    sg, sg2, sfb = edge_sums(np.ascontiguousarray(P_n, float), np.ascontiguousarray(Q_n, float),
+                             np.ascontiguousarray(L_px, float), np.ascontiguousarray(fallback, np.bool_),
+                             float(th.C), float(th.tan_a0), bool(cut))
+    return th.K * sg, th.K**2 * sg2, th.K * sfb
 
 
 def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):
