@@ -351,39 +351,39 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
     return sig2, good
 
 
+#: entries of the crossings' cache (a power of 2): direct-mapped, small enough to stay in cache
+MEMO_SIZE = 1 << 13
+
+
 @njit(cache=True, inline="always", error_model="numpy")
-def _memo_crossing(ids, kind, ki, kj, store, touched, counts, img, r, c, dr, dc, half, j0, bgp, thr):
-    """``_crossing`` of the line of pixel centres ``kind`` (0: a row, from (r, c) along +u;
-    1: a column, along +v) through pixel (ki - 1, kj - 1), computed once per call of
-    ``boundary_segments``: the two cells that share it read it from ``store``.
-    counts : (2,) int64, entries of store and of touched used."""
-    idx = ids[kind, ki, kj]
-    if idx >= 0:
-        return store[idx, 0], store[idx, 1], store[idx, 2] > 0.0
+def _memo_crossing(keys, store, kind, img, r, c, dr, dc, half, j0, bgp, thr):
+    """``_crossing`` of the line of pixel centres from (r, c) along +u (kind 0) or +v
+    (kind 1), kept in a small direct-mapped cache (keys (MEMO_SIZE,), store (MEMO_SIZE, 3)):
+    the two cells that share a crossing are met one after the other along the contour, so
+    the second reads it; a collision only costs a recomputation."""
+    key = ((r + 2) * (img.shape[1] + 4) + (c + 2)) * 2 + kind
+    slot = (key * 2654435761) & (MEMO_SIZE - 1)
+    if keys[slot] == key:
+        return store[slot, 0], store[slot, 1], store[slot, 2] > 0.0
     a, x, ok = _crossing(img, r, c, dr, dc, half, j0, bgp, thr)
-    n = counts[0]
-    store[n, 0] = a
-    store[n, 1] = x
-    store[n, 2] = 1.0 if ok else 0.0
-    ids[kind, ki, kj] = n
-    touched[counts[1]] = (kind * ids.shape[1] + ki) * ids.shape[2] + kj
-    counts[0] = n + 1
-    counts[1] += 1
+    keys[slot] = key
+    store[slot, 0] = a
+    store[slot, 1] = x
+    store[slot, 2] = 1.0 if ok else 0.0
     return a, x, ok
 
 
 @njit(cache=True, error_model="numpy")
-def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited, ids):
+def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited):
     """Oriented boundary segments (target on the left) of marching squares over the cells
-    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once, each crossing
-    once (``_memo_crossing``).
+    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once, a crossing two
+    cells share mostly once (``_memo_crossing``).
 
     img, mask : (H, W) image and its 0/1 mask (outside: space). table : (16, 2, 2) edge
     pairs per code (-1: none); saddle : the same with a lit centre. half, j0 : the area
     sums' half-window and the plateau's start (``_area_sum``). bgp : (3,) space's level
     as a plane b0 + b_u u + b_v v; thr : the mask's threshold above it.
-    visited : (H + 1, W + 1) uint8 scratch, all zero; ids : (2, H + 2, W + 2) int32
-    scratch, all -1; both left as they were found.
+    visited : (H + 1, W + 1) uint8 scratch, all zero, left all zero.
     Returns P, Q (m, 2) in (u, v) pixels, and fallback (m,) uint8: how many of the
     segment's two ends came from the fallback (thin parts, corners).
     """
@@ -392,9 +392,8 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
     Q = np.empty((8 * n, 2))
     fb = np.empty(8 * n, np.uint8)
     seen = np.empty(4 * n, np.int64)
-    store = np.empty((16 * n, 3))
-    touched = np.empty(16 * n, np.int64)
-    counts = np.zeros(2, np.int64)
+    keys = np.full(MEMO_SIZE, -1, np.int64)
+    store = np.empty((MEMO_SIZE, 3))
     n_seen = 0
     pts = np.empty((4, 2))
     bad = np.zeros(4, np.uint8)
@@ -417,26 +416,22 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
                 if code == 0 or code == 15:
                     continue
                 if b0 != b1:  # row i, from (i, j) along +u
-                    a, x, ok = _memo_crossing(ids, 0, i + 1, j + 1, store, touched, counts, img, i, j, 0, 1, half,
-                                              j0, bgp, thr)
+                    a, x, ok = _memo_crossing(keys, store, 0, img, i, j, 0, 1, half, j0, bgp, thr)
                     pts[0, 0] = j + a
                     pts[0, 1] = i + x
                     bad[0] = 0 if ok else 1
                 if b1 != b2:  # column j + 1, from (i, j + 1) along +v
-                    a, x, ok = _memo_crossing(ids, 1, i + 1, j + 2, store, touched, counts, img, i, j + 1, 1, 0, half,
-                                              j0, bgp, thr)
+                    a, x, ok = _memo_crossing(keys, store, 1, img, i, j + 1, 1, 0, half, j0, bgp, thr)
                     pts[1, 0] = j + 1 + x
                     pts[1, 1] = i + a
                     bad[1] = 0 if ok else 1
                 if b3 != b2:  # row i + 1
-                    a, x, ok = _memo_crossing(ids, 0, i + 2, j + 1, store, touched, counts, img, i + 1, j, 0, 1, half,
-                                              j0, bgp, thr)
+                    a, x, ok = _memo_crossing(keys, store, 0, img, i + 1, j, 0, 1, half, j0, bgp, thr)
                     pts[2, 0] = j + a
                     pts[2, 1] = i + 1 + x
                     bad[2] = 0 if ok else 1
                 if b0 != b3:  # column j
-                    a, x, ok = _memo_crossing(ids, 1, i + 1, j + 1, store, touched, counts, img, i, j, 1, 0, half,
-                                              j0, bgp, thr)
+                    a, x, ok = _memo_crossing(keys, store, 1, img, i, j, 1, 0, half, j0, bgp, thr)
                     pts[3, 0] = j + x
                     pts[3, 1] = i + a
                     bad[3] = 0 if ok else 1
@@ -460,9 +455,6 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
     flat = visited.ravel()
     for k in range(n_seen):
         flat[seen[k]] = 0
-    flat_ids = ids.ravel()
-    for k in range(counts[1]):
-        flat_ids[touched[k]] = -1
     return P[:m], Q[:m], fb[:m]
 
 

@@ -340,7 +340,7 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
     scratch = _SCRATCH.get((h, w))
     if scratch is None:  # reused from call to call: the kernel leaves it as it found it
         _SCRATCH.clear()
-        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8), np.full((2, h + 2, w + 2), -1, np.int32))
+        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8),)
     table, saddle = _case_table()
     j0 = -1 if half == HALF_MIN else 0  # sharp: the plateau starts at the window's last pixel
     P, Q, fb = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset),
