@@ -56,7 +56,6 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     ro.mkdir()
     ro_file = d / "ro.png"
     ro_file.write_bytes(b"keep")
-    long_name = "n" * 250 + ".png"  # a legal name: 254 characters
 
     cases: list[tuple[str, list[str], int]] = []
 
