@@ -103,12 +103,13 @@ def test_api_estimate_from_path_and_array_agree(tmp_path):
 
 def test_repository_is_self_contained():
     """No file of the repository points to a specification outside it."""
+    outside = ("../" + "shared", "SPEC" + ".md", "SPEC" + " section")  # spelt in pieces: this file is no pointer
     bad = []
     for p in REPO.rglob("*"):
         if p.is_file() and p.suffix in (".py", ".md", ".toml") and ".git" not in p.parts \
-                and ".venv" not in p.parts and p.name != "test_package.py":
+                and not any(part.startswith(".venv") for part in p.parts):
             text = p.read_text(errors="ignore")
-            if "../shared" in text or "SPEC.md" in text or "SPEC section" in text:
+            if any(s in text for s in outside):
                 bad.append(str(p.relative_to(REPO)))
     assert bad == []
 

@@ -298,6 +298,12 @@ def crossing_noise_px(half: int, noise: float, contrast: float) -> float:
     neighbouring crossings share pixels (``NOISE_CORRELATION``)."""
     if contrast <= 0:
         return 1.0
+    return float(NOISE_CORRELATION * noise / contrast * _crossing_noise_factor(half))
+
+
+@lru_cache(maxsize=16)
+def _crossing_noise_factor(half: int) -> float:
+    """sqrt of the summed variances per noise^2 over contrast^2 (``crossing_noise_px``)."""
     sharp = half == HALF_MIN
     n = PLATEAU_SHARP if sharp else PLATEAU_BLURRED
     navg = 1 if sharp else 2 * ACROSS_BLURRED + 1
@@ -307,7 +313,7 @@ def crossing_noise_px(half: int, noise: float, contrast: float) -> float:
     dj = j - j.mean()
     coef = (w_m[:, None] * (1.0 / n + np.outer(-m - j.mean(), dj) / (dj @ dj))).sum(axis=0)
     lvl_var = float(coef @ coef) / navg  # the target side's summed level error, per noise^2
-    return float(NOISE_CORRELATION * noise / contrast * np.sqrt(2 * half + 1 + lvl_var))
+    return float(np.sqrt(2 * half + 1 + lvl_var))
 
 
 def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th: Thruster, cut: bool) -> None:
