@@ -79,9 +79,8 @@ def cmd_render_board(args) -> int:
     from pathlib import Path
 
     from ibs_force.calib.board import render_board_views
-    from ibs_force.cli.image_cmds import _check_int
     from ibs_force.estimator.camera import load_camera
-    from ibs_force.cli.common import sensor_from_args
+    from ibs_force.cli.common import _check_int, sensor_from_args
     from ibs_force.estimator.io import check_output_path, png_bytes, write_all
 
     _check_int(args.n, 1, 500, "-n")

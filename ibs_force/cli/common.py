@@ -20,6 +20,13 @@ def _floats(text: str, n: int, what: str) -> tuple:
     return vals
 
 
+def _check_int(value: int, lo: int, hi: int, option: str) -> int:
+    """An integer option within [lo, hi], or a UserError naming it."""
+    if not lo <= value <= hi:
+        raise UserError(f"{option} must lie between {lo} and {hi}, got {value}")
+    return value
+
+
 def print_json(obj) -> None:
     """One JSON object on stdout; a result that is not finite (NaN, infinity) is an error,
     never printed."""

@@ -50,17 +50,11 @@ def add_lighting_options(p) -> None:
     add_sensor_options(p)
 
 
-def _check_int(value: int, lo: int, hi: int, option: str) -> int:
-    if not lo <= value <= hi:
-        raise UserError(f"{option} must lie between {lo} and {hi}, got {value}")
-    return value
-
-
 def cmd_render(args) -> int:
     import math
 
     from ibs_force.estimator.camera import camera_bytes, camera_from_fov, load_camera, validation_camera
-    from ibs_force.cli.common import _floats, console, sensor_from_args, target_from_args, thruster_from_args
+    from ibs_force.cli.common import _check_int, _floats, console, sensor_from_args, target_from_args, thruster_from_args
     from ibs_force.estimator.io import check_output_path, png_bytes, write_all
     from ibs_force.render.images import render_target
 
@@ -200,7 +194,7 @@ def cmd_validate(args) -> int:
     from dataclasses import replace
 
     from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_PSF15
-    from ibs_force.cli.common import console, sensor_from_args, thruster_from_args
+    from ibs_force.cli.common import _check_int, console, sensor_from_args, thruster_from_args
     from ibs_force.cli.validate import errors_png, validate
     from ibs_force.estimator.io import atomic_write, check_output_path
 

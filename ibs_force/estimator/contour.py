@@ -124,7 +124,8 @@ def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tu
         return C[i], inl[i, k:]  # the blocks whose 1st percentile it holds
 
     # the constants first: if the blocks they hold show no glow, space is flat
-    plane, held = best(np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))])
+    consts = np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))]
+    plane, held = best(consts)
     if plane is not None and held.sum() >= 3:
         fit = _fit_plane(pts[held, 0], pts[held, 1], pts[held, 3])
         if abs(fit[1]) * w + abs(fit[2]) * h <= tol:
@@ -133,7 +134,7 @@ def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tu
     A = np.stack([np.ones(tri.shape), pts[tri, 0], pts[tri, 1]], axis=-1)  # (t, 3, 3)
     ok = np.abs(np.linalg.det(A)) > 1e-9 * max(size) ** 2
     planes = [np.linalg.solve(A[ok], pts[tri[ok], col][..., None])[..., 0] for col in (2, 3)]
-    C = np.concatenate([np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))], *planes])
+    C = np.concatenate([consts, *planes])
     plane, _ = best(C)
     return np.array([float(pts[:, 3].min()), 0.0, 0.0]) if plane is None else plane
 
@@ -157,8 +158,8 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
 
     Space is the lower envelope of the image: on a 4 x 4 grid of blocks, the 10th and
     1st percentiles of each block, and the plane of ``_lower_envelope_plane`` under them.
-    Then the pixels near that plane are space: the plane is refitted to
-    them, twice, and their spread is the noise (MAD). The threshold sits 6 noise
+    Then the pixels near that plane are space: the plane is refitted to them until the
+    band holds the same samples (``_refine_space``), and their spread is the noise. The threshold sits 6 noise
     deviations above space and at least 4 % of the way to the bright end (99.9th
     percentile): low enough to keep a target's dark side; the sub-pixel positions do not
     depend on it. Statistics come from about 64 x 64 samples.
@@ -186,10 +187,11 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     pts = np.c_[(jj.ravel() + 0.5) * bw * step, (ii.ravel() + 0.5) * bh * step, q10, q01]
     spread = (q50 - q10) / 1.2816  # a Gaussian's sigma if the block is space
     tol = max(THRESHOLD_RANGE * (top - lo), 4 * quantum)
-    plane = _lower_envelope_plane(pts, tol, GLOW_MAX * (top - lo), (w, h))
+    tilt_max = GLOW_MAX * (top - lo)
+    plane = _lower_envelope_plane(pts, tol, tilt_max, (w, h))
     noise0 = max(float(spread.min()), quantum)
     # 2. the pixels near the plane are space: refit, noise from their spread
-    plane, noise = _refine_space(uu.ravel(), vv.ravel(), z, plane, noise0, quantum, GLOW_MAX * (top - lo), (w, h))
+    plane, noise = _refine_space(uu.ravel(), vv.ravel(), z, plane, noise0, quantum, tilt_max, (w, h))
     # 3. space is the darkest thing in view: where pixels lie far below that plane, space
     #    is a small part of the frame that the samples missed; it is found again among them
     import cv2
@@ -203,7 +205,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
         dark = sub2 < 0.5 * (darkest + level_c)
         plane, noise = _refine_space(u2[dark], v2[dark], sub2[dark],
                                      np.array([float(np.median(sub2[dark])), 0.0, 0.0]), noise0, quantum,
-                                     GLOW_MAX * (top - lo), (w, h))
+                                     tilt_max, (w, h))
     bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
     offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
     return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
