@@ -197,32 +197,50 @@ def save_camera(cam: Camera, path: str | Path) -> None:
     atomic_write(path, camera_bytes(cam))
 
 
+def pixels_to_normalised(cam: Camera, uv_px: np.ndarray) -> np.ndarray:
+    """Undistorted normalised image coordinates (x_n, y_n) (n, 2) of pixels uv_px (n, 2):
+    the ray (x_n, y_n, 1) in the camera frame, z-depth 1."""
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    if cam.distorted:
+        import cv2
+
+        return cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
+                                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
+    K = cam.K
+    return (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
+
+
+def check_behind_apex(p_T: np.ndarray, what: str) -> None:
+    """ValueError if any point or ray (n, 3), frame T, does not lie ahead of the apex
+    (z_T > 0): central projection from the apex needs it."""
+    if np.any(np.asarray(p_T)[..., 2] <= 1e-9):
+        raise ValueError(f"{what} lies behind the beam's apex (z_T <= 0)")
+
+
+def project_from_apex(p_T: np.ndarray, f: float) -> np.ndarray:
+    """Central projection of points p_T (n, 3), frame T, from the apex onto the plane
+    z_T = f: xy_f (n, 2), metres."""
+    p_T = np.asarray(p_T, float)
+    check_behind_apex(p_T, "part of the target (or of the image's rays)")
+    return f * p_T[:, :2] / p_T[:, 2:3]
+
+
 def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
     """Back-project pixels onto the thruster's plane z_T = f.
 
     uv_px : (n, 2) float, (u, v) pixels (OpenCV: integers at pixel centres).
     Returns xy_f (n, 2), metres on the f-plane of T. The camera must sit at the apex
-    (its rotation is used exactly); distortion is undone point by point.
+    (its rotation is used exactly); distortion is undone point by point. A camera
+    elsewhere needs the points' depths (``estimator.offset``).
     """
     if not cam.at_apex:
-        raise ValueError("camera away from the beam's apex (t_T_cam != 0) is not supported yet: "
-                         "central projection needs the camera centre at the apex")
-    uv = np.asarray(uv_px, float).reshape(-1, 2)
-    if cam.distorted:
-        import cv2
-
-        xy_n = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
-                                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
-    else:
-        K = cam.K
-        xy_n = (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
+        raise ValueError("a camera away from the beam's apex (t_T_cam != 0) needs the target's depth: "
+                         "give a depth image (--depth) or a range (--range)")
+    xy_n = pixels_to_normalised(cam, uv_px)
     R = cam.R_T_from_cam
     if np.array_equal(R, np.eye(3)):
         return f * xy_n
-    ray_T = xy_n @ R[:, :2].T + R[:, 2]
-    if np.any(ray_T[:, 2] <= 1e-9):
-        raise ValueError("part of the image looks away from the beam (rays with z_T <= 0)")
-    return f * ray_T[:, :2] / ray_T[:, 2:3]
+    return project_from_apex(xy_n @ R[:, :2].T + R[:, 2], f)
 
 
 def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:

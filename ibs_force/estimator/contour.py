@@ -251,10 +251,14 @@ class Silhouette:
 
     def border_points_px(self) -> np.ndarray:
         """Segment ends that lie on the closure along the image border, (k, 2) pixels."""
-        h, w = self.mask.shape
-        uv = self.P_px
-        out = (uv[:, 0] <= 0) | (uv[:, 1] <= 0) | (uv[:, 0] >= w - 1) | (uv[:, 1] >= h - 1)
-        return uv[out]
+        return self.P_px[on_border(self.P_px, self.mask.shape)]
+
+
+def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
+    """(n,) bool: points (n, 2) (u, v) pixels on the closure of a silhouette along the
+    border of an image of ``shape`` (h, w): no edge of the target, the frame's."""
+    h, w = shape[:2]
+    return (uv_px[:, 0] <= 0) | (uv_px[:, 1] <= 0) | (uv_px[:, 0] >= w - 1) | (uv_px[:, 1] >= h - 1)
 
 
 def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[float, float]:

@@ -17,7 +17,7 @@ import numpy as np
 
 from ibs_force.estimator.camera import Camera
 from ibs_force.estimator.frames import pose_gl_from_cv
-from ibs_force.render.sensor import Sensor, expose
+from ibs_force.render.sensor import DepthSensor, Sensor, depth_readout, expose
 from ibs_force.study import Pose
 
 #: pyrender 0.1.45 still uses np.infty on some paths; numpy 2 removed it
@@ -58,14 +58,42 @@ def gl_intrinsics(K: np.ndarray, scale: int = 1):
 _RENDERERS: dict = {}
 
 
-def _renderer(w: int, h: int):
+def _renderer(w: int, h: int, multisample: bool = True):
+    """An off-screen renderer of w x h pixels (one per size and kind is kept). pyrender
+    always draws into a 4-sample framebuffer and keeps one sample's depth, not the
+    pixel centre's (physics notes §7): the depth renderer (``multisample=False``) gets
+    single-sample buffers instead, so its depth is the centre's (to 1e-6)."""
     import pyrender
 
-    key = (w, h)
+    key = (w, h, multisample)
     if key not in _RENDERERS:
-        _RENDERERS.clear()  # one at a time: they hold large framebuffers
-        _RENDERERS[key] = pyrender.OffscreenRenderer(w, h)
+        for k in [k for k in _RENDERERS if k[2] == multisample]:  # one per kind: large framebuffers
+            _RENDERERS.pop(k).delete()
+        r = pyrender.OffscreenRenderer(w, h)
+        if not multisample:
+            _single_sample_buffers(r)
+        _RENDERERS[key] = r
     return _RENDERERS[key]
+
+
+def _single_sample_buffers(r) -> None:
+    """Make renderer r allocate its framebuffers with 0 samples: pyrender's own
+    ``glRenderbufferStorageMultisample(..., 4, ...)`` calls, wrapped around its first
+    render (where it allocates them)."""
+    import pyrender.renderer as pr
+
+    render = r.render
+
+    def first_render(*args, **kw):
+        orig = pr.glRenderbufferStorageMultisample
+        pr.glRenderbufferStorageMultisample = lambda target, samples, fmt, w, h: orig(target, 0, fmt, w, h)
+        try:
+            return render(*args, **kw)
+        finally:
+            pr.glRenderbufferStorageMultisample = orig
+            r.render = render
+
+    r.render = first_render
 
 
 def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
@@ -76,9 +104,12 @@ def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample
 
 
 def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                  lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
+                  lighting: Lighting = Lighting(), face_levels=None, with_depth: bool = False) -> np.ndarray:
     """Render a mesh placed in T through ``cam`` (pinhole part): (h, w, 2) float in
-    [0, 1], the target's radiance and its coverage of each pixel.
+    [0, 1], the target's radiance and its coverage of each pixel; with ``with_depth``
+    (h, w, 4), adding the sum of the sub-samples' z-depths (metres along the optical axis)
+    over the samples and the share of samples with a depth (``depth_image`` makes the
+    depth image of them).
 
     face_levels : (m,) optional albedo of each face in [0, 1] (a chessboard's squares).
     Distortion, if the camera has any, is applied afterwards by ``distort``.
@@ -108,17 +139,25 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
     colours[:, :3] = np.rint(255 * shade)[:, None]
     colours[:, 3] = 255
     tm.visual = trimesh.visual.ColorVisuals(tm, face_colors=colours)
-    scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
-    scene.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
-    fx, fy, cx, cy = gl_intrinsics(cam.K, s)
-    scene.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
-              pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
-    col, _ = _renderer(w * s, h * s).render(scene, flags=pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
+
+    def scene():  # a mesh binds to one renderer's context: one scene per renderer
+        sc = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
+        sc.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
+        fx, fy, cx, cy = gl_intrinsics(cam.K, s)
+        sc.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
+               pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
+        return sc
+
+    col, _ = _renderer(w * s, h * s).render(scene(), flags=pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
     img = col[..., [0, 3]].astype(np.float32) / 255.0
+    if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
+        _, z = _renderer(w * s, h * s, multisample=False).render(scene(), flags=pyrender.RenderFlags.FLAT)
+        img = np.concatenate([img, z[..., None].astype(np.float32), (z[..., None] > 0).astype(np.float32)], axis=2)
     if s > 1:
-        img = img.reshape(h, s, w, s, 2).mean(axis=(1, 3))
+        img = img.reshape(h, s, w, s, img.shape[2]).mean(axis=(1, 3))
     img[..., 0] *= lighting.level
-    return np.clip(img, 0.0, 1.0)
+    img[..., :2] = np.clip(img[..., :2], 0.0, 1.0)
+    return img
 
 
 def distort(img_pinhole_fn, cam: Camera, supersample: int):
@@ -163,22 +202,38 @@ def distort(img_pinhole_fn, cam: Camera, supersample: int):
 
 
 def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                 lighting: Lighting = Lighting(), sensor: Sensor = Sensor(), face_levels=None) -> np.ndarray:
+                 lighting: Lighting = Lighting(), sensor: Sensor = Sensor(), face_levels=None,
+                 depth: DepthSensor | None = None):
     """The camera's image of a mesh placed in T: (h, w) uint8 (8 bits) or uint16.
 
     Lens distortion of ``cam`` is applied to the area-coverage image, then the sensor
     model (space level, blur, black level, noise, quantisation; ``render.sensor``).
+    With ``depth``, returns (image, depth image): the registered z-depth (h, w) float32
+    metres, NaN where no return (``render.sensor.depth_readout``), from the same render
+    as the image (each sub-sample's own depth, so no multisampling offset).
     """
+    kw = dict(lighting=lighting, face_levels=face_levels, with_depth=depth is not None)
     if cam.distorted:
-        layers = distort(lambda c: render_layers(V_T, faces, c, 1, lighting, face_levels), cam, supersample)
+        layers = distort(lambda c: render_layers(V_T, faces, c, 1, **kw), cam, supersample)
     else:
-        layers = render_layers(V_T, faces, cam, supersample, lighting, face_levels)
-    return expose(layers[..., 0], layers[..., 1], sensor)
+        layers = render_layers(V_T, faces, cam, supersample, **kw)
+    img = expose(layers[..., 0], layers[..., 1], sensor)
+    if depth is None:
+        return img
+    return img, depth_readout(layers[..., 2], layers[..., 3], depth)
+
+
+def check_ahead_of_camera(V_T: np.ndarray, cam: Camera) -> None:
+    """ValueError unless every vertex (n, 3), frame T, lies ahead of the camera."""
+    z_cam = (np.asarray(V_T, float) - cam.t_T_cam) @ cam.R_T_from_cam[:, 2]
+    if np.any(z_cam <= 0):
+        raise ValueError("the target lies (partly) behind the camera (z_cam <= 0): place the camera in front of it")
 
 
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
     """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
     V_T = pose.to_T(target.V_M)
+    check_ahead_of_camera(V_T, cam)
     if np.any(V_T[:, 2] <= 0):
         raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
     return render_image(V_T, target.faces, cam, **kw)

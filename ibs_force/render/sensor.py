@@ -167,3 +167,42 @@ def expose(radiance: np.ndarray, coverage: np.ndarray, sensor: Sensor) -> np.nda
     full = sensor.full_scale
     out = np.clip(np.rint(img * full), 0, full)
     return out.astype(np.uint8 if sensor.bits == 8 else np.uint16)
+
+
+@dataclass(frozen=True)
+class DepthSensor:
+    """A depth camera registered to the image (RGB-D, flash lidar): z-depth along the
+    optical axis, metres.
+
+    noise_m : Gaussian noise sigma, metres. step_m : quantisation step, metres (0: none;
+    a 16-bit PNG in millimetres has 0.001). min_share : a pixel returns a depth when at
+    least this share of it is covered by the target (its depth is the covered part's mean:
+    a mixed pixel at the silhouette); else no return (NaN). seed : the noise's seed.
+    """
+
+    noise_m: float = 0.0
+    step_m: float = 0.0
+    min_share: float = 0.5
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("noise_m", "step_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 100):
+                raise ValueError(f"depth {name} must be a number of metres in [0, 100], got {v!r}")
+        if not 0 < self.min_share <= 1:
+            raise ValueError(f"depth min_share must lie in (0, 1], got {self.min_share!r}")
+
+
+def depth_readout(depth_sum: np.ndarray, share: np.ndarray, sensor: DepthSensor = DepthSensor()) -> np.ndarray:
+    """The depth image, (h, w) float32 metres (NaN: no return), from the rendered mean of
+    the sub-samples' depths ``depth_sum`` (0 for uncovered ones) and their covered
+    ``share`` (``render.images.render_layers(with_depth=True)``)."""
+    ok = share >= max(sensor.min_share, 1e-6)
+    z = np.full(share.shape, np.nan, np.float64)
+    z[ok] = depth_sum[ok] / share[ok]
+    if sensor.noise_m > 0:
+        z[ok] += np.random.default_rng(sensor.seed).normal(0.0, sensor.noise_m, int(ok.sum()))
+    if sensor.step_m > 0:
+        z = np.round(z / sensor.step_m) * sensor.step_m
+    return z.astype(np.float32)

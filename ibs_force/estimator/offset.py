@@ -1,0 +1,304 @@
+"""A camera away from the beam's apex: the silhouette lifted to 3-D, projected from the apex.
+
+The camera at ``t_T_cam`` sees the target from elsewhere than the apex. Each point of its
+sub-pixel silhouette lies on a ray of the camera; its depth along that ray puts it in 3-D,
+and central projection from the apex puts it on the f-plane (physics notes §6, "A camera
+away from the apex"). Two sources of depth:
+
+* a depth image registered to the camera's image (``lift_with_depth``): at each point of
+  the contour the depth is sampled on the target's side of the edge, along the inward
+  normal, and fitted with the profile of a surface seen edge-on,
+  ``a(e) = a0 + k e - c sqrt(e)`` (``a`` the distance along the camera ray, ``e`` the
+  distance from the ray, inwards): ``c = 0`` on a sharp edge, ``c = sqrt(2 rho)`` on a
+  smooth rim of radius of curvature ``rho`` across it. ``a0`` is the rim's depth, free of
+  the mixed pixels at the edge.
+* one range (``lift_with_range``): every point on the plane ``z_cam = range``.
+
+The rim slides. On a curved body the apex sees a different rim from the camera's: in the
+plane normal to the rim, the body is locally the circle of radius ``rho``, and the apex's
+tangent to it touches it at an angle ``alpha`` (between the two rays) further round. The
+lifted point is moved there (``rim_from_apex``); this is exact for a sphere and to second
+order in ``alpha`` elsewhere.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ibs_force.estimator.camera import Camera, pixels_to_normalised, project_from_apex
+from ibs_force.estimator.contour import on_border
+
+#: the depth profile's samples along the inward normal, pixels from the edge: the first
+#: beyond the mixed pixels (a PSF's reach), the last where the rim's sqrt profile still
+#: dominates
+DEPTH_S0_PX = 2.0
+DEPTH_SAMPLES = 10
+#: the fits' windows, samples from the edge: the longest whose residual is within
+#: WINDOW_ACCEPT times the depth's noise (the median residual of the longest fits, at
+#: least DEPTH_FLOOR_SHARE of the depth: quantisation, facets)
+DEPTH_WINDOWS = (10, 6, 3)
+WINDOW_ACCEPT = 3.0
+DEPTH_FLOOR_SHARE = 1e-6
+#: Gauss-Newton steps of the rim's circle fit
+RIM_ITERATIONS = 4
+#: a fit needs this many valid samples; fewer: the nearest valid sample's depth
+DEPTH_MIN_SAMPLES = 2
+#: a depth jump between neighbouring pixels larger than this share of the depth: one
+#: surface hides another (an occluding edge inside the silhouette)
+JUMP_SHARE = 0.03
+
+
+@dataclass
+class Lifted:
+    """Contour points lifted to 3-D (frame T, metres): the rim seen from the camera
+    ``p_T`` (n, 3); the point the apex sees as its rim ``p_apex_T`` (n, 3); per point, the
+    rim's radius of curvature ``rho_m`` (n,) (0: a sharp edge), the depth fit's 1-sigma
+    along the ray ``sigma_m`` (n,), and ``fitted`` (n,) bool (False: too few valid depth
+    samples, the nearest one's depth taken)."""
+
+    p_T: np.ndarray
+    p_apex_T: np.ndarray
+    rho_m: np.ndarray
+    sigma_m: np.ndarray
+    fitted: np.ndarray
+    xy_f: np.ndarray = None  # (n, 2) the outline on the unit plane z_T = 1 (times f: the f-plane)
+    reach_f: np.ndarray = None  # (n,) how far xy_f was moved out to surface inside the camera's outline
+
+
+def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image") -> np.ndarray:
+    """The depth image as float64 metres, NaN where no return (0, negative or not finite).
+    ValueError if its size is not the camera's or it holds no return."""
+    z = np.asarray(depth_m, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"{name}: expected one channel of depth, got an array of shape {z.shape}")
+    if (z.shape[1], z.shape[0]) != tuple(cam.image_size):
+        raise ValueError(f"{name} is {z.shape[1]} x {z.shape[0]} pixels but the camera's image is "
+                         f"{cam.image_size[0]} x {cam.image_size[1]}: it must be registered to the image")
+    z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
+    if np.all(np.isnan(z)):
+        raise ValueError(f"{name} holds no valid depth (every pixel is 0, NaN or negative)")
+    return z
+
+
+def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
+    """The silhouette's segments P -> Q (n, 2) pixels (the target on their left,
+    ``estimator.contour.Silhouette``) as vertices: the distinct points uv (k, 2), the
+    index of each segment's P and Q among them (n,) each, and at each vertex the outward
+    unit normal (k, 2): the sum of its segments' normals, weighted by their lengths."""
+    uv, inv = np.unique(np.concatenate([P_px, Q_px]), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    n = len(P_px)
+    d = Q_px - P_px
+    seg_out = np.c_[d[:, 1], -d[:, 0]]  # outward: the target lies on the segments' left
+    acc = np.zeros((len(uv), 2))
+    np.add.at(acc, inv[:n], seg_out)
+    np.add.at(acc, inv[n:], seg_out)
+    norm = np.linalg.norm(acc, axis=1)
+    if np.any(norm == 0):  # a vertex between zero-length segments: the mean normal nearby
+        good = norm > 0
+        if not good.any():
+            raise ValueError("the silhouette has no extent")
+        from scipy.spatial import cKDTree
+
+        _, k = cKDTree(uv[good]).query(uv[~good])
+        acc[~good] = acc[good][k]
+        norm = np.linalg.norm(acc, axis=1)
+    return uv, inv[:n], inv[n:], acc / norm[:, None]
+
+
+def _rays_cam(cam: Camera, uv_px: np.ndarray) -> np.ndarray:
+    """Rays (n, 3) of pixels, camera frame, z component 1 (z-depth 1)."""
+    xy_n = pixels_to_normalised(cam, uv_px)
+    return np.c_[xy_n, np.ones(len(xy_n))]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def edge_frames(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray):
+    """At contour points uv_px (n, 2) with outward image normals n_out_px (n, 2): the unit
+    ray d_C (n, 3) and the unit outward normal n_s (n, 3) of the surface seen edge-on
+    there (perpendicular to the ray and to the contour's tangent), camera frame."""
+    r0 = _rays_cam(cam, uv_px)
+    t_px = np.c_[-n_out_px[:, 1], n_out_px[:, 0]]
+    dt = _rays_cam(cam, uv_px + 0.5 * t_px) - r0
+    dn = _rays_cam(cam, uv_px + 0.5 * n_out_px) - r0
+    d_C = _unit(r0)
+    n_s = _unit(np.cross(d_C, dt))
+    n_s *= np.sign(np.einsum("ij,ij->i", n_s, dn))[:, None]
+    return d_C, n_s
+
+
+def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarray):
+    """Least-squares fits over the valid samples of each row (e, a, ok: (n, m)) of a rim,
+    a = a0 - c sqrt(e) (c > 0), and of a sharp edge, a = a0 + k e; the better of the two
+    (smaller residual) is kept. A depth pixel is the mean over its footprint: on the rim's
+    curved profile that adds a''(e) var_e / 2 (var_e (n, m): the footprint's variance
+    across the edge, m^2). Returns a0, rho (0 for an edge), the residual sigma and a0's
+    1-sigma, (n,) each."""
+    w = ok.astype(np.float64)
+    n = w.sum(axis=1)
+    e = np.where(ok, e, 0.0)
+    a = np.where(ok, a, 0.0)
+
+    def line(x):  # a = p + q x, weighted by w: p, q, residual sigma, sigma of p
+        sx, sy = (w * x).sum(axis=1), (w * a).sum(axis=1)
+        sxx, sxy = (w * x * x).sum(axis=1), (w * x * a).sum(axis=1)
+        det = n * sxx - sx * sx
+        det = np.where(np.abs(det) > 1e-300, det, np.inf)
+        q = (n * sxy - sx * sy) / det
+        p = (sy - q * sx) / np.maximum(n, 1.0)
+        r = (a - p[:, None] - q[:, None] * x) * w
+        sig = np.sqrt((r * r).sum(axis=1) / np.maximum(n - 2, 1.0))
+        return p, q, sig, sig * np.sqrt(np.maximum(sxx / det, 0.0))
+
+    p_r, q_r, sig_r, psig_r = line(np.sqrt(np.maximum(e, 0.0)))
+    p_e, _, sig_e, psig_e = line(e)
+    # the rim: from the sqrt fit, Gauss-Newton on the circle a = a0 - sqrt(2 rho e - e^2)
+    a0, rho = p_r, np.maximum(0.5 * q_r * q_r, 1e-6)
+    for _ in range(RIM_ITERATIONS):
+        root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
+        r = (a - (a0[:, None] - root + 0.5 * rho[:, None] ** 2 / root**3 * var_e)) * w
+        J0, J1 = w, -(e / root) * w  # d model / d a0, d model / d rho
+        M00, M01, M11 = (J0 * J0).sum(1), (J0 * J1).sum(1), (J1 * J1).sum(1)
+        b0, b1 = (J0 * r).sum(1), (J1 * r).sum(1)
+        det = M00 * M11 - M01 * M01
+        det = np.where(np.abs(det) > 1e-300, det, np.inf)
+        a0 = a0 + (M11 * b0 - M01 * b1) / det
+        rho = np.maximum(rho + (M00 * b1 - M01 * b0) / det, 1e-6)
+    root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
+    res = (a - (a0[:, None] - root + 0.5 * rho[:, None] ** 2 / root**3 * var_e)) * w
+    sig_c = np.sqrt((res * res).sum(1) / np.maximum(n - 2, 1.0))
+    psig_c = sig_c * np.sqrt(np.maximum(M11 / det, 0.0))
+    rim = (q_r < 0) & (sig_c < sig_e) & (n >= 3)
+    return (np.where(rim, a0, p_e), np.where(rim, rho, 0.0), np.where(rim, sig_c, sig_e),
+            np.where(rim, psig_c, psig_e))
+
+
+def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """The valid samples of each row up to the first depth jump (another surface beyond
+    an occluding edge): a (n, m) along-ray distances, ok (n, m)."""
+    prev = np.where(ok, a, np.nan)
+    # the last valid value before each sample, carried forward
+    idx = np.where(ok, np.arange(a.shape[1])[None, :], 0)
+    np.maximum.accumulate(idx, axis=1, out=idx)
+    last = np.take_along_axis(prev, np.maximum(idx - 0, 0), axis=1)
+    last = np.concatenate([last[:, :1], last[:, :-1]], axis=1)
+    jump = ok & np.isfinite(last) & (np.abs(a - last) > JUMP_SHARE * np.abs(a))
+    return ok & (np.cumsum(jump, axis=1) == 0)
+
+
+def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
+    """Contour points uv_px (n, 2), outward image normals n_out_px (n, 2) (unit), lifted
+    to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
+    (``check_depth_image``). See the module docstring."""
+    h, w = depth_m.shape
+    d_C, n_s = edge_frames(cam, uv_px, n_out_px)
+    s_px = DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64)
+    uv_s = uv_px[:, None, :] - s_px[None, :, None] * n_out_px[:, None, :]  # inwards
+    ij = np.rint(uv_s).astype(np.int64)
+    inside = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
+    ij[..., 0] = np.clip(ij[..., 0], 0, w - 1)
+    ij[..., 1] = np.clip(ij[..., 1], 0, h - 1)
+    z = np.where(inside, depth_m[ij[..., 1], ij[..., 0]], np.nan)
+    ok = np.isfinite(z)
+    # the sample pixels' centres lifted with their depths, in the edge's frame
+    X = _rays_cam(cam, ij.reshape(-1, 2).astype(np.float64)).reshape(*ij.shape[:2], 3) * np.where(ok, z, 0.0)[..., None]
+    a = np.einsum("nmk,nk->nm", X, d_C)
+    e = -np.einsum("nmk,nk->nm", X, n_s)
+    seen = ok.copy()  # every return, beyond jumps too (``_reach_out``)
+    ok = _until_jump(a, ok & (e > 0))
+    var_e = (a / cam.K[0, 0]) ** 2 / 12.0  # a pixel's footprint, metres^2 across any direction
+    # the longest window along the normal whose fit is as good as the depth's noise: a
+    # shorter one where the profile bends (a crease, another face)
+    fits = [_fit_profiles(e, a, ok & (np.arange(DEPTH_SAMPLES) < m)[None, :], var_e) for m in DEPTH_WINDOWS]
+    sig_ref = max(float(np.median(fits[0][2][ok.sum(axis=1) >= DEPTH_WINDOWS[0]]))
+                  if np.any(ok.sum(axis=1) >= DEPTH_WINDOWS[0]) else 0.0, DEPTH_FLOOR_SHARE * float(np.nanmedian(a)))
+    a0, rho, sig, a0_sig = fits[-1]
+    for fit in fits[-2::-1]:
+        take = fit[2] <= WINDOW_ACCEPT * sig_ref
+        a0, rho, sig, a0_sig = (np.where(take, x, y) for x, y in zip(fit, (a0, rho, sig, a0_sig)))
+    fitted = ok.sum(axis=1) >= DEPTH_MIN_SAMPLES
+    if not np.all(fitted):  # too few samples (thin parts, holes in the depth): the nearest valid one
+        first = np.argmax(ok, axis=1)
+        near = a[np.arange(len(a)), first]
+        anyok = ok.any(axis=1)
+        a0 = np.where(fitted, a0, np.where(anyok, near, np.nan))
+        rho = np.where(fitted, rho, 0.0)
+        a0_sig = np.where(fitted, a0_sig, np.abs(np.nanmedian(np.where(ok, a, np.nan), axis=1) - near))
+    if np.any(np.isnan(a0)):  # no depth at all: the nearest vertex's
+        good = ~np.isnan(a0)
+        if not good.any():
+            raise ValueError("the depth image has no valid depth on the target's side of its edges")
+        from scipy.spatial import cKDTree
+
+        a0[~good] = a0[good][cKDTree(uv_px[good]).query(uv_px[~good])[1]]
+    rho = np.where(on_border(uv_px, depth_m.shape), 0.0, rho)  # the frame is no rim
+    p_cam = a0[:, None] * d_C
+    lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
+    _reach_out(lifted, cam, X, seen, n_s, sig_ref)
+    return lifted
+
+
+def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n_s: np.ndarray,
+               sig_m: float) -> None:
+    """Surface the camera sees inside its outline may stand out of the apex's: a crease
+    or another face behind the outline (the camera's outline is another edge than the
+    apex's). Each vertex's depth samples X_cam (n, m, 3) are projected from the apex too;
+    where one lies further out along the f-plane's outward normal than the rim, by more
+    than 3 times its noise (sig_m, metres along the ray, times the parallax), the vertex
+    moves out to it. Sets ``xy_f`` and ``reach_f`` (the shift, metres on the f-plane)."""
+    f = 1.0  # unit plane; scaled by the caller
+    R, t = cam.R_T_from_cam, cam.t_T_cam
+    xy = project_from_apex(lifted.p_apex_T, f)
+    n_T = n_s @ R.T
+    xy_n = project_from_apex(lifted.p_apex_T + 1e-3 * lifted.p_apex_T[:, 2:3] * n_T, f) - xy
+    n_f = xy_n / np.maximum(np.linalg.norm(xy_n, axis=1, keepdims=True), 1e-300)
+    S_T = X_cam @ R.T + t
+    z = np.where(ok, S_T[..., 2], 1.0)
+    xy_s = f * S_T[..., :2] / np.where(z > 1e-9, z, 1.0)[..., None]
+    out = np.where(ok & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[:, None, :], n_f), -np.inf)
+    reach = np.max(out, axis=1) if out.shape[1] else np.zeros(len(xy))
+    # the samples' own noise on the plane: sigma along the ray times the rays' parallax over depth
+    d_T = _unit(lifted.p_T - t)
+    parallax = np.linalg.norm(np.cross(d_T, _unit(lifted.p_T)), axis=1)
+    noise_f = 3.0 * sig_m * parallax / lifted.p_T[:, 2]
+    reach = np.where(reach > noise_f, reach, 0.0)
+    lifted.reach_f = reach
+    lifted.xy_f = xy + reach[:, None] * n_f
+
+
+def lift_with_range(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, range_m: float) -> Lifted:
+    """Contour points uv_px (n, 2) on the plane z_cam = range_m (metres): no rim
+    curvature (a plane's edge)."""
+    d_C, n_s = edge_frames(cam, uv_px, n_out_px)
+    p_cam = (range_m / d_C[:, 2])[:, None] * d_C
+    n = len(uv_px)
+    return _to_apex(cam, p_cam, d_C, n_s, np.zeros(n), np.zeros(n), np.zeros(n, bool))
+
+
+def _to_apex(cam: Camera, p_cam, d_C, n_s, rho, sigma, fitted) -> Lifted:
+    """Frame T, and the apex's rim on the local circle of radius rho (module docstring):
+    in the plane of the ray d and the normal n through the circle's centre O = p - rho n,
+    the apex A (projected on that plane) touches the circle where (p' - O).(p' - A) = 0,
+    at the angle phi = psi + arccos(rho / |A - O|) from n (psi: A's direction from O; the
+    camera's own tangent is phi = 0)."""
+    R, t = cam.R_T_from_cam, cam.t_T_cam
+    p_T = p_cam @ R.T + t
+    d_T, n_T = d_C @ R.T, n_s @ R.T
+    v = -(p_T - rho[:, None] * n_T)  # A - O, the apex at T's origin
+    A_n, A_d = np.einsum("ij,ij->i", v, n_T), np.einsum("ij,ij->i", v, d_T)
+    dist = np.hypot(A_n, A_d)
+    ok = (rho > 0) & (dist > rho)
+    phi = np.where(ok, np.arctan2(A_d, A_n) + np.arccos(np.clip(rho / np.where(ok, dist, 1.0), -1.0, 1.0)), 0.0)
+    p_apex = p_T + rho[:, None] * ((np.cos(phi) - 1.0)[:, None] * n_T + np.sin(phi)[:, None] * d_T)
+    return Lifted(p_T, p_apex, rho, sigma, fitted)
+
+
+def lifted_to_f_plane(lifted: Lifted, f: float) -> np.ndarray:
+    """The apex's outline on the f-plane, (n, 2) metres."""
+    if lifted.xy_f is None:
+        return project_from_apex(lifted.p_apex_T, f)
+    return f * lifted.xy_f
