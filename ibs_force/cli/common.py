@@ -1,6 +1,7 @@
 """Helpers shared by the subcommands: option parsing into the library's types, the console."""
 from __future__ import annotations
 
+import math
 import sys
 
 from ibs_force.cli.errors import UserError
@@ -142,3 +143,35 @@ def sensor_from_args(args, **overrides):
         return Sensor(**kw)
     except ValueError as exc:
         raise UserError(str(exc)) from None
+
+
+def add_depth_options(p) -> None:
+    """The depth camera's options (``ibs_force.render.sensor.DepthSensor``): render, validate."""
+    g = p.add_argument_group("a camera away from the apex and its depth")
+    g.add_argument("--camera-offset", default=None, metavar="X,Y,Z",
+                   help="camera centre in T, metres, turned to look at the beam's axis at the target's depth")
+    g.add_argument("--depth-noise", type=float, default=0.0, metavar="SIGMA_M",
+                   help="the depth image's noise sigma, metres")
+    g.add_argument("--depth-step", type=float, default=0.0, metavar="M",
+                   help="the depth image's quantisation step, metres (0.001: millimetres)")
+
+
+def depth_sensor_from_args(args):
+    """A ``DepthSensor`` from the options of ``add_depth_options``."""
+    from ibs_force.render.sensor import DepthSensor
+
+    for opt, v in (("--depth-noise", args.depth_noise), ("--depth-step", args.depth_step)):
+        if not (math.isfinite(v) and 0 <= v <= 10):
+            raise UserError(f"{opt} must be a number of metres between 0 and 10, got {v:g}")
+    return DepthSensor(noise_m=args.depth_noise, step_m=args.depth_step, seed=args.seed + 1)
+
+
+def camera_offset_from_args(args):
+    """The camera centre of ``--camera-offset`` (3,), metres in T, or None."""
+    if args.camera_offset is None:
+        return None
+    c = _floats(args.camera_offset, 3, "--camera-offset")
+    if math.hypot(*c) > 100:
+        raise UserError(f"--camera-offset places the camera {math.hypot(*c):.0f} m from the apex; "
+                        "it rides on the shepherd (metres)")
+    return c

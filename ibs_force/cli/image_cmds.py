@@ -58,18 +58,40 @@ def cmd_render(args) -> int:
     from ibs_force.estimator.io import check_output_path, png_bytes, write_all
     from ibs_force.render.images import render_target
 
+    from ibs_force.cli.common import camera_offset_from_args, depth_sensor_from_args
+    from ibs_force.estimator.io import depth_bytes
+
     inputs = [p for p in (args.camera, args.target) if p]
-    check_output_path(args.out, "--out", inputs)
-    if args.camera_out is not None:
-        check_output_path(args.camera_out, "--camera-out", inputs)
-        if os.path.abspath(args.camera_out) == os.path.abspath(args.out):
-            raise UserError("--camera-out and --out name the same file")
+    outs = [(o, v) for o, v in (("--out", args.out), ("--camera-out", args.camera_out), ("--depth-out", args.depth_out))
+            if v is not None]
+    for opt, path in outs:
+        check_output_path(path, opt, inputs)
+    for i, (o1, p1) in enumerate(outs):
+        for o2, p2 in outs[i + 1:]:
+            if os.path.abspath(p1) == os.path.abspath(p2):
+                raise UserError(f"{o1} and {o2} name the same file")
+    if args.depth_out is not None and not args.depth_out.lower().endswith((".npy", ".png")):
+        raise UserError(f"--depth-out {args.depth_out}: a depth image is .npy (metres) or .png (16-bit millimetres)")
     _check_int(args.supersample, 1, 8, "--supersample")
     th = thruster_from_args(args)
     lighting, sensor = lighting_from_args(args), sensor_from_args(args)
+    depth = depth_sensor_from_args(args) if args.depth_out is not None else None
+    if depth is None and (args.depth_noise or args.depth_step):
+        raise UserError("--depth-noise and --depth-step shape the depth image: add --depth-out FILE")
+    c_T = camera_offset_from_args(args)
     target, pose = target_from_args(args)
+    if args.camera and c_T is not None:
+        raise UserError("--camera-offset places a camera of its own: give it or --camera, not both")
     if args.camera:
         cam = load_camera(args.camera)
+    elif c_T is not None:
+        from ibs_force.estimator.camera import offset_camera
+
+        w, h = _size(args.size)
+        if w != h or args.fov is not None or args.principal or args.aspect != 1.0:
+            raise UserError("--camera-offset makes a square validation camera: leave out --fov, --aspect, "
+                            "--principal and give --size NxN (or write a camera file and use --camera)")
+        cam = offset_camera(w, th.alpha0_deg, c_T, pose.com_T)
     else:
         w, h = _size(args.size)
         if args.fov is None:
@@ -81,15 +103,20 @@ def cmd_render(args) -> int:
             raise UserError(f"--aspect (fy / fx) must lie between 0.1 and 10, got {args.aspect}")
         off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
         cam = camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
-    img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting, sensor=sensor)
+    img = render_target(target, pose, cam, supersample=args.supersample, lighting=lighting, sensor=sensor, depth=depth)
+    if depth is not None:
+        img, depth_m = img
     outputs = {args.out: png_bytes(img, args.out)}
     if args.camera_out is not None:
         outputs[args.camera_out] = camera_bytes(cam)
+    if depth is not None:
+        outputs[args.depth_out] = depth_bytes(depth_m, args.depth_out)
     write_all(outputs)
     if not args.quiet:
         con = console()
         con.print(f"wrote {args.out} ({cam.width} x {cam.height}, {args.bits}-bit)"
-                  + (f" and {args.camera_out}" if args.camera_out else ""))
+                  + (f", {args.camera_out}" if args.camera_out else "")
+                  + (f", depth {args.depth_out}" if args.depth_out else ""))
         if args.truth:
             from ibs_force.render.targets import method1
 
@@ -125,17 +152,34 @@ def cmd_estimate(args) -> int:
         raise UserError("--format is for a stream of frames (several images, a folder or a video); "
                         "one image prints --json")
     if args.overlay is not None:
-        check_output_path(args.overlay, "--overlay", inputs=(*args.image, args.camera))
+        check_output_path(args.overlay, "--overlay", inputs=(*args.image, args.camera, args.depth))
+    if args.depth is not None and args.range is not None:
+        raise UserError("--depth and --range are two sources of the target's depth: give one")
+    if args.range is not None and not (math.isfinite(args.range) and args.range > 0):
+        raise UserError(f"--range must be a positive distance in metres, got {args.range:g}")
+    if args.depth is not None and many:
+        raise UserError("--depth belongs to one image: give one image with it (a stream takes --range)")
     cam = load_camera(args.camera)
+    if not cam.at_apex and args.depth is None and args.range is None:
+        raise UserError(f"camera file {args.camera} places the camera away from the beam's apex "
+                        f"(t_T_cam = {', '.join(f'{v:g}' for v in cam.t_T_cam)} m): give its depth image "
+                        "(--depth FILE) or the target's range (--range R)")
     if many:
         return _estimate_stream(args, cam, th, com)
+    depth_m = None
+    if args.depth is not None:
+        from ibs_force.estimator.io import read_depth
+        from ibs_force.estimator.offset import check_depth_image
+
+        depth_m = check_depth_image(read_depth(args.depth), cam, name=f"depth image {args.depth}")
     img = read_image(args.image[0])
     if args.threshold is not None:
         full = data_full_scale(img)
         if not args.threshold < full:
             raise UserError(f"--threshold must lie between 0 and the image's full scale ({full:g}), "
                             f"got {args.threshold:g}")
-    est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut)
+    est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut,
+                         depth_m=depth_m, range_m=args.range)
     if args.overlay is not None:
         from ibs_force.cli.overlay import overlay_png
 
@@ -180,7 +224,7 @@ def _estimate_stream(args, cam, th, com) -> int:
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("frames", total=stream.frame_count(sources))
         done, bad = stream.run_stream(stream.iter_frames(sources), cam, th, com, not args.no_cut, args.threshold,
-                                      writer, progress=lambda: prog.advance(task))
+                                      writer, progress=lambda: prog.advance(task), range_m=args.range)
     if done == 0:
         raise UserError(f"no frame could be estimated ({bad} refused: see their records' \"error\")")
     if bad:
@@ -246,7 +290,7 @@ def cmd_validate(args) -> int:
 
 
 def add_parsers(sub) -> None:
-    from ibs_force.cli.common import add_beam_options, add_target_options
+    from ibs_force.cli.common import add_beam_options, add_depth_options, add_target_options
 
     p = sub.add_parser("render", help="render a target through a camera: PNG and camera file")
     add_target_options(p)
@@ -260,7 +304,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--camera-out", default=None, help="camera file (JSON) to write beside it")
     p.add_argument("--truth", action="store_true", help="also print the mesh-truth force")
     p.add_argument("--quiet", action="store_true", help="print nothing")
+    p.add_argument("--depth-out", default=None, metavar="FILE",
+                   help="also write the registered depth image: .npy (metres, NaN: no return) or .png (16-bit mm)")
     add_lighting_options(p)
+    add_depth_options(p)
     add_beam_options(p)
     p.set_defaults(func=cmd_render)
 
@@ -275,6 +322,12 @@ def add_parsers(sub) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout (warnings on stderr)")
     p.add_argument("--format", choices=("jsonl", "csv"), default=None,
                    help="a stream's records: JSON lines (default) or CSV with a header")
+    p.add_argument("--depth", default=None, metavar="FILE",
+                   help="a camera away from the apex: its depth image, registered to the image (.npy metres "
+                   "or 16-bit PNG millimetres; 0 or NaN: no return)")
+    p.add_argument("--range", type=float, default=None, metavar="R",
+                   help="a camera away from the apex without depth: the target's distance along the optical "
+                   "axis, metres (the outline taken on that plane; its error stated)")
     add_beam_options(p)
     p.set_defaults(func=cmd_estimate)
 

@@ -132,7 +132,8 @@ class Writer:
         self.out.flush()
 
 
-def run_stream(frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None) -> tuple[int, int]:
+def run_stream(frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None,
+               range_m: float | None = None) -> tuple[int, int]:
     """Estimate every frame; (frames done, frames refused). A refused frame (unreadable,
     the wrong size) is a record with its error, and the stream goes on."""
     from ibs_force.estimator.estimate import estimate_force
@@ -144,7 +145,7 @@ def run_stream(frames, cam, th, com, cut: bool, threshold, writer: Writer, progr
             bad += 1
         else:
             try:
-                est = estimate_force(img, cam, th, com_T=com, threshold=threshold, cut=cut)
+                est = estimate_force(img, cam, th, com_T=com, threshold=threshold, cut=cut, range_m=range_m)
                 writer.write(record(k, src, t, est))
                 done += 1
             except ValueError as exc:

@@ -144,6 +144,29 @@ def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) 
     return camera_from_fov(size, size, fov)
 
 
+def offset_camera(size: int, alpha0_deg: float, c_T, target_T, depth_span_m: float = 1.5,
+                  margin: float = 1.1) -> Camera:
+    """A validation camera away from the apex: at c_T (3,) metres in T, looking at the beam
+    axis where the target is (``(0, 0, target_T z)``); its field of view holds the cut
+    cone from ``depth_span_m`` nearer (at most half the depth) to as much farther, with
+    ``margin``. Square, ``size`` px."""
+    from ibs_force.estimator.frames import look_at
+
+    c_T = np.asarray(c_T, float)
+    zc = float(np.asarray(target_T, float)[2])
+    R = look_at(c_T, np.array([0.0, 0.0, zc]))
+    t = np.linspace(0.0, 2 * np.pi, 64)
+    tan_a0 = math.tan(math.radians(alpha0_deg))
+    half = 0.0
+    for z in (max(0.5 * zc, zc - depth_span_m), zc + depth_span_m):
+        ring_T = np.c_[z * tan_a0 * np.cos(t), z * tan_a0 * np.sin(t), np.full(len(t), z)]
+        p_cam = (ring_T - c_T) @ R
+        if np.any(p_cam[:, 2] <= 0):
+            raise ValueError("the beam's cut cone passes behind the camera: place it behind the target")
+        half = max(half, float(np.max(np.abs(np.arctan2(p_cam[:, :2], p_cam[:, 2:3])))))
+    return camera_from_fov(size, size, min(2 * math.degrees(half) * margin, 170.0), R_T_from_cam=R, t_T_cam=c_T)
+
+
 def load_camera(path: str | Path) -> Camera:
     """Read a camera file (JSON, physics notes §6). Raises ValueError with a clear message."""
     path = check_input_path(path, "camera file")

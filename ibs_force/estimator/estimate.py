@@ -15,7 +15,7 @@ import numpy as np
 
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
 from ibs_force.estimator._kernels import ACROSS_BLURRED, PLATEAU_BLURRED, PLATEAU_SHARP
-from ibs_force.estimator.contour import HALF_MIN, Silhouette, as_gray, estimate_levels, silhouette
+from ibs_force.estimator.contour import HALF_MIN, Silhouette, as_gray, estimate_levels, on_border, silhouette
 from ibs_force.estimator.method3 import edge_sensitivity_sums, force_from_segments, torque_from_force
 from ibs_force.estimator.thruster import Thruster
 
@@ -70,10 +70,13 @@ class Quality:
         Force change, N, frame T, for a 0.01 px dilation of the silhouette.
     force_err_N : float
         Estimated 1-sigma error of each force component, N.
+    depth_err_N : float
+        Its part from a camera away from the apex: the depth's, or the range model's, N.
     flags : list of str
         Short names of what was found wrong (``no_space_visible``, ``inverted``,
         ``noise_only``, ``saturated``, ``thin_parts``, ``low_contrast``, ``border``,
-        ``cut_out_of_view``, ``distortion``, ``no_target``).
+        ``cut_out_of_view``, ``distortion``, ``no_target``; a camera away from the apex:
+        ``hidden_parts``, ``depth_gaps``, ``range_only``).
     """
 
     contrast_sigma: float = float("inf")
@@ -86,11 +89,12 @@ class Quality:
     thin_share: float = 0.0
     dilation_N: np.ndarray = field(default_factory=lambda: np.zeros(3))
     force_err_N: float = 0.0
+    depth_err_N: float = 0.0
     flags: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("psf_sigma_px", "background", "gradient", "noise", "full_scale",
-                                            "saturated", "thin_share", "force_err_N")}
+                                            "saturated", "thin_share", "force_err_N", "depth_err_N")}
         d["contrast_sigma"] = None if not np.isfinite(self.contrast_sigma) else float(self.contrast_sigma)
         d["dilation_0.01px_N"] = self.dilation_N.tolist()
         d["flags"] = list(self.flags)
@@ -117,6 +121,9 @@ class Estimate:
         Milliseconds per stage.
     sil : Silhouette or None
         The sub-pixel boundary (pixels) and mask, for overlays.
+    cut_depth_m : float or None
+        For a camera away from the apex, the depth z_T (m) where the cut cone was checked
+        against the view: the target's nearest (None at the apex).
     """
 
     force_N: np.ndarray
@@ -126,6 +133,7 @@ class Estimate:
     quality: Quality = field(default_factory=Quality)
     timings_ms: dict = field(default_factory=dict)
     sil: Optional[Silhouette] = field(default=None, repr=False)
+    cut_depth_m: Optional[float] = None
 
     @property
     def force_err_N(self) -> float:
@@ -159,18 +167,21 @@ def data_full_scale(gray: np.ndarray) -> float:
     return top
 
 
-def cut_circle_px(cam: Camera, th: Thruster, r: float = 1.0, n: int = 720) -> np.ndarray:
-    """The circle of normalised radius r (r = 1: the beam's cut cone) in pixels, (n, 2)."""
+def cut_circle_px(cam: Camera, th: Thruster, r: float = 1.0, n: int = 720, z_T: float | None = None) -> np.ndarray:
+    """The circle of normalised radius r (r = 1: the beam's cut cone) in pixels, (n, 2),
+    where the cone meets the plane z_T (metres; default the f-plane: any plane for a
+    camera at the apex, the target's depth for one elsewhere)."""
+    z = th.f if z_T is None else float(z_T)
     t = 2 * np.pi * np.arange(n) / n
-    xy_f = r * th.f * th.tan_a0 * np.c_[np.cos(t), np.sin(t)]
-    return f_plane_to_pixels(cam, xy_f, th.f)
+    xy = r * z * th.tan_a0 * np.c_[np.cos(t), np.sin(t)]
+    return f_plane_to_pixels(cam, xy, z)
 
 
 @lru_cache(maxsize=64)
-def _cut_cone_in_view(cam: Camera, th: Thruster) -> bool:
-    """True if the beam's cut cone lies wholly inside the camera's image (cached per
-    camera object and thruster)."""
-    uv = cut_circle_px(cam, th)
+def _cut_cone_in_view(cam: Camera, th: Thruster, z_T: float) -> bool:
+    """True if the beam's cut cone, at z_T metres, lies wholly inside the camera's image
+    (cached per camera object, thruster and depth)."""
+    uv = cut_circle_px(cam, th, z_T=z_T)
     w, h = cam.image_size
     return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)))
 
@@ -183,15 +194,13 @@ def _distortion_warning(cam: Camera):
     return distortion_warning(cam)
 
 
-def _border_inside_cut(sil: Silhouette, cam: Camera, th: Thruster) -> bool:
-    """True if the silhouette's closure along the image border enters the beam's cut cone."""
+def _border_inside_cut(sil: Silhouette, xy_P: np.ndarray, th: Thruster) -> bool:
+    """True if the silhouette's closure along the image border enters the beam's cut cone
+    (xy_P (n, 2): the segments' starts on the f-plane)."""
     m = sil.mask
     if not (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()):
         return False  # the target does not touch the border
-    uv = sil.border_points_px()
-    if len(uv) == 0:
-        return False
-    xy = pixels_to_f_plane(cam, uv, th.f) / (th.f * th.tan_a0)
+    xy = xy_P[on_border(sil.P_px, m.shape)] / (th.f * th.tan_a0)
     return bool(np.any(np.einsum("ij,ij->i", xy, xy) <= 1.0))
 
 
@@ -212,12 +221,16 @@ def _no_space(q: Quality, warnings: list, level_share: float, F: np.ndarray) -> 
 
 
 def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), com_T=None,
-                   threshold: float | None = None, cut: bool = True) -> Estimate:
+                   threshold: float | None = None, cut: bool = True, depth_m=None,
+                   range_m: float | None = None) -> Estimate:
     """Force on the target that ``image`` shows, frame T, N (conical beam, method 3).
 
     image : (h, w) grey or (h, w, 3) BGR, uint8/uint16/float, of size cam.image_size.
     com_T : (3,) CoM in T, metres, for the torque; None for no torque.
     threshold : grey level separating target from space; None picks it (estimate_levels).
+    depth_m : (h, w) z-depth registered to the image, metres (NaN or 0: no return), or
+    range_m : one range along the optical axis, metres: for a camera away from the apex
+    (``estimator.offset``); either is needed there.
     """
     t0 = time.perf_counter()
     check_conical(th)
@@ -225,8 +238,15 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     if (gray.shape[1], gray.shape[0]) != tuple(cam.image_size):
         raise ValueError(f"image is {gray.shape[1]} x {gray.shape[0]} pixels but the camera file says "
                          f"{cam.image_size[0]} x {cam.image_size[1]}")
-    if not cam.at_apex:
+    if depth_m is not None:
+        from ibs_force.estimator.offset import check_depth_image
+
+        depth_m = check_depth_image(depth_m, cam)
+    elif range_m is not None:
+        check_range(range_m)
+    elif not cam.at_apex:
         pixels_to_f_plane(cam, np.zeros((1, 2)), th.f)  # raises the clear error
+    lifting = depth_m is not None or range_m is not None
     levels = estimate_levels(gray, threshold)
     t1 = time.perf_counter()
     sil = silhouette(gray, levels)
@@ -237,57 +257,141 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
                 noise=levels.noise / full, full_scale=full)
     warnings = []
     n = len(sil.P_px)
+    outline = None
     if n == 0:
-        F = _no_edges(gray, levels, full, q, warnings, cam, th, cut)
+        F, outline = _no_edges(gray, levels, full, q, warnings, cam, th, cut, depth_m, range_m)
         t3 = t4 = time.perf_counter()
     else:
-        uv = np.concatenate([sil.P_px, sil.Q_px])
-        xy = pixels_to_f_plane(cam, uv, th.f)
+        if lifting:
+            from ibs_force.estimator.offset import outline_to_f_plane
+
+            outline = outline_to_f_plane(cam, sil.P_px, sil.Q_px, th.f, depth_m, range_m)
+            xy_P, xy_Q = outline.xy_P, outline.xy_Q
+        else:
+            xy = pixels_to_f_plane(cam, np.concatenate([sil.P_px, sil.Q_px]), th.f)
+            xy_P, xy_Q = xy[:n], xy[n:]
         t3 = time.perf_counter()
-        F = force_from_segments(th, xy[:n], xy[n:], cut=cut, fast=True)
+        F = force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True)
         t4 = time.perf_counter()
         if int(sil.mask.min()) == 1:  # every pixel is target: the levels found are not space's
             _no_space(q, warnings, float(np.median(gray[::8, ::8])) / full, F)
         else:
-            _diagnose(gray, sil, xy[:n], xy[n:], F, q, warnings, th, cut)
-        if _border_inside_cut(sil, cam, th):
+            _diagnose(gray, sil, xy_P, xy_Q, F, q, warnings, th, cut)
+        if _border_inside_cut(sil, xy_P, th):
             q.flags.append("border")
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "
                             "the force is a lower bound")
+    if outline is not None:
+        _diagnose_lift(outline, F, q, warnings, cam, th, cut)
     dist_warn = _distortion_warning(cam)
     if dist_warn:
         q.flags.append("distortion")
         warnings.append(dist_warn)
-    if cut and not _cut_cone_in_view(cam, th):
+    z_T = th.f if outline is None else float(np.min(outline.lifted.p_T[:, 2]))  # the cone's narrowest
+    if cut and not _cut_cone_in_view(cam, th, z_T):
         q.flags.append("cut_out_of_view")
         warnings.append("the beam's cut cone leaves the camera's field of view: the force is a lower bound")
     T = None if com_T is None else torque_from_force(com_T, F)
     timings = {"segmentation": 1e3 * (t1 - t0), "contour": 1e3 * (t2 - t1), "projection": 1e3 * (t3 - t2),
                "integration": 1e3 * (t4 - t3)}
-    return Estimate(F, T, sil.n_contours, warnings, q, timings, sil)
+    return Estimate(F, T, sil.n_contours, warnings, q, timings, sil, None if outline is None else z_T)
 
 
-def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: Thruster, cut: bool) -> np.ndarray:
+def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: Thruster, cut: bool,
+              depth_m=None, range_m=None):
     """The force of an image without edges: zero (space only), or the whole beam in view
-    when the image is uniformly bright (the target fills the view), with a warning."""
+    when the image is uniformly bright (the target fills the view), with a warning.
+    Returns (F, the frame's ``offset.Outline`` or None)."""
     spread = (levels.top - levels.background) / full
     if levels.noise / full > 0.05 or spread > 0.2:
         q.flags.append("noise_only")
         warnings.append(f"no target found, and the image is noisy (noise {100 * levels.noise / full:.1f} % "
                         "of full scale): it may be noise, not a view of space; force zero")
-        return np.zeros(3)
+        return np.zeros(3), None
     if levels.background / full >= FILLS_VIEW_LEVEL:
         w, h = cam.image_size
         t = np.linspace(0.0, 1.0, 65)[:-1]
         frame_px = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[0 * t + w - 1, t * (h - 1)],
                                    np.c_[(1 - t) * (w - 1), 0 * t + h - 1], np.c_[0 * t, (1 - t) * (h - 1)]])
-        xy = pixels_to_f_plane(cam, frame_px, th.f)
-        F = force_from_segments(th, xy, np.roll(xy, -1, axis=0), cut=cut)
+        outline = None
+        if depth_m is not None or range_m is not None:  # the frame lifted onto the target
+            from ibs_force.estimator.offset import outline_to_f_plane
+
+            outline = outline_to_f_plane(cam, frame_px, np.roll(frame_px, -1, axis=0), th.f, depth_m, range_m)
+            xy_P, xy_Q = outline.xy_P, outline.xy_Q
+        else:
+            xy_P = pixels_to_f_plane(cam, frame_px, th.f)
+            xy_Q = np.roll(xy_P, -1, axis=0)
+        F = force_from_segments(th, xy_P, xy_Q, cut=cut)
         _no_space(q, warnings, levels.background / full, F)
-        return F
+        return F, outline
     q.flags.append("no_target")
     warnings.append("no target found in the image: force is zero")
-    return np.zeros(3)
+    return np.zeros(3), None
+
+
+def check_range(range_m) -> None:
+    """ValueError unless a range is a positive finite number of metres."""
+    if not (isinstance(range_m, (int, float, np.floating)) and np.isfinite(range_m) and range_m > 0):
+        raise ValueError(f"the range must be a positive number of metres, got {range_m!r}")
+
+
+#: the outline's vertices without depth fit, share beyond which a warning says so
+UNFITTED_WARN = 0.05
+#: share of the force beyond which depth-dependent corrections get a warning
+LIFT_SHARE_WARN = 1e-3
+
+
+def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thruster, cut: bool) -> None:
+    """The error of a camera away from the apex: the depth's (its fit's noise, the rim
+    correction's error, surface reached behind the outline) or the range model's, added
+    to ``force_err_N``; warnings where they matter."""
+    from ibs_force.estimator import offset
+
+    normF = max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    scale = th.f * th.tan_a0
+    P_n, Q_n = outline.xy_P / scale, outline.xy_Q / scale
+    L_n = np.linalg.norm(Q_n - P_n, axis=1)
+    fb = np.zeros(len(P_n), bool)
+
+    def sums(shift_f):  # sum g shift and sum (g shift)^2 over the segments, shift (n,) f-plane metres
+        shift_n = shift_f / scale
+        L = np.where(shift_n > 0, L_n / np.where(shift_n > 0, shift_n, 1.0), np.inf)
+        sg, sg2, _ = edge_sensitivity_sums(th, P_n, Q_n, L, fb, cut)
+        return sg, sg2
+
+    if outline.mode == "depth":
+        rand_f, sys_f = offset.depth_shifts(outline, cam, th.f)
+        _, rg2 = sums(rand_f)
+        sg, _ = sums(sys_f)
+        err = np.sqrt(NOISE_CORRELATION**2 * rg2 + sg**2)
+        reach = outline.lifted.reach_f
+        if np.any(reach > 0):
+            xy_no = outline.xy_rim
+            F_no = force_from_segments(th, xy_no[outline.iP], xy_no[outline.iQ], cut=cut)
+            share = float(np.linalg.norm(F - F_no)) / normF
+            err = err + 0.5 * np.abs(F - F_no)
+            if share > LIFT_SHARE_WARN:
+                q.flags.append("hidden_parts")
+                warnings.append(f"the apex sees surface that is not on the camera's outline (a crease or a face "
+                                f"behind it, taken from the depth inside the outline): {100 * share:.2f} % of the "
+                                "force rests on it")
+        unfitted = 1.0 - float(np.mean(outline.lifted.fitted))
+        if unfitted > UNFITTED_WARN:
+            q.flags.append("depth_gaps")
+            warnings.append(f"{100 * unfitted:.1f} % of the outline has too few depth returns beside it: "
+                            "their depth is the nearest return's")
+    else:
+        from ibs_force.estimator.offset import range_variants
+
+        dev = [np.abs(force_from_segments(th, a, b, cut=cut) - F) for a, b in range_variants(cam, th.f, outline)]
+        err = np.max(dev[:-1], axis=0) + dev[-1] if len(dev) > 1 else dev[-1]
+        q.flags.append("range_only")
+        warnings.append(f"range only: the outline is taken on the plane {outline.range_m:g} m ahead of the camera; "
+                        f"with its depth unknown by +-{outline.spread_m:.2g} m (and rims that may slide) the force "
+                        f"is uncertain by {100 * float(np.max(err)) / normF:.2f} % of |F|")
+    q.depth_err_N = float(np.max(err))
+    q.force_err_N = float(np.hypot(q.force_err_N, np.max(err)))
 
 
 def crossing_noise_px(half: int, noise: float, contrast: float) -> float:

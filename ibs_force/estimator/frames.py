@@ -54,3 +54,18 @@ def pose_gl_from_cv(R_T_from_cam: np.ndarray, t_T_cam: np.ndarray) -> np.ndarray
     pose[:3, :3] = np.asarray(R_T_from_cam, float) @ GL_FROM_CV
     pose[:3, 3] = np.asarray(t_T_cam, float)
     return pose
+
+
+def look_at(c_T: np.ndarray, target_T: np.ndarray) -> np.ndarray:
+    """R_T_from_cam (3, 3) of an OpenCV camera at c_T (3,) whose optical axis points at
+    target_T (3,), both in T (metres), its x axis in the plane normal to y_T (no roll
+    about y_T's direction); ValueError if they coincide or the axis lies along y_T."""
+    z = np.asarray(target_T, float) - np.asarray(c_T, float)
+    if np.linalg.norm(z) < 1e-9:
+        raise ValueError("the camera sits at the point it should look at")
+    z = z / np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("the camera would look along y_T: its roll is undefined")
+    x /= np.linalg.norm(x)
+    return np.c_[x, np.cross(z, x), z]

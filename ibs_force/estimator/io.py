@@ -122,3 +122,46 @@ def figure_png(fig) -> bytes:
 def write_png(path, img: np.ndarray) -> None:
     """Write an 8- or 16-bit grey PNG whole or not at all."""
     atomic_write(path, png_bytes(img, str(path)))
+
+
+#: a 16-bit PNG depth image holds millimetres
+DEPTH_PNG_M = 0.001
+
+
+def read_depth(path: str | Path) -> np.ndarray:
+    """A depth image file as z-depth in metres, (h, w) float (NaN: no return): ``.npy``
+    of floats in metres (NaN or 0: no return), or a 16-bit PNG of millimetres (0: no
+    return). ValueError with a one-line message naming the file otherwise."""
+    p = check_input_path(path, "depth image")
+    if p.suffix.lower() == ".npy":
+        try:
+            z = np.load(p, allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise ValueError(f"depth image {p}: not a NumPy array file ({' '.join(str(exc).split())})") from None
+        if not np.issubdtype(z.dtype, np.floating):
+            raise ValueError(f"depth image {p}: a .npy depth image holds floats in metres, got {z.dtype}")
+        return np.where(z > 0, z, np.nan)
+    img = read_image(p)
+    if img.dtype != np.uint16 or img.ndim != 2:
+        raise ValueError(f"depth image {p}: a PNG depth image is one channel of 16 bits (millimetres), "
+                         f"got {img.dtype} with shape {img.shape}")
+    return np.where(img > 0, img * DEPTH_PNG_M, np.nan)
+
+
+def depth_bytes(depth_m: np.ndarray, path: str | Path) -> bytes:
+    """A depth image's file bytes by the path's suffix: ``.npy`` float32 metres (NaN: no
+    return) or ``.png`` 16-bit millimetres (0: no return; depths beyond 65.535 m refused)."""
+    import io
+
+    suffix = Path(path).suffix.lower()
+    if suffix == ".npy":
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(depth_m, np.float32))
+        return buf.getvalue()
+    if suffix == ".png":
+        mm = np.where(np.isfinite(depth_m), np.rint(np.nan_to_num(depth_m) / DEPTH_PNG_M), 0)
+        if mm.max() > 65535:
+            raise ValueError(f"{path}: depths beyond {65535 * DEPTH_PNG_M:g} m do not fit a 16-bit PNG of "
+                             "millimetres; write .npy")
+        return png_bytes(mm.astype(np.uint16), "depth image")
+    raise ValueError(f"{path}: a depth image is written as .npy (metres) or .png (16-bit millimetres)")

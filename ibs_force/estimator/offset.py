@@ -33,13 +33,18 @@ from ibs_force.estimator.contour import on_border
 #: beyond the mixed pixels (a PSF's reach), the last where the rim's sqrt profile still
 #: dominates
 DEPTH_S0_PX = 2.0
-DEPTH_SAMPLES = 10
+DEPTH_SAMPLES = 16
 #: the fits' windows, samples from the edge: the longest whose residual is within
 #: WINDOW_ACCEPT times the depth's noise (the median residual of the longest fits, at
 #: least DEPTH_FLOOR_SHARE of the depth: quantisation, facets)
-DEPTH_WINDOWS = (10, 6, 3)
+DEPTH_WINDOWS = (16, 8, 3)
+#: the rim's radius is smoothed over the vertices within this many pixels
+SMOOTH_PX = 20.0
+SMOOTH_K = 48
 WINDOW_ACCEPT = 3.0
 DEPTH_FLOOR_SHARE = 1e-6
+#: a vertex without a fit takes its nearest sample's depth, uncertain by this share of it
+UNFITTED_SHARE = 0.01
 #: Gauss-Newton steps of the rim's circle fit
 RIM_ITERATIONS = 4
 #: a fit needs this many valid samples; fewer: the nearest valid sample's depth
@@ -67,16 +72,18 @@ class Lifted:
 
 
 def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image") -> np.ndarray:
-    """The depth image as float64 metres, NaN where no return (0, negative or not finite).
-    ValueError if its size is not the camera's or it holds no return."""
-    z = np.asarray(depth_m, dtype=np.float64)
+    """The depth image as a float array of metres (kept as given: 0, negative and
+    non-finite values are no return, read so where sampled). ValueError if its size is
+    not the camera's or it holds no return."""
+    z = np.asarray(depth_m)
+    if not np.issubdtype(z.dtype, np.floating):
+        z = z.astype(np.float64)
     if z.ndim != 2:
         raise ValueError(f"{name}: expected one channel of depth, got an array of shape {z.shape}")
     if (z.shape[1], z.shape[0]) != tuple(cam.image_size):
         raise ValueError(f"{name} is {z.shape[1]} x {z.shape[0]} pixels but the camera's image is "
                          f"{cam.image_size[0]} x {cam.image_size[1]}: it must be registered to the image")
-    z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
-    if np.all(np.isnan(z)):
+    if not np.any(z > 0):  # NaN compares False
         raise ValueError(f"{name} holds no valid depth (every pixel is 0, NaN or negative)")
     return z
 
@@ -177,6 +184,27 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
             np.where(rim, psig_c, psig_e))
 
 
+def _smooth_along(uv_px: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """Each vertex's rim radius (n,) as the median over its ``SMOOTH_K`` nearest vertices
+    within ``SMOOTH_PX`` (uv_px (n, 2)), rims only, where most of them are rims; 0 (a
+    sharp edge) where most are not."""
+    from scipy.spatial import cKDTree
+
+    k = min(SMOOTH_K, len(uv_px))
+    dist, idx = cKDTree(uv_px).query(uv_px, k=k, distance_upper_bound=SMOOTH_PX)
+    dist, idx = dist.reshape(len(uv_px), k), idx.reshape(len(uv_px), k)
+    near = np.isfinite(dist)
+    r = np.where(near, np.concatenate([rho, [0.0]])[np.minimum(idx, len(rho))], 0.0)
+    is_rim = near & (r > 0)
+    most = 2 * is_rim.sum(axis=1) > near.sum(axis=1)
+    if not most.any():
+        return np.zeros_like(rho)
+    med = np.nanmedian(np.where(is_rim[most], r[most], np.nan), axis=1)
+    out = np.zeros_like(rho)
+    out[most] = med
+    return out
+
+
 def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
     """The valid samples of each row up to the first depth jump (another surface beyond
     an occluding edge): a (n, m) along-ray distances, ok (n, m)."""
@@ -202,8 +230,8 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     inside = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
     ij[..., 0] = np.clip(ij[..., 0], 0, w - 1)
     ij[..., 1] = np.clip(ij[..., 1], 0, h - 1)
-    z = np.where(inside, depth_m[ij[..., 1], ij[..., 0]], np.nan)
-    ok = np.isfinite(z)
+    z = np.where(inside, depth_m[ij[..., 1], ij[..., 0]], np.nan).astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
     # the sample pixels' centres lifted with their depths, in the edge's frame
     X = _rays_cam(cam, ij.reshape(-1, 2).astype(np.float64)).reshape(*ij.shape[:2], 3) * np.where(ok, z, 0.0)[..., None]
     a = np.einsum("nmk,nk->nm", X, d_C)
@@ -217,9 +245,26 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     sig_ref = max(float(np.median(fits[0][2][ok.sum(axis=1) >= DEPTH_WINDOWS[0]]))
                   if np.any(ok.sum(axis=1) >= DEPTH_WINDOWS[0]) else 0.0, DEPTH_FLOOR_SHARE * float(np.nanmedian(a)))
     a0, rho, sig, a0_sig = fits[-1]
-    for fit in fits[-2::-1]:
+    window = np.full(len(a0), DEPTH_WINDOWS[-1])
+    for fit, m in zip(fits[-2::-1], DEPTH_WINDOWS[-2::-1]):
         take = fit[2] <= WINDOW_ACCEPT * sig_ref
         a0, rho, sig, a0_sig = (np.where(take, x, y) for x, y in zip(fit, (a0, rho, sig, a0_sig)))
+        window = np.where(take, m, window)
+    # a rim's curvature varies slowly along it: the median over the neighbours, then a0
+    # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
+    rho = _smooth_along(uv_px, rho)
+    rim = rho > 0
+    if np.any(rim):
+        use = ok & (np.arange(DEPTH_SAMPLES)[None, :] < window[:, None]) & rim[:, None]
+        root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
+        model = -root + 0.5 * rho[:, None] ** 2 / root**3 * var_e
+        cnt = use.sum(axis=1)
+        a0_rim = np.where(use, a - model, 0.0).sum(axis=1) / np.maximum(cnt, 1)
+        res = np.where(use, a - model - a0_rim[:, None], 0.0)
+        sig_rim = np.sqrt((res * res).sum(axis=1) / np.maximum(cnt - 1, 1))
+        take = rim & (cnt >= 2)
+        a0 = np.where(take, a0_rim, a0)
+        a0_sig = np.where(take, sig_rim / np.sqrt(np.maximum(cnt, 1)), a0_sig)
     fitted = ok.sum(axis=1) >= DEPTH_MIN_SAMPLES
     if not np.all(fitted):  # too few samples (thin parts, holes in the depth): the nearest valid one
         first = np.argmax(ok, axis=1)
@@ -227,7 +272,9 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
         anyok = ok.any(axis=1)
         a0 = np.where(fitted, a0, np.where(anyok, near, np.nan))
         rho = np.where(fitted, rho, 0.0)
-        a0_sig = np.where(fitted, a0_sig, np.abs(np.nanmedian(np.where(ok, a, np.nan), axis=1) - near))
+        # the depth's error: the spread of the samples there are, at least UNFITTED_SHARE of it
+        spread = np.where(ok, np.abs(a - near[:, None]), 0.0).max(axis=1)
+        a0_sig = np.where(fitted, a0_sig, np.maximum(spread, UNFITTED_SHARE * np.abs(near)))
     if np.any(np.isnan(a0)):  # no depth at all: the nearest vertex's
         good = ~np.isnan(a0)
         if not good.any():
@@ -302,3 +349,87 @@ def lifted_to_f_plane(lifted: Lifted, f: float) -> np.ndarray:
     if lifted.xy_f is None:
         return project_from_apex(lifted.p_apex_T, f)
     return f * lifted.xy_f
+
+
+#: the range model's unknowns: the outline's depth spread around the range, as a share of
+#: the outline's half-width there (a body about as deep as it is wide), and a rim of that
+#: radius (a curved body's rim slides by it)
+RANGE_DEPTH_SHARE = 1.0
+#: the rim correction's own error, share of the shift it makes (the radius's accuracy,
+#: measured on the study's sphere and cylinder: 0.3-1 % noise-free, about 1 % with 1 cm
+#: depth noise)
+RIM_REL_ERR = 0.02
+
+
+@dataclass
+class Outline:
+    """The silhouette's segments on the f-plane as the apex sees them: xy_P, xy_Q (n, 2)
+    metres (frame T), from a camera away from the apex. ``lifted`` holds the vertices
+    in 3-D, iP, iQ (n,) each segment's vertices among them; ``mode`` "depth" or "range";
+    ``xy_rim`` (k, 2) the vertices before the rim and crease corrections (f-plane)."""
+
+    xy_P: np.ndarray
+    xy_Q: np.ndarray
+    lifted: Lifted
+    iP: np.ndarray
+    iQ: np.ndarray
+    mode: str
+    xy_rim: np.ndarray
+    xy_cam_rim: np.ndarray
+    P_px: np.ndarray = None
+    Q_px: np.ndarray = None
+    range_m: float = 0.0
+    spread_m: float = 0.0
+
+
+def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float, depth_m=None,
+                       range_m: float | None = None) -> Outline:
+    """The silhouette's segments P_px -> Q_px (n, 2) (``Silhouette``) lifted to 3-D with a
+    depth image (``check_depth_image``) or one range (metres along the optical axis),
+    projected from the apex onto the plane z_T = f."""
+    uv, iP, iQ, n_out = contour_vertices(P_px, Q_px)
+    if depth_m is not None:
+        lifted = lift_with_depth(cam, uv, n_out, depth_m)
+        mode = "depth"
+    else:
+        lifted = lift_with_range(cam, uv, n_out, float(range_m))
+        mode = "range"
+    xy = lifted_to_f_plane(lifted, f)
+    out = Outline(xy[iP], xy[iQ], lifted, iP, iQ, mode, project_from_apex(lifted.p_apex_T, f),
+                  project_from_apex(lifted.p_T, f), P_px, Q_px)
+    if mode == "range":
+        p_cam = (lifted.p_T - cam.t_T_cam) @ cam.R_T_from_cam
+        out.range_m = float(range_m)
+        out.spread_m = RANGE_DEPTH_SHARE * 0.5 * float(max(np.ptp(p_cam[:, 0]), np.ptp(p_cam[:, 1])))
+    return out
+
+
+def range_variants(cam: Camera, f: float, outline: Outline):
+    """The range model's alternatives, each (xy_P, xy_Q): the outline nearer and
+    farther by its spread, and with a rim of that radius everywhere (``RANGE_DEPTH_SHARE``)."""
+    uv, iP, iQ, n_out = contour_vertices(outline.P_px, outline.Q_px)
+    out = []
+    for r in (outline.range_m - outline.spread_m, outline.range_m + outline.spread_m):
+        if r > 0:
+            xy = lifted_to_f_plane(lift_with_range(cam, uv, n_out, r), f)
+            out.append((xy[iP], xy[iQ]))
+    d_C, n_s = edge_frames(cam, uv, n_out)
+    L = outline.lifted
+    rho = np.where(on_border(uv, (cam.height, cam.width)), 0.0, outline.spread_m)
+    curved = _to_apex(cam, (L.p_T - cam.t_T_cam) @ cam.R_T_from_cam, d_C, n_s, rho, L.sigma_m, L.fitted)
+    xy = lifted_to_f_plane(curved, f)
+    out.append((xy[iP], xy[iQ]))
+    return out
+
+
+def depth_shifts(outline: Outline, cam: Camera, f: float):
+    """Per segment, the outline's 1-sigma outward uncertainty on the f-plane from the
+    depth, metres: (random (n,), systematic (n,)). Random: a0's fit error times the
+    parallax between the camera's and the apex's rays (over the depth). Systematic: the
+    rim correction's error (``RIM_REL_ERR`` of its shift)."""
+    L = outline.lifted
+    d_T = _unit(L.p_T - cam.t_T_cam)
+    parallax = np.linalg.norm(np.cross(d_T, _unit(L.p_T)), axis=1)
+    rand_v = f * L.sigma_m * parallax / L.p_T[:, 2]
+    sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
+    return 0.5 * (rand_v[outline.iP] + rand_v[outline.iQ]), 0.5 * (sys_v[outline.iP] + sys_v[outline.iQ])
