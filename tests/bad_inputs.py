@@ -253,6 +253,50 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     add("mesh: a folder", ["truth", "--target", d / "afolder", "--com", "0,0,8"])
     add("mesh: behind the apex", ["truth", "--target", box, "--com", "0,0,0.2"])
 
+    # --- 7. a camera away from the apex: depth, range, pose ------------------------------
+    off_cam = d / "offcam.json"
+    off_cam.write_text(json.dumps(_camera(t_T_cam=[0.5, 0.0, 0.0])))
+    good_depth = np.where(disc > 100, 7.0, np.nan).astype(np.float32)
+    np.save(d / "depth.npy", good_depth)
+    np.save(d / "depth_small.npy", good_depth[:32, :32])
+    np.save(d / "depth_nan.npy", np.full((SIZE, SIZE), np.nan, np.float32))
+    np.save(d / "depth_zero.npy", np.zeros((SIZE, SIZE), np.float32))
+    np.save(d / "depth_int.npy", np.full((SIZE, SIZE), 7, np.int32))
+    np.save(d / "depth_rgb.npy", np.zeros((SIZE, SIZE, 3), np.float32))
+    (d / "depth_bad.npy").write_bytes(b"not numpy")
+    cv2.imwrite(str(d / "depth8.png"), np.full((SIZE, SIZE), 7, np.uint8))
+    est_off = ["estimate", img, "--camera", off_cam]
+    add("offset camera, neither --depth nor --range", est_off)
+    add("offset camera, a stream with --depth", est_off[:2] + [img] + est_off[2:] + ["--depth", d / "depth.npy"])
+    for name in ("small", "nan", "zero", "int", "rgb", "bad"):
+        add(f"--depth: {name}", est_off + ["--depth", d / f"depth_{name}.npy"])
+    add("--depth: 8-bit PNG", est_off + ["--depth", d / "depth8.png"])
+    add("--depth: missing", est_off + ["--depth", d / "nope.npy"])
+    add("--depth and --range", est_off + ["--depth", d / "depth.npy", "--range", "7"])
+    for val in ("-1", "0", "nan", "inf"):
+        add(f"--range {val}", est_off + ["--range", val])
+    add("--depth at the apex, wrong size", ["estimate", img, "--camera", cam, "--depth", d / "depth_small.npy"])
+    add("render: camera behind the target", ["render", "--size", "64x64", "--camera-offset", "0,0,9", "--out",
+                                             d / "behind.png", "--quiet"])
+    add("render: --camera-offset with --camera", ["render", "--camera", cam, "--camera-offset", "0.5,0,0", "--out",
+                                                  d / "both.png", "--quiet"])
+    add("render: --camera-offset far away", ["render", "--size", "64x64", "--camera-offset", "500,0,0", "--out",
+                                             d / "far.png", "--quiet"])
+    add("render: --camera-offset not 3 numbers", ["render", "--size", "64x64", "--camera-offset", "0.5,0", "--out",
+                                                  d / "two.png", "--quiet"])
+    for opt, val in (("--depth-noise", "-1"), ("--depth-noise", "nan"), ("--depth-step", "-0.001"),
+                     ("--depth-step", "inf")):
+        add(f"render {opt} {val}", ["render", "--size", "64x64", "--out", d / "dn.png", "--depth-out",
+                                    d / "dn.npy", opt, val, "--quiet"])
+    add("render --depth-noise without --depth-out", ["render", "--size", "64x64", "--out", d / "dn2.png",
+                                                      "--depth-noise", "0.01", "--quiet"])
+    add("render --depth-out .txt", ["render", "--size", "64x64", "--out", d / "dt.png", "--depth-out", d / "d.txt",
+                                    "--quiet"])
+    add("render --depth-out equals --out", ["render", "--size", "64x64", "--out", d / "dd.png", "--depth-out",
+                                            d / "dd.png", "--quiet"])
+    add("validate --range-only without --camera-offset", ["validate", "--size", "64", "--range-only"])
+    add("validate --depth-noise without --camera-offset", ["validate", "--size", "64", "--depth-noise", "0.01"])
+
     # --- 6. images that hold no answer: a warning (and status 3 for noise alone) ----------
     def flagged(name, arr, status):
         p = d / f"flag_{name}.png"

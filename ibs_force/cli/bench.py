@@ -62,6 +62,9 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("estimate_1024_integration_ms", "  integration (method 3 on the segments)", "ms", ""),
         ("estimate_1024_real_ms", "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)", "ms",
          "must be <= 2 ms"),
+        ("estimate_offset_depth_ms", "a camera 0.5 m beside the apex with its depth image (sphere case 11)", "ms", ""),
+        ("estimate_offset_range_ms", "  the same with one range", "ms", ""),
+        ("offset_over_apex", "  depth image / image at the apex", "", ""),
         ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
         ("stream_ms_per_frame", "a stream of real-camera frames in one process, per frame beyond decoding", "ms",
          "goal <= 3 ms"),
@@ -111,8 +114,27 @@ def bench_estimate(th, repeat: int) -> dict:
 
     real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
     out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
+    out.update(bench_offset(th, max(5, repeat // 10)))
+    out["offset_over_apex"] = out["estimate_offset_depth_ms"] / out["estimate_1024_ms"]
     out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
+
+
+def bench_offset(th, repeat: int) -> dict:
+    """A camera 0.5 m beside the apex (sphere case 11, 1024 px) with its depth image, and
+    with one range: image to force, ms."""
+    from ibs_force.estimator.camera import offset_camera
+    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.render.images import render_target
+    from ibs_force.render.sensor import DepthSensor
+    from ibs_force.render.targets import study_target
+    from ibs_force.study import get_case
+
+    case = get_case("sphere", 11)
+    cam = offset_camera(1024, th.alpha0_deg, (0.5, 0.0, 0.0), case.pose.com_T)
+    img, depth_m = render_target(study_target("sphere"), case.pose, cam, depth=DepthSensor())
+    return {"estimate_offset_depth_ms": 1e3 * _median_time(lambda: estimate_force(img, cam, th, depth_m=depth_m), repeat),
+            "estimate_offset_range_ms": 1e3 * _median_time(lambda: estimate_force(img, cam, th, range_m=5.0), repeat)}
 
 
 def bench_stream(th, cam, case, n_frames: int, quick: bool = False) -> dict:

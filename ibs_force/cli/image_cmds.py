@@ -237,53 +237,79 @@ def cmd_validate(args) -> int:
 
     from dataclasses import replace
 
-    from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_PSF15
-    from ibs_force.cli.common import _check_int, console, sensor_from_args, thruster_from_args
-    from ibs_force.cli.validate import errors_png, validate
+    from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_OFFSET_DEPTH, FORCE_REL_PSF15
+    from ibs_force.cli.common import (_check_int, camera_offset_from_args, console, depth_sensor_from_args,
+                                      sensor_from_args, thruster_from_args)
+    from ibs_force.cli.validate import PLOT_OFFSETS_M, errors_png, offsets_png, validate
     from ibs_force.estimator.io import atomic_write, check_output_path
 
     th = thruster_from_args(args)
     if args.size < 64 or args.size > 4096:
         raise UserError("--size must lie between 64 and 4096 pixels")
+    c_T = camera_offset_from_args(args)
+    if c_T is None and (args.range_only or args.depth_noise or args.depth_step):
+        raise UserError("--range-only, --depth-noise and --depth-step are for a camera away from the apex: "
+                        "add --camera-offset X,Y,Z")
+    depth = depth_sensor_from_args(args)
+    modes = ("range",) if args.range_only else ("depth",)
     sizes = [args.size]
-    if args.plot is not None:
+    if args.plot is not None and c_T is None:
         sizes = sorted({256, 512, 1024, 2048, args.size})
     lighting = lighting_from_args(args)
     sensor = sensor_from_args(args)
     if args.plot is not None:
         check_output_path(args.plot, "--plot")
     _check_int(args.supersample, 1, 8, "--supersample")
-    psfs = PLOT_PSF_PX if args.plot is not None else ()
+    psfs = PLOT_PSF_PX if args.plot is not None and c_T is None else ()
+    offsets = [o for o in PLOT_OFFSETS_M if o != (c_T or (0,))[0]] if args.plot is not None and c_T is not None else []
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
-        task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs)))
-        rows = validate(th, sizes, args.supersample, lighting, sensor, progress=lambda: prog.advance(task))
+        task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs) + len(offsets)))
+        tick = lambda: prog.advance(task)  # noqa: E731
+        rows = validate(th, sizes, args.supersample, lighting, sensor, progress=tick, camera_offset=c_T, depth=depth,
+                        modes=("depth", "range") if args.plot is not None and c_T is not None else modes)
         psf_rows = []
         for psf in psfs:
             psf_rows += validate(th, [args.size], args.supersample, lighting, replace(sensor, psf_sigma_px=psf),
-                                 progress=lambda: prog.advance(task), psf_sigma_px=psf)
+                                 progress=tick, psf_sigma_px=psf)
+        off_rows = []
+        for o in offsets:
+            off_rows += validate(th, [args.size], args.supersample, lighting, sensor, progress=tick,
+                                 camera_offset=(o, 0.0, 0.0), depth=depth, modes=("depth", "range"))
     if args.plot is not None:
-        atomic_write(args.plot, errors_png(rows, psf_rows, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15))
-    main_rows = [r for r in rows if r["size_px"] == args.size]
+        atomic_write(args.plot, offsets_png(rows + off_rows, FORCE_REL_OFFSET_DEPTH) if c_T is not None
+                     else errors_png(rows, psf_rows, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15))
+    main_rows = [r for r in rows if r["size_px"] == args.size and r["mode"] in modes + ("apex",)]
     if args.json:
-        keys = ("target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
-                "naive_rel_error", "warnings")
-        print_json({"cases": [{k: r[k] for k in keys} for r in (rows + psf_rows if args.plot is not None else main_rows)]})
+        keys = ("target", "case", "size_px", "psf_sigma_px", "camera_offset_m", "mode", "force_N", "rel_error",
+                "force_err_N", "naive_rel_error", "warnings")
+        every = rows + psf_rows + off_rows if args.plot is not None else main_rows
+        print_json({"cases": [{k: r[k] for k in keys} for r in every]})
         return 0
     from rich.table import Table
 
-    t = Table(title=f"Image ({args.size} x {args.size} px) against mesh truth, N (frame T)")
-    for col in ("target", "case", "image fx", "image fy", "image fz", "method 1 fz", "error, % of |F|",
-                "stated 1-sigma, %", "Otsu + findContours, %", "warnings"):
+    where = "at the apex" if c_T is None else (f"at {', '.join(f'{v:g}' for v in c_T)} m in T, "
+                                                 + ("one range" if args.range_only else "depth image"))
+    t = Table(title=f"Image ({args.size} x {args.size} px, camera {where}) against mesh truth, N (frame T)")
+    cols = ["target", "case", "image fx", "image fy", "image fz", "method 1 fz", "error, % of |F|", "stated 1-sigma, %"]
+    if c_T is None:
+        cols.append("Otsu + findContours, %")
+    for col in cols + ["warnings"]:
         t.add_column(col, justify="right")
     for r in main_rows:
         Fi, F1 = r["force_N"]["image"], r["force_N"]["method1"]
-        t.add_row(r["target"], str(r["case"]), *(f"{v: .4e}" for v in Fi), f"{F1[2]: .4e}",
-                  f"{100 * r['rel_error']:.5f}", f"{100 * r['force_err_N'] / max(np.linalg.norm(F1), 1e-300):.5f}"
-                  if np.any(F1) else "-", f"{100 * r['naive_rel_error']:.4f}", str(len(r["warnings"])))
+        cells = [r["target"], str(r["case"]), *(f"{v: .4e}" for v in Fi), f"{F1[2]: .4e}", f"{100 * r['rel_error']:.5f}",
+                 f"{100 * r['force_err_N'] / max(np.linalg.norm(F1), 1e-300):.5f}" if np.any(F1) else "-"]
+        if c_T is None:
+            cells.append(f"{100 * r['naive_rel_error']:.4f}")
+        t.add_row(*cells, str(len(r["warnings"])))
     con = console()
     con.print(t)
     worst = max(r["rel_error"] for r in main_rows)
-    con.print(f"largest error: {worst:.2e} of |F| (goal at 1024 px: {FORCE_REL_IMAGE_1024:g})")
+    if c_T is None:
+        con.print(f"largest error: {worst:.2e} of |F| (goal at 1024 px: {FORCE_REL_IMAGE_1024:g})")
+    else:
+        con.print(f"largest error: {worst:.2e} of |F|" + ("" if args.range_only else
+                  f" (goal with a noise-free depth image: {FORCE_REL_OFFSET_DEPTH:g})"))
     if args.plot is not None:
         con.print(f"wrote {args.plot}")
     return 0
@@ -334,8 +360,12 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("validate", help="the study's 27 cases rendered, estimated, compared with mesh truth")
     p.add_argument("--size", type=int, default=1024, help="image size, px (default 1024)")
     p.add_argument("--plot", default=None, metavar="PNG",
-                   help="PNG: error against image size (256 to 2048 px) and against the PSF's sigma (0 to 2 px)")
+                   help="PNG: error against image size (256 to 2048 px) and against the PSF's sigma (0 to 2 px); "
+                   "with --camera-offset, against the lateral offset (0 to 1.5 m), depth and range modes")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout (warnings on stderr)")
+    p.add_argument("--range-only", action="store_true",
+                   help="with --camera-offset: estimate from one range (the CoM's) instead of the depth image")
     add_lighting_options(p)
+    add_depth_options(p)
     add_beam_options(p)
     p.set_defaults(func=cmd_validate)

@@ -39,32 +39,85 @@ def naive_force(img: np.ndarray, cam: Camera, th: Thruster) -> np.ndarray:
 
 
 def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, sensor=None, progress=None,
-             camera_for_size=validation_camera, psf_sigma_px=None) -> list[dict]:
+             camera_for_size=validation_camera, psf_sigma_px=None, camera_offset=None, depth=None,
+             modes=("depth",)) -> list[dict]:
     """For each case and image size: image force, method 1, their relative error, the
-    stated 1-sigma error and the warnings (``psf_sigma_px``: a tag for the rows)."""
+    stated 1-sigma error and the warnings (``psf_sigma_px``: a tag for the rows).
+
+    camera_offset : (3,) metres in T: the camera there (``offset_camera``), its depth
+    image through ``depth`` (a ``DepthSensor``), estimated in each of ``modes``: "depth"
+    (the depth image) and "range" (the CoM's distance along the optical axis)."""
+    from ibs_force.estimator.camera import offset_camera
     from ibs_force.render.images import Lighting, render_target
-    from ibs_force.render.sensor import Sensor
+    from ibs_force.render.sensor import DepthSensor, Sensor
     from ibs_force.render.targets import study_target
 
     lighting = lighting or Lighting()
     sensor = sensor or Sensor()
     rows = []
     for size in sizes:
-        cam: Camera = camera_for_size(size)
         for c in CASES:
             ref = _truth(th, c.target, c.case)
-            img = render_target(study_target(c.target), c.pose, cam, supersample=supersample, lighting=lighting,
-                                sensor=sensor)
-            est = estimate_force(img, cam, th)
-            rows.append({"target": c.target, "case": c.case, "size_px": int(size),
-                         "psf_sigma_px": sensor.psf_sigma_px if psf_sigma_px is None else psf_sigma_px,
-                         "force_N": {"image": est.force_N.tolist(), "method1": ref.tolist()},
-                         "rel_error": rel_error(est.force_N, ref, th),
-                         "naive_rel_error": rel_error(naive_force(img, cam, th), ref, th),
-                         "force_err_N": est.force_err_N, "warnings": est.warnings})
+            if camera_offset is None:
+                cam: Camera = camera_for_size(size)
+                img = render_target(study_target(c.target), c.pose, cam, supersample=supersample, lighting=lighting,
+                                    sensor=sensor)
+                runs = [("apex", estimate_force(img, cam, th))]
+            else:
+                cam = offset_camera(size, th.alpha0_deg, camera_offset, c.pose.com_T)
+                img, depth_m = render_target(study_target(c.target), c.pose, cam, supersample=supersample,
+                                             lighting=lighting, sensor=sensor, depth=depth or DepthSensor())
+                range_m = float(((np.asarray(c.pose.com_T) - cam.t_T_cam) @ cam.R_T_from_cam)[2])
+                runs = [(m, estimate_force(img, cam, th, depth_m=depth_m) if m == "depth"
+                         else estimate_force(img, cam, th, range_m=range_m)) for m in modes]
+            for mode, est in runs:
+                rows.append({"target": c.target, "case": c.case, "size_px": int(size),
+                             "psf_sigma_px": sensor.psf_sigma_px if psf_sigma_px is None else psf_sigma_px,
+                             "camera_offset_m": [0.0, 0.0, 0.0] if camera_offset is None else list(map(float, camera_offset)),
+                             "mode": mode,
+                             "force_N": {"image": est.force_N.tolist(), "method1": ref.tolist()},
+                             "rel_error": rel_error(est.force_N, ref, th),
+                             "naive_rel_error": rel_error(naive_force(img, cam, th), ref, th) if mode == "apex" else None,
+                             "force_err_N": est.force_err_N, "warnings": est.warnings})
             if progress:
                 progress()
     return rows
+
+
+#: lateral offsets, metres along x_T, of ``validate --camera-offset ... --plot``
+PLOT_OFFSETS_M = (0.0, 0.25, 0.5, 1.0, 1.5)
+
+
+def offsets_png(rows: list[dict], limit_depth: float) -> bytes:
+    """Error against the camera's lateral offset, depth and range modes, one line per
+    case: a PNG's bytes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ibs_force.estimator.io import figure_png
+
+    floor = 1e-9
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), dpi=120, sharey=True)
+    for ax, mode in zip(axes, ("depth", "range")):
+        for target, marker, colour in (("cylinder", "o", "C0"), ("sphere", "s", "C1")):
+            for case in sorted({r["case"] for r in rows if r["target"] == target}):
+                rr = sorted((r for r in rows if r["target"] == target and r["case"] == case and r["mode"] == mode),
+                            key=lambda r: r["camera_offset_m"][0])
+                ax.plot([r["camera_offset_m"][0] for r in rr], [max(r["rel_error"], floor) for r in rr],
+                        marker=marker, lw=0.8, ms=3, alpha=0.7, color=colour)
+            ax.plot([], [], marker + "-", color=colour, label=f"{target} cases")
+        if mode == "depth":
+            ax.axhline(limit_depth, ls="--", color="k", lw=1, label=f"goal {limit_depth:g}")
+        ax.set_yscale("log")
+        ax.set_xlabel("camera's lateral offset from the apex, m (x_T)")
+        ax.set_title("depth image" if mode == "depth" else "one range (the CoM's, along the axis)", fontsize=10)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("|F_image - F_method1|_max / |F|")
+    fig.suptitle(f"A camera away from the apex, the study's 27 cases (errors below {floor:g} drawn at it)")
+    return figure_png(fig)
 
 
 def errors_png(rows: list[dict], psf_rows: list[dict], limit: float, limit_psf15: float) -> bytes:

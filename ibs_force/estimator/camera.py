@@ -144,21 +144,24 @@ def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) 
     return camera_from_fov(size, size, fov)
 
 
-def offset_camera(size: int, alpha0_deg: float, c_T, target_T, depth_span_m: float = 1.5,
+def offset_camera(size: int, alpha0_deg: float, c_T, target_T, depth_span_m: float = 2.0,
                   margin: float = 1.1) -> Camera:
     """A validation camera away from the apex: at c_T (3,) metres in T, looking at the beam
     axis where the target is (``(0, 0, target_T z)``); its field of view holds the cut
-    cone from ``depth_span_m`` nearer (at most half the depth) to as much farther, with
-    ``margin``. Square, ``size`` px."""
+    cone from ``depth_span_m`` nearer (at most to 0.4 of the depth: the study's sphere at
+    3 m reaches 1.3 m) to as much farther, with ``margin``. Square, ``size`` px."""
     from ibs_force.estimator.frames import look_at
 
     c_T = np.asarray(c_T, float)
     zc = float(np.asarray(target_T, float)[2])
+    if c_T[2] >= 0.4 * zc:
+        raise ValueError(f"the camera (z_T = {c_T[2]:g} m) sits at or beyond the target (its CoM at z_T = {zc:g} m): "
+                         "place it behind the target, near the shepherd")
     R = look_at(c_T, np.array([0.0, 0.0, zc]))
     t = np.linspace(0.0, 2 * np.pi, 64)
     tan_a0 = math.tan(math.radians(alpha0_deg))
     half = 0.0
-    for z in (max(0.5 * zc, zc - depth_span_m), zc + depth_span_m):
+    for z in (max(0.4 * zc, zc - depth_span_m), zc + depth_span_m):
         ring_T = np.c_[z * tan_a0 * np.cos(t), z * tan_a0 * np.sin(t), np.full(len(t), z)]
         p_cam = (ring_T - c_T) @ R
         if np.any(p_cam[:, 2] <= 0):

@@ -47,8 +47,6 @@ DEPTH_FLOOR_SHARE = 1e-6
 UNFITTED_SHARE = 0.01
 #: Gauss-Newton steps of the rim's circle fit
 RIM_ITERATIONS = 4
-#: a fit needs this many valid samples; fewer: the nearest valid sample's depth
-DEPTH_MIN_SAMPLES = 2
 #: a depth jump between neighbouring pixels larger than this share of the depth: one
 #: surface hides another (an occluding edge inside the silhouette)
 JUMP_SHARE = 0.03
@@ -244,12 +242,16 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     fits = [_fit_profiles(e, a, ok & (np.arange(DEPTH_SAMPLES) < m)[None, :], var_e) for m in DEPTH_WINDOWS]
     sig_ref = max(float(np.median(fits[0][2][ok.sum(axis=1) >= DEPTH_WINDOWS[0]]))
                   if np.any(ok.sum(axis=1) >= DEPTH_WINDOWS[0]) else 0.0, DEPTH_FLOOR_SHARE * float(np.nanmedian(a)))
-    a0, rho, sig, a0_sig = fits[-1]
-    window = np.full(len(a0), DEPTH_WINDOWS[-1])
-    for fit, m in zip(fits[-2::-1], DEPTH_WINDOWS[-2::-1]):
-        take = fit[2] <= WINDOW_ACCEPT * sig_ref
-        a0, rho, sig, a0_sig = (np.where(take, x, y) for x, y in zip(fit, (a0, rho, sig, a0_sig)))
-        window = np.where(take, m, window)
+    # the longest window accepted; where none is, the shortest with two samples
+    counts = [(ok & (np.arange(DEPTH_SAMPLES) < m)[None, :]).sum(axis=1) for m in DEPTH_WINDOWS]
+    chosen = np.full(len(a), -1)
+    for j in range(len(DEPTH_WINDOWS)):
+        chosen[(chosen < 0) & (counts[j] >= 2) & (fits[j][2] <= WINDOW_ACCEPT * sig_ref)] = j
+    for j in reversed(range(len(DEPTH_WINDOWS))):
+        chosen[(chosen < 0) & (counts[j] >= 2)] = j
+    rows = np.arange(len(a))
+    a0, rho, sig, a0_sig = (np.stack([f[k] for f in fits], axis=1)[rows, np.maximum(chosen, 0)] for k in range(4))
+    window = np.asarray(DEPTH_WINDOWS)[np.maximum(chosen, 0)]
     # a rim's curvature varies slowly along it: the median over the neighbours, then a0
     # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
     rho = _smooth_along(uv_px, rho)
@@ -265,7 +267,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
         take = rim & (cnt >= 2)
         a0 = np.where(take, a0_rim, a0)
         a0_sig = np.where(take, sig_rim / np.sqrt(np.maximum(cnt, 1)), a0_sig)
-    fitted = ok.sum(axis=1) >= DEPTH_MIN_SAMPLES
+    fitted = chosen >= 0
     if not np.all(fitted):  # too few samples (thin parts, holes in the depth): the nearest valid one
         first = np.argmax(ok, axis=1)
         near = a[np.arange(len(a)), first]
@@ -387,6 +389,9 @@ def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float
     """The silhouette's segments P_px -> Q_px (n, 2) (``Silhouette``) lifted to 3-D with a
     depth image (``check_depth_image``) or one range (metres along the optical axis),
     projected from the apex onto the plane z_T = f."""
+    if cam.R_T_from_cam[2, 2] <= 0:
+        raise ValueError("the camera looks back towards the shepherd (its optical axis has z_T <= 0): "
+                         "it must look along the beam")
     uv, iP, iQ, n_out = contour_vertices(P_px, Q_px)
     if depth_m is not None:
         lifted = lift_with_depth(cam, uv, n_out, depth_m)
@@ -394,6 +399,9 @@ def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float
     else:
         lifted = lift_with_range(cam, uv, n_out, float(range_m))
         mode = "range"
+    if np.any(lifted.p_T[:, 2] <= cam.t_T_cam[2]):
+        raise ValueError(f"the target's outline lies (partly) between the apex and the camera (z_T <= "
+                         f"{cam.t_T_cam[2]:g} m): the camera must sit behind the target")
     xy = lifted_to_f_plane(lifted, f)
     out = Outline(xy[iP], xy[iQ], lifted, iP, iQ, mode, project_from_apex(lifted.p_apex_T, f),
                   project_from_apex(lifted.p_T, f), P_px, Q_px)

@@ -59,7 +59,7 @@ _RENDERERS: dict = {}
 
 
 def _renderer(w: int, h: int, multisample: bool = True):
-    """An off-screen renderer of w x h pixels (one per size and kind is kept). pyrender
+    """An off-screen renderer of w x h pixels (one size is kept, of either kind). pyrender
     always draws into a 4-sample framebuffer and keeps one sample's depth, not the
     pixel centre's (physics notes §7): the depth renderer (``multisample=False``) gets
     single-sample buffers instead, so its depth is the centre's (to 1e-6)."""
@@ -67,8 +67,10 @@ def _renderer(w: int, h: int, multisample: bool = True):
 
     key = (w, h, multisample)
     if key not in _RENDERERS:
-        for k in [k for k in _RENDERERS if k[2] == multisample]:  # one per kind: large framebuffers
-            _RENDERERS.pop(k).delete()
+        if any(k[:2] != (w, h) for k in _RENDERERS):
+            # one size at a time (large framebuffers); all go together: deleting one ends
+            # the EGL display that the others share
+            _RENDERERS.clear()
         r = pyrender.OffscreenRenderer(w, h)
         if not multisample:
             _single_sample_buffers(r)

@@ -1,0 +1,236 @@
+"""A camera away from the beam's apex: depth images, one range, the rim that slides.
+
+References: the study's analytic silhouettes (the sphere's tangent cone from the apex,
+the cylinder's rims) and method 1 on the meshes; an exact ray-plane depth; a tangent
+circle computed here from the sphere's own geometry. Tolerances: ``ibs_force.tolerances``.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np
+import pytest
+
+from ibs_force.estimator import offset
+from ibs_force.estimator.camera import camera_from_fov, offset_camera
+from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.frames import look_at
+from ibs_force.estimator.method3 import force_from_segments
+from ibs_force.estimator.thruster import Thruster
+from ibs_force.render.images import render_target
+from ibs_force.render.sensor import DepthSensor, Sensor
+from ibs_force.render.targets import study_target
+from ibs_force.study import SPHERE, get_case, rel_error, study_silhouette_f
+from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_APEX_SAME, FORCE_REL_OFFSET_DEPTH,
+                                  FORCE_REL_OFFSET_DEPTH_NOISE)
+
+TH = Thruster()
+BESIDE = (0.5, 0.0, 0.0)  # the issue's camera 0.5 m beside the apex
+AHEAD = (0.0, 0.0, 0.6)  # and 0.6 m ahead of it on the axis
+
+
+def analytic_force(case) -> np.ndarray:
+    S = study_silhouette_f(case, TH.f)
+    return force_from_segments(TH, S, np.roll(S, -1, axis=0), cut=True)
+
+
+def render(case, c_T, size=1024, depth=DepthSensor(), sensor=Sensor()):
+    cam = offset_camera(size, TH.alpha0_deg, c_T, case.pose.com_T)
+    img, depth_m = render_target(study_target(case.target), case.pose, cam, sensor=sensor, depth=depth)
+    return cam, img, depth_m
+
+
+def test_look_at_points_the_optical_axis_at_the_target():
+    c, p = np.array([0.5, -0.2, 0.1]), np.array([0.0, 1.0, 7.0])
+    R = look_at(c, p)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    np.testing.assert_allclose(R[:, 2], (p - c) / np.linalg.norm(p - c), atol=1e-12)
+    np.testing.assert_allclose(look_at(np.zeros(3), [0, 0, 5.0]), np.eye(3), atol=1e-12)
+
+
+def test_rim_slides_to_the_apex_tangent_exactly_on_a_sphere():
+    """The camera's rim of a sphere (exact circle), slid by ``_to_apex`` with rho = R, is
+    the apex's: its force equals the analytic silhouette's to 1e-5, where the unslid rim is
+    off by over 1 % (sphere case 10 seen from 0.5 m beside the apex)."""
+    case = get_case("sphere", 10)
+    c = case.pose.to_T(np.array([SPHERE.centre_M]))[0]
+    R = SPHERE.radius
+    C = np.array(BESIDE)
+    v = c - C
+    D = np.linalg.norm(v)
+    e = v / D
+    centre, rad = C + (D - R**2 / D) * e, R * np.sqrt(1 - R**2 / D**2)
+    a = np.cross(e, [0, 1, 0])
+    a /= np.linalg.norm(a)
+    b = np.cross(e, a)
+    t = 2 * np.pi * np.arange(4096) / 4096
+    P = centre + rad * (np.cos(t)[:, None] * a + np.sin(t)[:, None] * b)
+    n_s = (P - c) / R
+    d = (P - C) / np.linalg.norm(P - C, axis=1, keepdims=True)
+
+    class Cam:  # the camera frame taken as T's axes, centred at C
+        R_T_from_cam, t_T_cam = np.eye(3), C
+
+    L = offset._to_apex(Cam, P - C, d, n_s, np.full(len(P), R), np.zeros(len(P)), np.ones(len(P), bool))
+    F_ref = analytic_force(case)
+    errs = {}
+    for name, Q in (("camera's rim", L.p_T), ("slid", L.p_apex_T)):
+        xy = offset.project_from_apex(Q, TH.f)
+        errs[name] = rel_error(force_from_segments(TH, xy, np.roll(xy, -1, axis=0), cut=True), F_ref, TH)
+    assert errs["slid"] < 1e-5, errs
+    assert errs["camera's rim"] > 1e-2, errs
+
+
+def test_depth_is_rendered_at_the_pixel_centres():
+    """The depth image of a tilted plane equals the exact ray-plane depth at every pixel
+    centre to 1e-5 of it (a 4-sample buffer's depth, from one sample, is off by about 1e-3)."""
+    from ibs_force.render.images import render_image
+
+    n = 96
+    cam = camera_from_fov(n, n, 30.0)
+    V = np.array([[-3, -3, 0], [3, -3, 0], [3, 3, 0], [-3, 3, 0]], float)  # ahead of the camera, filling its view
+    V[:, 2] = 6 - 0.4 * V[:, 0] + 0.6 * V[:, 1]
+    faces = np.array([[0, 2, 1], [0, 3, 2]])
+    _, z = render_image(V, faces, cam, supersample=1, depth=DepthSensor())
+    v, u = np.mgrid[0:n, 0:n].astype(float)
+    x_n, y_n = (u - cam.K[0, 2]) / cam.K[0, 0], (v - cam.K[1, 2]) / cam.K[1, 1]
+    z_true = 6.0 / (1.0 + 0.4 * x_n - 0.6 * y_n)
+    assert np.all(np.isfinite(z))
+    assert np.max(np.abs(z / z_true - 1)) < 1e-5
+
+
+def test_depth_files_round_trip(tmp_path):
+    from ibs_force.estimator.io import depth_bytes, read_depth
+
+    z = np.full((8, 9), np.nan, np.float32)
+    z[2:6, 3:7] = 7.0 + 0.001 * np.arange(16).reshape(4, 4)
+    for name in ("d.npy", "d.png"):
+        p = tmp_path / name
+        p.write_bytes(depth_bytes(z, p))
+        back = read_depth(p)
+        assert np.array_equal(np.isnan(back), np.isnan(z))
+        np.testing.assert_allclose(back[2:6, 3:7], z[2:6, 3:7], atol=5e-4 if name.endswith("png") else 1e-6)
+
+
+def test_a_camera_at_the_apex_gives_the_same_force_with_depth_or_range():
+    """With the camera at the apex, lifting changes nothing: depth image or range, the force
+    is today's to FORCE_REL_APEX_SAME (sphere case 11: its edge crosses the cut)."""
+    case = get_case("sphere", 11)
+    cam, img, depth_m = render(case, (0.0, 0.0, 0.0), size=512)
+    assert np.array_equal(cam.R_T_from_cam, np.eye(3)) or np.allclose(cam.R_T_from_cam, np.eye(3), atol=1e-15)
+    F0 = estimate_force(img, cam, TH).force_N
+    for kw in ({"depth_m": depth_m}, {"range_m": 5.0}):
+        F = estimate_force(img, cam, TH, **kw).force_N
+        assert np.max(np.abs(F - F0)) <= FORCE_REL_APEX_SAME * np.linalg.norm(F0), kw
+
+
+def _check_case(target, case_no, c_T, tol, depth=DepthSensor(), sensor=Sensor()):
+    """One case through an offset camera against the analytic silhouette: the error within
+    ``tol``, the case sensitive (0.01 px dilation >= DILATION_MIN), the stated error honest,
+    and the rim's slide or the reach mattering (the unlifted camera outline would fail)."""
+    case = get_case(target, case_no)
+    cam, img, depth_m = render(case, c_T, depth=depth, sensor=sensor)
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    F_ref = analytic_force(case)
+    err = rel_error(est.force_N, F_ref, TH)
+    normF = np.linalg.norm(F_ref)
+    assert np.max(np.abs(est.quality.dilation_N)) >= DILATION_MIN * normF, "the case cannot fail"
+    assert err <= tol, (target, case_no, c_T, err)
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N, (err, est.force_err_N / normF)
+    return est, err
+
+
+def test_offset_camera_with_a_depth_image():
+    """0.5 m beside the apex, noise-free depth: within FORCE_REL_OFFSET_DEPTH. Sphere case
+    11: the beam cuts the sphere's rim, which slides by 8 % of the force between the
+    camera's view and the apex's."""
+    _check_case("sphere", 11, BESIDE, FORCE_REL_OFFSET_DEPTH)
+
+
+#: the study's cases whose force moves by at least DILATION_MIN for a 0.01 px dilation seen
+#: from 0.5 m beside the apex (the others: 2e-6 to 4e-5; cylinder case 3 has its own test)
+SENSITIVE = [("sphere", 10), ("sphere", 11)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("c_T", [BESIDE, AHEAD], ids=["beside", "ahead"])
+@pytest.mark.parametrize("target, case_no", SENSITIVE)
+def test_offset_camera_sensitive_cases(target, case_no, c_T):
+    """Noise-free depth, through a real camera's optics and noise: FORCE_REL_OFFSET_DEPTH."""
+    _check_case(target, case_no, c_T, FORCE_REL_OFFSET_DEPTH, sensor=Sensor.real_camera())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("target, case_no", SENSITIVE)
+def test_offset_camera_with_noisy_depth(target, case_no):
+    """Depth noise 1 cm quantised to 1 mm: within FORCE_REL_OFFSET_DEPTH_NOISE."""
+    _check_case(target, case_no, BESIDE, FORCE_REL_OFFSET_DEPTH_NOISE, depth=DepthSensor(noise_m=0.01, step_m=0.001))
+
+
+def test_missing_returns_and_mixed_pixels():
+    """A flash lidar's depth: 10 % of the returns missing at random and mixed pixels kept
+    down to a quarter coverage at the edge: still within FORCE_REL_OFFSET_DEPTH_NOISE, and
+    the honest error holds."""
+    case = get_case("sphere", 11)
+    cam, img, depth_m = render(case, BESIDE, depth=DepthSensor(min_share=0.25))
+    holes = np.random.default_rng(3).random(depth_m.shape) < 0.1
+    depth_m = np.where(holes, np.nan, depth_m)
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    F_ref = analytic_force(case)
+    assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+
+
+def test_range_only_states_its_model_and_an_honest_error():
+    """One range (the CoM's distance along the optical axis): the force is wrong by more
+    than the depth image's, and the stated error says so (flag range_only; the true error
+    within it)."""
+    case = get_case("sphere", 10)
+    cam, img, _ = render(case, BESIDE, size=512)
+    z = float(((np.asarray(case.pose.com_T) - cam.t_T_cam) @ cam.R_T_from_cam)[2])
+    est = estimate_force(img, cam, TH, range_m=z)
+    F_ref = analytic_force(case)
+    assert "range_only" in est.quality.flags
+    assert any("range only" in w for w in est.warnings)
+    assert np.max(np.abs(est.force_N - F_ref)) <= est.force_err_N
+    assert est.quality.depth_err_N > 0
+
+
+def test_parts_hidden_behind_the_outline_are_flagged():
+    """Cylinder case 3 seen from 0.5 m beside: the camera's outline there is the back rim,
+    the apex's the front one (a crease inside the camera's outline). Flagged hidden_parts,
+    and the stated error holds."""
+    case = get_case("cylinder", 3)
+    cam, img, depth_m = render(case, BESIDE)
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    F_ref = analytic_force(case)
+    assert "hidden_parts" in est.quality.flags
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+
+
+def test_cli_render_then_estimate_with_depth(tmp_path):
+    """The user's path: render from an offset camera with its depth image (PNG, mm), then
+    estimate from the files; the force agrees with the mesh truth that render prints."""
+    import json
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "ibs_force.cli", *map(str, a)], capture_output=True,  # noqa: E731
+                                    text=True, env=env)
+    r = run("render", "--target", "sphere", "--case", "11", "--size", "512x512", "--camera-offset", "0.5,0,0",
+            "--out", tmp_path / "s.png", "--camera-out", tmp_path / "cam.json", "--depth-out", tmp_path / "d.png",
+            "--depth-step", "0.001", "--quiet")
+    assert r.returncode == 0, r.stderr
+    cam = json.loads((tmp_path / "cam.json").read_text())
+    assert cam["t_T_cam"] == [0.5, 0.0, 0.0]
+    r = run("estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--json")
+    assert r.returncode == 2 and "--depth" in r.stderr and "--range" in r.stderr
+    r = run("estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--depth", tmp_path / "d.png", "--json")
+    assert r.returncode == 0, r.stderr
+    F = np.array(json.loads(r.stdout)["force_N"])
+    F_ref = analytic_force(get_case("sphere", 11))
+    assert rel_error(F, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
