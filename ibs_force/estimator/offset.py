@@ -40,7 +40,7 @@ DEPTH_SAMPLES = 16
 DEPTH_WINDOWS = (16, 8, 3)
 #: the rim's radius is smoothed over the vertices within this many pixels
 SMOOTH_PX = 20.0
-SMOOTH_K = 48
+SMOOTH_K = 48  # fewer (or every few vertices) leaves more of the depth noise in rho: 1.5e-3 on sphere case 11
 WINDOW_ACCEPT = 3.0
 DEPTH_FLOOR_SHARE = 1e-6
 #: a vertex without a fit takes its nearest sample's depth, uncertain by this share of it
@@ -91,7 +91,9 @@ def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
     ``estimator.contour.Silhouette``) as vertices: the distinct points uv (k, 2), the
     index of each segment's P and Q among them (n,) each, and at each vertex the outward
     unit normal (k, 2): the sum of its segments' normals, weighted by their lengths."""
-    uv, inv = np.unique(np.concatenate([P_px, Q_px]), axis=0, return_inverse=True)
+    pts = np.concatenate([P_px, Q_px])
+    keys, inv = np.unique(pts[:, 0] + 1j * pts[:, 1], return_inverse=True)  # one sort, not a row sort
+    uv = np.c_[keys.real, keys.imag]
     inv = inv.reshape(-1)
     n = len(P_px)
     d = Q_px - P_px
@@ -137,70 +139,34 @@ def edge_frames(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray):
 
 
 def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarray):
-    """Least-squares fits over the valid samples of each row (e, a, ok: (n, m)) of a rim,
-    a = a0 - c sqrt(e) (c > 0), and of a sharp edge, a = a0 + k e; the better of the two
-    (smaller residual) is kept. A depth pixel is the mean over its footprint: on the rim's
-    curved profile that adds a''(e) var_e / 2 (var_e (n, m): the footprint's variance
-    across the edge, m^2). Returns a0, rho (0 for an edge), the residual sigma and a0's
-    1-sigma, (n,) each."""
-    w = ok.astype(np.float64)
-    n = w.sum(axis=1)
-    e = np.where(ok, e, 0.0)
-    a = np.where(ok, a, 0.0)
+    """Least-squares fits of each row's valid samples (e, a, ok: (n, m)) over each of the
+    windows ``DEPTH_WINDOWS`` (its first samples): a rim, the circle a = a0 - sqrt(2 rho e
+    - e^2) (Gauss-Newton from the sqrt profile a0 - c sqrt(e), c > 0), or a sharp edge,
+    a = a0 + k e; the better of the two (smaller residual) is kept. A depth pixel is the
+    mean over its footprint: on the rim's curved profile that adds a''(e) var_e / 2
+    (var_e (n, m): the footprint's variance across the edge, m^2). Returns fits (n, W, 4):
+    a0, rho (0 for an edge), the residual sigma and a0's 1-sigma (NaN with fewer than 2
+    samples); and the samples each used (n, W) (compiled: ``_kernels.depth_profile_fits``)."""
+    from ibs_force.estimator._kernels import depth_profile_fits
 
-    def line(x):  # a = p + q x, weighted by w: p, q, residual sigma, sigma of p
-        sx, sy = (w * x).sum(axis=1), (w * a).sum(axis=1)
-        sxx, sxy = (w * x * x).sum(axis=1), (w * x * a).sum(axis=1)
-        det = n * sxx - sx * sx
-        det = np.where(np.abs(det) > 1e-300, det, np.inf)
-        q = (n * sxy - sx * sy) / det
-        p = (sy - q * sx) / np.maximum(n, 1.0)
-        r = (a - p[:, None] - q[:, None] * x) * w
-        sig = np.sqrt((r * r).sum(axis=1) / np.maximum(n - 2, 1.0))
-        return p, q, sig, sig * np.sqrt(np.maximum(sxx / det, 0.0))
-
-    p_r, q_r, sig_r, psig_r = line(np.sqrt(np.maximum(e, 0.0)))
-    p_e, _, sig_e, psig_e = line(e)
-    # the rim: from the sqrt fit, Gauss-Newton on the circle a = a0 - sqrt(2 rho e - e^2)
-    a0, rho = p_r, np.maximum(0.5 * q_r * q_r, 1e-6)
-    for _ in range(RIM_ITERATIONS):
-        root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
-        r = (a - (a0[:, None] - root + 0.5 * rho[:, None] ** 2 / root**3 * var_e)) * w
-        J0, J1 = w, -(e / root) * w  # d model / d a0, d model / d rho
-        M00, M01, M11 = (J0 * J0).sum(1), (J0 * J1).sum(1), (J1 * J1).sum(1)
-        b0, b1 = (J0 * r).sum(1), (J1 * r).sum(1)
-        det = M00 * M11 - M01 * M01
-        det = np.where(np.abs(det) > 1e-300, det, np.inf)
-        a0 = a0 + (M11 * b0 - M01 * b1) / det
-        rho = np.maximum(rho + (M00 * b1 - M01 * b0) / det, 1e-6)
-    root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
-    res = (a - (a0[:, None] - root + 0.5 * rho[:, None] ** 2 / root**3 * var_e)) * w
-    sig_c = np.sqrt((res * res).sum(1) / np.maximum(n - 2, 1.0))
-    psig_c = sig_c * np.sqrt(np.maximum(M11 / det, 0.0))
-    rim = (q_r < 0) & (sig_c < sig_e) & (n >= 3)
-    return (np.where(rim, a0, p_e), np.where(rim, rho, 0.0), np.where(rim, sig_c, sig_e),
-            np.where(rim, psig_c, psig_e))
+    return depth_profile_fits(np.ascontiguousarray(e, float), np.ascontiguousarray(a, float),
+                              np.ascontiguousarray(ok, np.bool_), np.ascontiguousarray(var_e, float),
+                              np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS)
 
 
 def _smooth_along(uv_px: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """Each vertex's rim radius (n,) as the median over its ``SMOOTH_K`` nearest vertices
     within ``SMOOTH_PX`` (uv_px (n, 2)), rims only, where most of them are rims; 0 (a
-    sharp edge) where most are not."""
+    sharp edge) where most are not (compiled: ``_kernels.rim_median``)."""
     from scipy.spatial import cKDTree
+
+    from ibs_force.estimator._kernels import rim_median
 
     k = min(SMOOTH_K, len(uv_px))
     dist, idx = cKDTree(uv_px).query(uv_px, k=k, distance_upper_bound=SMOOTH_PX)
     dist, idx = dist.reshape(len(uv_px), k), idx.reshape(len(uv_px), k)
     near = np.isfinite(dist)
-    r = np.where(near, np.concatenate([rho, [0.0]])[np.minimum(idx, len(rho))], 0.0)
-    is_rim = near & (r > 0)
-    most = 2 * is_rim.sum(axis=1) > near.sum(axis=1)
-    if not most.any():
-        return np.zeros_like(rho)
-    med = np.nanmedian(np.where(is_rim[most], r[most], np.nan), axis=1)
-    out = np.zeros_like(rho)
-    out[most] = med
-    return out
+    return rim_median(np.where(near, idx, 0), near, np.nan_to_num(rho, nan=0.0))
 
 
 def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -239,18 +205,17 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     var_e = (a / cam.K[0, 0]) ** 2 / 12.0  # a pixel's footprint, metres^2 across any direction
     # the longest window along the normal whose fit is as good as the depth's noise: a
     # shorter one where the profile bends (a crease, another face)
-    fits = [_fit_profiles(e, a, ok & (np.arange(DEPTH_SAMPLES) < m)[None, :], var_e) for m in DEPTH_WINDOWS]
-    sig_ref = max(float(np.median(fits[0][2][ok.sum(axis=1) >= DEPTH_WINDOWS[0]]))
-                  if np.any(ok.sum(axis=1) >= DEPTH_WINDOWS[0]) else 0.0, DEPTH_FLOOR_SHARE * float(np.nanmedian(a)))
+    fits, counts = _fit_profiles(e, a, ok, var_e)
+    full = counts[:, 0] >= DEPTH_WINDOWS[0]
+    sig_ref = max(float(np.median(fits[full, 0, 2])) if np.any(full) else 0.0,
+                  DEPTH_FLOOR_SHARE * float(np.nanmedian(np.where(ok, a, np.nan))) if ok.any() else 0.0)
     # the longest window accepted; where none is, the shortest with two samples
-    counts = [(ok & (np.arange(DEPTH_SAMPLES) < m)[None, :]).sum(axis=1) for m in DEPTH_WINDOWS]
     chosen = np.full(len(a), -1)
     for j in range(len(DEPTH_WINDOWS)):
-        chosen[(chosen < 0) & (counts[j] >= 2) & (fits[j][2] <= WINDOW_ACCEPT * sig_ref)] = j
+        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= WINDOW_ACCEPT * sig_ref)] = j
     for j in reversed(range(len(DEPTH_WINDOWS))):
-        chosen[(chosen < 0) & (counts[j] >= 2)] = j
-    rows = np.arange(len(a))
-    a0, rho, sig, a0_sig = (np.stack([f[k] for f in fits], axis=1)[rows, np.maximum(chosen, 0)] for k in range(4))
+        chosen[(chosen < 0) & (counts[:, j] >= 2)] = j
+    a0, rho, sig, a0_sig = fits[np.arange(len(a)), np.maximum(chosen, 0)].T
     window = np.asarray(DEPTH_WINDOWS)[np.maximum(chosen, 0)]
     # a rim's curvature varies slowly along it: the median over the neighbours, then a0
     # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
