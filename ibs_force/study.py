@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibs_force.estimator.frames import R_T_from_M_krylov
+from ibs_force.estimator.frames import R_T_from_M_krylov, project_from_apex
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.tolerances import FORCE_FLOOR_REL_THRUST
 
@@ -190,9 +190,7 @@ def convex_silhouette_f(points_T: np.ndarray, f: float) -> np.ndarray:
     points points_T (n, 3) are given: the convex hull of their central projections."""
     from scipy.spatial import ConvexHull
 
-    if np.any(points_T[:, 2] <= 0):
-        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
-    xy = f * points_T[:, :2] / points_T[:, 2:3]
+    xy = project_from_apex(points_T, f)
     return xy[ConvexHull(xy).vertices]  # scipy gives 2-D hulls counter-clockwise
 
 

@@ -7,7 +7,8 @@ from scipy.special import erf
 
 from conftest import rel_err
 from ibs_force.estimator.frames import Rz
-from ibs_force.estimator.method3 import force_exact, force_grid, gaussian_moments, orient, project_to_f_plane
+from ibs_force.estimator.frames import project_from_apex
+from ibs_force.estimator.method3 import force_exact, force_grid, gaussian_moments, orient
 from ibs_force.study import get_case, study_silhouette_f
 from ibs_force.tolerances import FORCE_REL_CONVERGED, REF_PRINT_REL, STUDY_SPREAD_FZ
 
@@ -145,4 +146,4 @@ def test_grid_without_cut_extends_beyond_alpha0(th):
 
 def test_projection_refuses_points_behind_apex(th):
     with pytest.raises(ValueError, match="behind"):
-        project_to_f_plane(th, np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]))
+        project_from_apex(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]), th.f)

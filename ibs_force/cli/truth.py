@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ibs_force.estimator.frames import check_ahead_of_apex
 from ibs_force.estimator.method3 import force_exact, torque_from_force
 from ibs_force.study import Pose, get_case
 
@@ -26,12 +27,13 @@ def resolve_target(spec: str, case: int | None, com, angles, com_M=None, scale: 
         if com is None:
             raise ValueError("give --case K (study targets) or --com x,y,z")
         pose = Pose(tuple(com), tuple(angles or (0.0, 0.0, 0.0)))
-    if np.any(pose.to_T(target.V_M)[:, 2] <= 0):
+    try:
+        check_ahead_of_apex(pose.to_T(target.V_M))
+    except ValueError as exc:
         size = float(np.ptp(target.V_M, axis=0).max())
         hint = (f"; the mesh is {size:.3g} m across: is the file in millimetres (--units mm)?"
                 if size > 50 else "")
-        raise ValueError(f"target lies (partly) behind the beam's apex (z_T <= 0) at --com {','.join(map(str, pose.com_T))}"
-                         + hint)
+        raise ValueError(f"{exc} at --com {','.join(map(str, pose.com_T))}" + hint) from None
     return target, pose
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ibs_force.estimator.frames import check_ahead_of_apex, project_from_apex
 from ibs_force.estimator.io import atomic_write, check_input_path
 
 
@@ -236,21 +237,6 @@ def pixels_to_normalised(cam: Camera, uv_px: np.ndarray) -> np.ndarray:
     return (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
 
 
-def check_behind_apex(p_T: np.ndarray, what: str) -> None:
-    """ValueError if any point or ray (n, 3), frame T, does not lie ahead of the apex
-    (z_T > 0): central projection from the apex needs it."""
-    if np.any(np.asarray(p_T)[..., 2] <= 1e-9):
-        raise ValueError(f"{what} lies behind the beam's apex (z_T <= 0)")
-
-
-def project_from_apex(p_T: np.ndarray, f: float) -> np.ndarray:
-    """Central projection of points p_T (n, 3), frame T, from the apex onto the plane
-    z_T = f: xy_f (n, 2), metres."""
-    p_T = np.asarray(p_T, float)
-    check_behind_apex(p_T, "part of the target (or of the image's rays)")
-    return f * p_T[:, :2] / p_T[:, 2:3]
-
-
 def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
     """Back-project pixels onto the thruster's plane z_T = f.
 
@@ -266,7 +252,9 @@ def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
     R = cam.R_T_from_cam
     if np.array_equal(R, np.eye(3)):
         return f * xy_n
-    return project_from_apex(xy_n @ R[:, :2].T + R[:, 2], f)
+    ray_T = xy_n @ R[:, :2].T + R[:, 2]
+    check_ahead_of_apex(ray_T, "the camera looks away from the beam: part of its image")
+    return project_from_apex(ray_T, f)
 
 
 def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:

@@ -38,6 +38,21 @@ def Rz(angle_rad: float) -> np.ndarray:
     return _rz(angle_rad)
 
 
+def check_ahead_of_apex(p_T: np.ndarray, what: str = "target") -> None:
+    """ValueError unless every point (n, 3), frame T, lies ahead of the beam's apex
+    (z_T > 0): the central projection from the apex needs it. The one such check."""
+    if np.any(np.asarray(p_T, float)[..., 2] <= 0):
+        raise ValueError(f"{what} lies (partly) behind the beam's apex (z_T <= 0)")
+
+
+def project_from_apex(p_T: np.ndarray, f: float) -> np.ndarray:
+    """Central projection of points p_T (n, 3), frame T, metres, from the apex onto the
+    plane z_T = f: xy_f (n, 2), metres (physics notes §4)."""
+    p_T = np.asarray(p_T, float)
+    check_ahead_of_apex(p_T)
+    return f * p_T[:, :2] / p_T[:, 2:3]
+
+
 #: OpenCV camera axes -> OpenGL camera axes (and back: it is its own inverse).
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
 

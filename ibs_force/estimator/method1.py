@@ -21,6 +21,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from ibs_force.estimator.frames import check_ahead_of_apex
 from ibs_force.estimator.thruster import Thruster, density, velocity
 
 # Dunavant's degree-5 rule: barycentric points and weights (sum 1).
@@ -155,8 +156,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
         raise ValueError("mesh must have vertices (n, 3) and at least one triangle face (m, 3)")
     if not np.all(np.isfinite(V_T)):
         raise ValueError("mesh vertices must be finite")
-    if np.any(V_T[:, 2] <= 0):
-        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
+    check_ahead_of_apex(V_T)
     tri3 = V_T[faces]
     nu = np.cross(tri3[:, 1] - tri3[:, 0], tri3[:, 2] - tri3[:, 0])
     nn = np.linalg.norm(nu, axis=1)

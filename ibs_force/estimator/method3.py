@@ -265,11 +265,3 @@ def force_grid(th: Thruster, contours_xy_f: Contours, rings: int = 20,
 def torque_from_force(com_T: np.ndarray, force_T: np.ndarray) -> np.ndarray:
     """Torque about the CoM, N m, frame T: -B x F (every dF acts through the apex)."""
     return -np.cross(np.asarray(com_T, float), np.asarray(force_T, float))
-
-
-def project_to_f_plane(th: Thruster, p_T: np.ndarray) -> np.ndarray:
-    """Central projection of points p_T (n, 3), metres, onto z_T = f: (n, 2) metres."""
-    p_T = np.asarray(p_T, float)
-    if np.any(p_T[:, 2] <= 0):
-        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0): no central projection")
-    return th.f * p_T[:, :2] / p_T[:, 2:3]

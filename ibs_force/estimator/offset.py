@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ibs_force.estimator.camera import Camera, pixels_to_normalised, project_from_apex
+from ibs_force.estimator.camera import Camera, pixels_to_normalised
+from ibs_force.estimator.frames import project_from_apex
 from ibs_force.estimator.contour import on_border
 
 #: the depth profile's samples along the inward normal, pixels from the edge: the first

@@ -16,7 +16,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import numpy as np
 
 from ibs_force.estimator.camera import Camera
-from ibs_force.estimator.frames import pose_gl_from_cv
+from ibs_force.estimator.frames import check_ahead_of_apex, pose_gl_from_cv
 from ibs_force.render.sensor import DepthSensor, Sensor, depth_readout, expose
 from ibs_force.study import Pose
 
@@ -235,7 +235,6 @@ def check_ahead_of_camera(V_T: np.ndarray, cam: Camera) -> None:
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
     """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
     V_T = pose.to_T(target.V_M)
+    check_ahead_of_apex(V_T)
     check_ahead_of_camera(V_T, cam)
-    if np.any(V_T[:, 2] <= 0):
-        raise ValueError("target lies (partly) behind the beam's apex (z_T <= 0)")
     return render_image(V_T, target.faces, cam, **kw)

@@ -127,13 +127,14 @@ def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarr
     import shapely
     from shapely.geometry import Polygon
 
-    from ibs_force.estimator.method3 import orient, project_to_f_plane
+    from ibs_force.estimator.frames import project_from_apex
+    from ibs_force.estimator.method3 import orient
 
     if target.convex:
         from ibs_force.study import convex_silhouette_f
 
         return [convex_silhouette_f(pose.to_T(target.V_M), th.f)]
-    xy = project_to_f_plane(th, pose.to_T(target.V_M))
+    xy = project_from_apex(pose.to_T(target.V_M), th.f)
     tri = xy[target.faces]
     area2 = np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
                    - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
