@@ -234,3 +234,20 @@ def test_cli_render_then_estimate_with_depth(tmp_path):
     F = np.array(json.loads(r.stdout)["force_N"])
     F_ref = analytic_force(get_case("sphere", 11))
     assert rel_error(F, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
+
+
+def test_python_api_takes_a_depth_file(tmp_path):
+    """``ibs_force.estimate(image, camera, depth=PATH)`` reads the depth file itself and gives
+    the same force as the array (the .npy holds float32 metres, as render writes it)."""
+    import ibs_force
+    from ibs_force.estimator.io import depth_bytes
+
+    case = get_case("sphere", 11)
+    cam, img, depth_m = render(case, BESIDE, size=256)
+    p = tmp_path / "d.npy"
+    p.write_bytes(depth_bytes(depth_m, p))
+    a = ibs_force.estimate(img, cam, depth=p)
+    b = ibs_force.estimate(img, cam, depth=depth_m)
+    np.testing.assert_array_equal(a.force_N, b.force_N)
+    with pytest.raises(ValueError, match="range"):
+        ibs_force.estimate(img, cam)

@@ -488,7 +488,7 @@ def _solidity(mask: np.ndarray) -> float:
 
 
 def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: bool = True,
-             threshold: float | None = None) -> Estimate:
+             threshold: float | None = None, depth=None, range_m: float | None = None) -> Estimate:
     """Force (and torque) of the ion beam on the target an image shows.
 
     The conical beam's force follows from the target's central projection (Fokov &
@@ -501,8 +501,8 @@ def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: 
         Grey or BGR image (uint8, uint16 or float), or the path of an image file. Its size
         must be the camera's ``image_size``.
     camera : Camera or str or Path
-        The camera (``load_camera``) or the path of a camera file (physics notes §6). The
-        camera's centre must be at the beam's apex.
+        The camera (``load_camera``) or the path of a camera file (physics notes §6): at
+        the beam's apex, or anywhere with ``depth`` or ``range_m``.
     thruster : Thruster, optional
         Beam parameters; default the study's LEOSWEEP thruster. Conical model only.
     com : array_like, shape (3,), optional
@@ -511,6 +511,13 @@ def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: 
         Count only the ions inside the cone of half-angle alpha0 (the study's cut).
     threshold : float, optional
         Grey level separating target from space, image units; default automatic.
+    depth : ndarray, shape (h, w), or str or Path, optional
+        For a camera away from the apex: the depth image registered to ``image``, z-depth
+        along the optical axis in metres (NaN or 0: no return), or the path of one (.npy
+        metres, 16-bit PNG millimetres).
+    range_m : float, optional
+        For a camera away from the apex without depth: the target's distance along the
+        optical axis, metres (the outline taken on that plane, its error stated).
 
     Returns
     -------
@@ -536,5 +543,9 @@ def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: 
         from ibs_force.estimator.io import read_image
 
         image = read_image(image)
+    if isinstance(depth, (str, Path)):
+        from ibs_force.estimator.io import read_depth
+
+        depth = read_depth(depth)
     th = Thruster() if thruster is None else thruster
-    return estimate_force(image, camera, th, com_T=com, threshold=threshold, cut=cut)
+    return estimate_force(image, camera, th, com_T=com, threshold=threshold, cut=cut, depth_m=depth, range_m=range_m)
