@@ -179,3 +179,44 @@ def bench_stream(th, cam, case, n_frames: int, quick: bool = False) -> dict:
         out["python_numpy_startup_s"] = wall([sys.executable, "-c", "import numpy"])
     out["startup_over_numpy"] = out["startup_s"] / out["python_numpy_startup_s"]
     return out
+
+
+#: the sweep benchmark: 200 tasks (the 27 study cases, noise and calibration drawn), 512 px
+SWEEP_BENCH = """
+seed = 11
+[grid]
+case = ["all"]
+size = [512]
+psf = [0.6]
+[monte_carlo]
+draws = 8
+noise = {mean = 0.005, sigma = 0.002}
+calib_c_px = {mean = 0.0, sigma = 0.2}
+"""
+
+
+def bench_sweep(n_tasks: int = 200) -> dict:
+    """The same ``n_tasks``-task sweep on a local cluster of 1 worker, then of 2 (one
+    thread each, ``sweep.local_cluster``; each started before its clock runs): seconds,
+    the speed-up, and whether the rows agree."""
+    import tempfile
+    from pathlib import Path
+
+    from ibs_force import sweep
+
+    with tempfile.TemporaryDirectory() as d:
+        spec_file = Path(d) / "bench.toml"
+        spec_file.write_text(SWEEP_BENCH)
+        tasks = sweep.expand_tasks(sweep.load_sweep(spec_file))[:n_tasks]
+        out, rows = {"sweep_tasks": len(tasks)}, {}
+        for n in (1, 2):
+            with sweep.local_cluster(n) as cluster:
+                parts = Path(d) / f"w{n}"
+                info = sweep.run_sweep(tasks, parts, scheduler=cluster.scheduler_address)
+                out[f"sweep_{n}_workers_s"] = info["seconds"]
+                rows[n] = sweep.collect(parts, tasks).to_pylist()
+        keep = lambda r: {k: v for k, v in r.items() if not k.endswith("_s") and k != "estimate_ms"}  # noqa: E731
+        out["sweep_speedup"] = out["sweep_1_workers_s"] / out["sweep_2_workers_s"]
+        out["sweep_rows_identical"] = float(all(keep(a) == keep(b) for a, b in zip(rows[1], rows[2]))
+                                            and len(rows[1]) == len(rows[2]) == len(tasks))
+    return out

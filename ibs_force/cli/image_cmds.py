@@ -237,7 +237,8 @@ def cmd_validate(args) -> int:
 
     from dataclasses import replace
 
-    from ibs_force.tolerances import FORCE_REL_IMAGE_1024, FORCE_REL_OFFSET_DEPTH, FORCE_REL_PSF15
+    from ibs_force.tolerances import (FORCE_REL_IMAGE_1024, FORCE_REL_OFFSET_DEPTH, FORCE_REL_OFFSET_DEPTH_NOISE,
+                                      FORCE_REL_PSF15)
     from ibs_force.cli.common import (_check_int, camera_offset_from_args, console, depth_sensor_from_args,
                                       sensor_from_args, thruster_from_args)
     from ibs_force.cli.validate import PLOT_OFFSETS_M, errors_png, offsets_png, validate
@@ -276,7 +277,8 @@ def cmd_validate(args) -> int:
             off_rows += validate(th, [args.size], args.supersample, lighting, sensor, progress=tick,
                                  camera_offset=(o, 0.0, 0.0), depth=depth, modes=("depth", "range"))
     if args.plot is not None:
-        atomic_write(args.plot, offsets_png(rows + off_rows, FORCE_REL_OFFSET_DEPTH) if c_T is not None
+        goal = FORCE_REL_OFFSET_DEPTH_NOISE if (args.depth_noise or args.depth_step) else FORCE_REL_OFFSET_DEPTH
+        atomic_write(args.plot, offsets_png(rows + off_rows, goal) if c_T is not None
                      else errors_png(rows, psf_rows, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15))
     main_rows = [r for r in rows if r["size_px"] == args.size and r["mode"] in modes + ("apex",)]
     if args.json:

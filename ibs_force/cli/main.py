@@ -80,6 +80,16 @@ def cmd_bench(args) -> int:
     if not 1 <= args.repeat <= 100000:
         raise UserError(f"--repeat must lie between 1 and 100000, got {args.repeat}")
     out = run_bench(repeat=args.repeat, quick=args.quick)
+    if args.sweep:
+        from ibs_force.cli.bench import bench_sweep
+
+        out.update(bench_sweep())
+        out["_rows"] = out["_rows"] + [
+            ("sweep_1_workers_s", "a 200-task sweep (27 cases, 512 px), 1 Dask worker", "s", "baseline"),
+            ("sweep_2_workers_s", "  the same on 2 workers", "s", ""),
+            ("sweep_speedup", "  1 worker / 2 workers", "", "must be >= 1.7"),
+            ("sweep_rows_identical", "  the same rows (1: yes)", "", "must be 1"),
+        ]
     if args.json:
         print_json({k: v for k, v in out.items() if not k.startswith("_")})
     else:
@@ -123,12 +133,14 @@ def build_parser():
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--repeat", type=int, default=200, help="repetitions of the fast timings")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
+    p.add_argument("--sweep", action="store_true", help="also a 200-task sweep on 1 and on 2 Dask workers (3 min)")
     p.set_defaults(func=cmd_bench)
 
-    from ibs_force.cli import calib_cmds, image_cmds
+    from ibs_force.cli import calib_cmds, image_cmds, sweep_cmd
 
     image_cmds.add_parsers(sub)
     calib_cmds.add_parsers(sub)
+    sweep_cmd.add_parsers(sub)
     for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
         sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help[0].upper() + \
             choice.help[1:] + "."

@@ -59,18 +59,24 @@ _RENDERERS: dict = {}
 
 
 def _renderer(w: int, h: int, multisample: bool = True):
-    """An off-screen renderer of w x h pixels (one size is kept, of either kind). pyrender
+    """An off-screen renderer of w x h pixels (one size is kept, of either kind, per
+    thread: a Dask worker may render from several). pyrender
     always draws into a 4-sample framebuffer and keeps one sample's depth, not the
     pixel centre's (physics notes §7): the depth renderer (``multisample=False``) gets
     single-sample buffers instead, so its depth is the centre's (to 1e-6)."""
     import pyrender
 
-    key = (w, h, multisample)
+    import threading
+
+    thread = threading.get_ident()  # an EGL context is current in one thread: one set per thread
+    key = (w, h, multisample, thread)
     if key not in _RENDERERS:
-        if any(k[:2] != (w, h) for k in _RENDERERS):
-            # one size at a time (large framebuffers); all go together: deleting one ends
-            # the EGL display that the others share
-            _RENDERERS.clear()
+        mine = [k for k in _RENDERERS if k[3] == thread]
+        if any(k[:2] != (w, h) for k in mine):
+            # one size at a time (large framebuffers); all of a thread's go together:
+            # deleting one ends the EGL display that the others share
+            for k in mine:
+                del _RENDERERS[k]
         r = pyrender.OffscreenRenderer(w, h)
         if not multisample:
             _single_sample_buffers(r)

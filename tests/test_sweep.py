@@ -1,0 +1,152 @@
+"""Sweeps: the sweep file, the tasks, serial against Dask, resuming, a worker killed mid-run.
+
+Every test that needs Dask starts its own ``LocalCluster`` and stops it.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import math
+import threading
+import time
+
+import pytest
+
+from ibs_force import sweep
+
+SMALL = """
+seed = 5
+[grid]
+case = ["sphere:11", "cylinder:9"]
+size = [128]
+camera_offset = [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]
+[monte_carlo]
+draws = {draws}
+noise = {{mean = 0.0, sigma = 0.004}}
+calib_c_px = {{mean = 0.0, sigma = 0.2}}
+"""
+
+
+def spec_of(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return sweep.load_sweep(p)
+
+
+def comparable(row: dict) -> dict:
+    """A row without its timings (the only values that differ between runs)."""
+    return {k: v for k, v in row.items() if not k.endswith("_s") and k != "estimate_ms"}
+
+
+def same_rows(a: list, b: list) -> bool:
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        for k, v in comparable(x).items():
+            w = y[k]
+            if not (v == w or (isinstance(v, float) and math.isnan(v) and math.isnan(w))):
+                return False
+    return True
+
+
+@pytest.mark.parametrize("text, says", [
+    ("[grid]\nspeed = [1]", "no factor 'speed'"),
+    ("[grid]\npsf = [-1]", "psf must not be negative"),
+    ("[grid]\ncase = [\"sphere:99\"]", "no study case"),
+    ("[grid]\nsize = [10]", "size takes whole pixels"),
+    ("[grid]\nmode = [\"lidar\"]", "mode is"),
+    ("[grid]\ncamera_offset = [[1, 2]]", "3 numbers"),
+    ("[monte_carlo]\ncase = {mean = 1, sigma = 1}", "cannot draw 'case'"),
+    ("[monte_carlo]\npsf = {mean = 1}", "mean = M, sigma = S"),
+    ("[monte_carlo]\npsf = {mean = 1, sigma = -1}", "sigma must be"),
+    ("[surprise]\nx = 1", "unknown section"),
+    ("seed = -3", "seed takes"),
+    ("[grid\npsf = [1]", "not valid TOML"),
+])
+def test_a_bad_sweep_file_is_refused_naming_the_key(tmp_path, text, says):
+    with pytest.raises(ValueError, match=says.replace("(", r"\(").replace("[", r"\[")):
+        spec_of(tmp_path, text)
+
+
+def test_tasks_are_the_grid_times_the_draws_and_reproducible(tmp_path):
+    spec = spec_of(tmp_path, SMALL.format(draws=3))
+    tasks = sweep.expand_tasks(spec)
+    assert len(tasks) == 2 * 2 * 3
+    assert len({t["task_id"] for t in tasks}) == len(tasks)
+    again = sweep.expand_tasks(spec_of(tmp_path, SMALL.format(draws=3), "again.toml"))
+    assert [t["task_id"] for t in again] == [t["task_id"] for t in tasks]
+    other = sweep.expand_tasks(spec_of(tmp_path, SMALL.format(draws=3).replace("seed = 5", "seed = 6"), "o.toml"))
+    assert [t["noise"] for t in other] != [t["noise"] for t in tasks]
+    assert spec_of(tmp_path, "[grid]\ncase = [\"all\"]", "all.toml")["grid"]["case"][26] == "sphere:12"
+
+
+def test_serial_and_dask_give_the_same_rows_and_a_rerun_skips_them(tmp_path):
+    """A LocalCluster of 2 processes (started here, reached as --scheduler would) gives the
+    serial run's rows bit for bit (timings aside); a re-run of a half-done sweep runs only
+    the other half."""
+    tasks = sweep.expand_tasks(spec_of(tmp_path, SMALL.format(draws=1)))
+    serial = tmp_path / "serial.parts"
+    info = sweep.run_sweep(tasks[:2], serial, workers=0)
+    assert info == {**info, "done": 2, "skipped": 0}
+    info = sweep.run_sweep(tasks, serial, workers=0)
+    assert info["done"] == len(tasks) - 2 and info["skipped"] == 2
+    with sweep.local_cluster(2) as cluster:
+        info = sweep.run_sweep(tasks, tmp_path / "dask.parts", scheduler=cluster.scheduler_address)
+    assert info["done"] == len(tasks)
+    a = sweep.collect(serial, tasks).to_pylist()
+    b = sweep.collect(tmp_path / "dask.parts", tasks).to_pylist()
+    assert not any(r["error"] for r in a)
+    assert same_rows(a, b)
+    # the rows hold what a budget needs: both forces, the error and the stated error
+    assert all(r["rel_error"] >= 0 and r["force_err_N"] > 0 and len(r["F_truth_N"]) == 3 for r in a)
+
+
+def test_a_worker_killed_mid_run_loses_no_task(tmp_path):
+    """One of two workers is killed while the sweep runs: its tasks are retried on the
+    other (and on the one the nanny restarts); every row arrives, as the serial run has it."""
+    from dask.distributed import Client
+
+    tasks = sweep.expand_tasks(spec_of(tmp_path, SMALL.format(draws=4)))
+    with sweep.local_cluster(2) as cluster:
+        with Client(cluster) as client:
+            pids = client.run(os.getpid)
+        killed = []
+
+        def kill_one():
+            time.sleep(2.0)
+            pid = next(iter(pids.values()))
+            os.kill(pid, 9)
+            killed.append(pid)
+
+        t = threading.Thread(target=kill_one)
+        t.start()
+        info = sweep.run_sweep(tasks, tmp_path / "k.parts", scheduler=cluster.scheduler_address)
+        t.join()
+    assert killed, "no worker was killed"
+    assert info["done"] == len(tasks)
+    rows = sweep.collect(tmp_path / "k.parts", tasks).to_pylist()
+    assert len(rows) == len(tasks)
+    sweep.run_sweep(tasks[:4], tmp_path / "s.parts", workers=0)
+    assert same_rows(rows[:4], sweep.collect(tmp_path / "s.parts", tasks[:4]).to_pylist())
+
+
+def test_cli_sweep_writes_parquet_and_a_plot(tmp_path, capsys):
+    import json
+
+    import pyarrow.parquet as pq
+
+    from ibs_force.cli.main import main
+
+    (tmp_path / "s.toml").write_text(SMALL.format(draws=1))
+    out, png = tmp_path / "r.parquet", tmp_path / "f.png"
+    code = main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "0", "--plot", str(png),
+                 "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["tasks"] == 4 and summary["run"] == 4 and summary["failed"] == 0
+    assert pq.read_table(out).num_rows == 4
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code = main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "0", "--json"])
+    assert code == 0 and json.loads(capsys.readouterr().out)["run"] == 0
