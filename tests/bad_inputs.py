@@ -297,6 +297,26 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     add("validate --range-only without --camera-offset", ["validate", "--size", "64", "--range-only"])
     add("validate --depth-noise without --camera-offset", ["validate", "--size", "64", "--depth-noise", "0.01"])
 
+    # --- 8. sweeps -------------------------------------------------------------------------
+    good_sweep = d / "sweep.toml"
+    good_sweep.write_text('[grid]\ncase = ["sphere:11"]\nsize = [64]\n')
+    for name, text in (("bad TOML", "[grid\n"), ("unknown factor", "[grid]\nspeed = [1]\n"),
+                       ("bad case", '[grid]\ncase = ["sphere:40"]\n'), ("negative psf", "[grid]\npsf = [-1]\n"),
+                       ("bad draw", "[monte_carlo]\npsf = {mean = 1}\n"), ("binary", None)):
+        f = d / f"sweep_{name.replace(' ', '_')}.toml"
+        if text is None:
+            f.write_bytes(bytes(range(256)))
+        else:
+            f.write_text(text)
+        add(f"sweep: {name}", ["sweep", f, "--out", d / "sw.parquet"])
+    add("sweep: missing file", ["sweep", d / "nope.toml", "--out", d / "sw.parquet"])
+    add("sweep: --out onto the sweep file", ["sweep", good_sweep, "--out", good_sweep])
+    add("sweep: --out in a missing folder", ["sweep", good_sweep, "--out", d / "nodir" / "sw.parquet"])
+    add("sweep: --workers -1", ["sweep", good_sweep, "--out", d / "sw.parquet", "--workers", "-1"])
+    add("sweep: --scheduler with --workers", ["sweep", good_sweep, "--out", d / "sw.parquet", "--workers", "2",
+                                              "--scheduler", "tcp://127.0.0.1:1"])
+    add("sweep: --plot equals --out", ["sweep", good_sweep, "--out", d / "sw.parquet", "--plot", d / "sw.parquet"])
+
     # --- 6. images that hold no answer: a warning (and status 3 for noise alone) ----------
     def flagged(name, arr, status):
         p = d / f"flag_{name}.png"

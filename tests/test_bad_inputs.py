@@ -35,7 +35,7 @@ def test_the_corpus_is_large_and_covers_every_command(corpus):
     assert len(cases) >= 150
     commands = {argv[0] for _, argv, _ in cases if argv}
     assert commands >= {"render", "estimate", "validate", "calibrate", "render-board", "camera", "truth", "paper",
-                        "bench"}
+                        "bench", "sweep"}
 
 
 def test_every_bad_input_is_refused_cleanly(corpus, capsys):

@@ -21,12 +21,13 @@ def _run_py(code: str, env_extra=None, cwd=None) -> subprocess.CompletedProcess:
 
 def test_onboard_core_imports_no_outer_layer():
     """Every module of ibs_force.estimator, imported alone, pulls in nothing of render,
-    calib, cli, the study or the tolerances."""
+    calib, cli, the study, the tolerances or the sweeps (nor pyrender, trimesh, Dask)."""
     mods = sorted(p.stem for p in (REPO / "ibs_force" / "estimator").glob("*.py") if p.stem != "__init__")
     code = ("import sys, importlib\n"
             f"for m in {mods!r}: importlib.import_module('ibs_force.estimator.' + m)\n"
             "bad = [m for m in sys.modules if m.startswith(('ibs_force.render', 'ibs_force.calib', "
-            "'ibs_force.cli', 'ibs_force.study', 'ibs_force.tolerances', 'pyrender', 'trimesh'))]\n"
+            "'ibs_force.cli', 'ibs_force.study', 'ibs_force.tolerances', 'ibs_force.sweep', 'pyrender', 'trimesh', "
+            "'dask', 'distributed', 'pyarrow'))]\n"
             "print(bad)")
     out = _run_py(code)
     assert out.returncode == 0, out.stderr

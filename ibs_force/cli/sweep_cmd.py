@@ -19,7 +19,9 @@ def cmd_sweep(args) -> int:
     spec = sweep.load_sweep(args.file)
     check_output_path(args.out, "--out", inputs=[args.file])
     if args.plot is not None:
-        check_output_path(args.plot, "--plot", inputs=[args.file, args.out])
+        check_output_path(args.plot, "--plot", inputs=[args.file])
+        if os.path.abspath(args.plot) == os.path.abspath(args.out):
+            raise UserError("--plot and --out name the same file")
     workers = os.cpu_count() or 1 if args.workers is None else args.workers
     if not 0 <= workers <= 256:
         raise UserError(f"--workers must lie between 0 (serial, in this process) and 256, got {workers}")
