@@ -10,14 +10,16 @@ mesh truth by method 1). Outside the onboard path, like the study.
 
 Factors (defaults in ``DEFAULTS``):
 
-* ``case``: a study case ``"sphere:11"``, ``"cylinder:9"``, or ``"all"`` (the 27);
+* ``case``: a study case ``"sphere:11"``, ``"cylinder:9"``, or ``"all"`` (the 27), at its
+  own pose or at ``com`` ``[x, y, z]`` (metres in T) and ``angles`` (Krylov, degrees);
   ``mesh`` a mesh file (with ``com``, ``angles``, ``units``) instead;
 * ``com_z``: the target moved to that distance along z_T (metres; 0 keeps the pose);
 * camera: ``size`` (px), ``fov`` (degrees, 0: the validation camera's), ``k1`` (its radial
   distortion), ``camera_offset`` ``[x, y, z]`` (metres in T) with ``mode`` ``"depth"`` or
   ``"range"`` and ``depth_noise`` (metres);
 * calibration error, the camera the estimator is given: ``calib_f_rel`` (fx, fy scaled by
-  1 + it), ``calib_c_px`` (cx, cy moved by it), ``calib_k1`` (added to k1);
+  1 + it), ``calib_c_px`` (cx, cy moved by it), ``calib_k1`` (added to k1); or drawn from
+  a calibrated camera file's ``K_std`` and ``dist_std`` (top-level ``calibration_std``);
 * sensor: ``psf``, ``noise``, ``background``, ``gradient`` (``render.sensor.Sensor``).
 """
 from __future__ import annotations
@@ -34,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULTS = {
-    "case": "sphere:11", "mesh": "", "com": [0.0, 0.0, 7.0], "angles": [0.0, 0.0, 0.0], "units": "m",
+    "case": "sphere:11", "mesh": "", "com": [], "angles": [], "units": "m",
     "com_z": 0.0, "size": 512, "fov": 0.0, "k1": 0.0, "camera_offset": [0.0, 0.0, 0.0], "mode": "depth",
     "depth_noise": 0.0, "calib_f_rel": 0.0, "calib_c_px": 0.0, "calib_k1": 0.0,
     "psf": 0.0, "noise": 0.0, "background": 0.0, "gradient": 0.0,
@@ -49,10 +51,16 @@ def _check_value(key: str, v, where: str):
     """One factor's value, checked: ValueError naming the key."""
     d = DEFAULTS[key]
     if isinstance(d, list):
-        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)
-                and all(math.isfinite(x) for x in v)):
+        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                         for x in v) and all(math.isfinite(x) for x in v)):
             raise ValueError(f"{where}: {key} takes 3 numbers [x, y, z], got {v!r}")
         return [float(x) for x in v]
+    if key == "units":
+        from ibs_force.render.targets import UNITS_M
+
+        if v not in UNITS_M:
+            raise ValueError(f"{where}: units is one of {', '.join(UNITS_M)}, got {v!r}")
+        return v
     if isinstance(d, str):
         if not isinstance(v, str):
             raise ValueError(f"{where}: {key} takes a string, got {v!r}")
@@ -90,9 +98,10 @@ def load_sweep(path: str | Path) -> dict:
         raise ValueError(f"sweep file {p} is not text (TOML)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"sweep file {p} is not valid TOML: {exc}") from None
-    unknown = set(d) - {"seed", "grid", "monte_carlo"}
+    unknown = set(d) - {"seed", "grid", "monte_carlo", "calibration_std"}
     if unknown:
-        raise ValueError(f"sweep file {p}: unknown section or key {sorted(unknown)[0]!r} (seed, [grid], [monte_carlo])")
+        raise ValueError(f"sweep file {p}: unknown section or key {sorted(unknown)[0]!r} (seed, calibration_std, "
+                         "[grid], [monte_carlo])")
     seed = d.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"sweep file {p}: seed takes a whole number >= 0, got {seed!r}")
@@ -129,10 +138,38 @@ def load_sweep(path: str | Path) -> dict:
         if not all(math.isfinite(v) for v in dists[key][1:]) or dists[key][2] < (0 if dists[key][0] == "normal"
                                                                                  else dists[key][1]):
             raise ValueError(f"sweep file {p}: [monte_carlo] {key}: sigma must be >= 0 (or high >= low), finite")
+    if "calibration_std" in d:  # a calibrated camera file's uncertainties: draws of the calibration's errors
+        for key, spec in _calibration_std(d["calibration_std"], p).items():
+            if key in dists:
+                raise ValueError(f"sweep file {p}: [monte_carlo] {key} and calibration_std both draw it: give one")
+            dists[key] = spec
+        draws = max(draws, 1)
     n = math.prod(len(v) for v in grid.values()) * max(draws, 1)
     if n > MAX_TASKS:
         raise ValueError(f"sweep file {p}: {n} tasks, more than {MAX_TASKS}")
     return {"seed": seed, "grid": grid, "draws": draws, "monte_carlo": dists, "path": str(p)}
+
+
+def _calibration_std(path, sweep_path) -> dict:
+    """The draws a camera file's optional ``K_std`` (3 x 3) and ``dist_std`` (5) imply:
+    calib_f_rel ~ N(0, K_std fx / fx), calib_c_px ~ N(0, the mean of the cx, cy sigmas),
+    calib_k1 ~ N(0, dist_std k1)."""
+    where = f"sweep file {sweep_path}: calibration_std"
+    if not isinstance(path, str):
+        raise ValueError(f"{where} takes a camera file's path, got {path!r}")
+    f = Path(path) if Path(path).is_absolute() else Path(sweep_path).parent / path
+    try:
+        d = json.loads(f.read_text())
+        K, K_std = np.asarray(d["K"], float), np.asarray(d["K_std"], float)
+        dist_std = np.asarray(d.get("dist_std", [0.0] * 5), float)
+        ok = K.shape == (3, 3) and K_std.shape == (3, 3) and dist_std.shape == (5,) and K[0, 0] > 0
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{where}: {f} is no camera file with K and K_std ({' '.join(str(exc).split())})") from None
+    if not ok or not (np.all(np.isfinite(K_std)) and np.all(K_std >= 0) and np.all(np.isfinite(dist_std))):
+        raise ValueError(f"{where}: {f}: K_std must be 3 x 3 and dist_std 5 finite sigmas >= 0")
+    return {"calib_f_rel": ("normal", 0.0, float(K_std[0, 0] / K[0, 0])),
+            "calib_c_px": ("normal", 0.0, float(0.5 * (K_std[0, 2] + K_std[1, 2]))),
+            "calib_k1": ("normal", 0.0, float(abs(dist_std[0])))}
 
 
 def _check_case(c: str, where: str) -> None:
@@ -241,11 +278,15 @@ def run_task(task: dict) -> dict:
         if task["mesh"]:
             from ibs_force.render.targets import UNITS_M
 
+            if not task["com"]:
+                raise ValueError(f"mesh {task['mesh']}: give its com = [x, y, z] (metres in T)")
             target = load_target(task["mesh"], scale=UNITS_M[task["units"]])
-            pose = Pose(tuple(task["com"]), tuple(task["angles"]))
+            pose = Pose(tuple(task["com"]), tuple(task["angles"] or (0.0, 0.0, 0.0)))
         else:
             name, k = task["case"].split(":")
             target, pose = study_target(name), get_case(name, int(k)).pose
+            if task["com"] or task["angles"]:  # the case's target at another pose
+                pose = Pose(tuple(task["com"] or pose.com_T), tuple(task["angles"] or pose.angles_deg))
         if task["com_z"]:
             pose = replace(pose, com_T=(pose.com_T[0], pose.com_T[1], float(task["com_z"])))
         true_cam, cal_cam = _cameras(task, pose.com_T, th.alpha0_deg)
@@ -263,7 +304,8 @@ def run_task(task: dict) -> dict:
             range_m = float(((np.asarray(pose.com_T) - true_cam.t_T_cam) @ true_cam.R_T_from_cam)[2])
         est = estimate_force(img, cal_cam, th, depth_m=depth_m, range_m=range_m)
         t2 = time.perf_counter()
-        ref = _study_truth(task["case"], float(task["com_z"])) if not task["mesh"] else method1(th, target, pose).force_N
+        ref = (_study_truth(task["case"], float(task["com_z"])) if not (task["mesh"] or task["com"] or task["angles"])
+               else method1(th, target, pose).force_N)
         t3 = time.perf_counter()
         err = rel_error(est.force_N, ref, th)
         row.update({"F_image_N": est.force_N.tolist(), "F_truth_N": ref.tolist(), "rel_error": err,
@@ -402,19 +444,23 @@ def factors_png(table, varied: list[str]) -> bytes:
             ax.scatter(vals, errs, s=6, alpha=0.6)
             ax.set_xlabel(key)
         else:
-            labels = sorted(set(map(str, vals)))
+            import re
+
+            labels = sorted(set(map(str, vals)), key=lambda v: [int(t) if t.isdigit() else t
+                                                                 for t in re.split(r"(\d+)", v)])
             for i, lab in enumerate(labels):
                 e = errs[[str(v) == lab for v in vals]]
                 ax.scatter(np.full(len(e), i) + np.random.default_rng(i).uniform(-0.15, 0.15, len(e)), e, s=6, alpha=0.6)
                 if np.any(np.isfinite(e)):
                     ax.plot([i - 0.3, i + 0.3], [np.nanmedian(e)] * 2, "k-", lw=1.5)
-            ax.set_xticks(range(len(labels)), labels, rotation=30 if len(labels) > 4 else 0, fontsize=7)
+            ax.set_xticks(range(len(labels)), labels, rotation=90 if len(labels) > 8 else 30 if len(labels) > 4 else 0,
+                          fontsize=6 if len(labels) > 8 else 7)
             ax.set_xlabel(key)
         ax.set_yscale("log")
         ax.set_ylabel("|F_image - F_truth|_max / |F|")
         ax.grid(True, which="both", alpha=0.3)
     for ax in axes.ravel()[len(varied or ["case"]):]:
         ax.axis("off")
-    fig.suptitle(f"Sweep: {len(rows)} tasks, error against each factor (median: black)")
+    fig.suptitle(f"Sweep: {len(rows)} tasks, error against each factor (median: black; below {floor:g} drawn at it)")
     fig.tight_layout()
     return figure_png(fig)

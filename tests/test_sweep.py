@@ -150,3 +150,62 @@ def test_cli_sweep_writes_parquet_and_a_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     code = main(["sweep", str(tmp_path / "s.toml"), "--out", str(out), "--workers", "0", "--json"])
     assert code == 0 and json.loads(capsys.readouterr().out)["run"] == 0
+
+
+def test_calibration_std_from_a_camera_file_sets_the_draws(tmp_path):
+    """``calibration_std = "cam.json"``: the file's K_std and dist_std become the sigmas of
+    the calibration's errors (relative focal length, principal point px, k1)."""
+    import json
+
+    cam = {"image_size": [640, 480], "K": [[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]],
+           "K_std": [[0.4, 0, 0.3], [0, 0.4, 0.5], [0, 0, 0]], "dist_std": [0.002, 0, 0, 0, 0]}
+    (tmp_path / "cam.json").write_text(json.dumps(cam))
+    spec = spec_of(tmp_path, 'calibration_std = "cam.json"\n[grid]\ncase = ["sphere:11"]\n[monte_carlo]\ndraws = 400\n')
+    assert spec["monte_carlo"]["calib_f_rel"] == ("normal", 0.0, 0.4 / 800.0)
+    assert spec["monte_carlo"]["calib_c_px"] == ("normal", 0.0, 0.4)
+    assert spec["monte_carlo"]["calib_k1"] == ("normal", 0.0, 0.002)
+    c = [t["calib_c_px"] for t in sweep.expand_tasks(spec)]
+    assert 0.35 < float(__import__("numpy").std(c)) < 0.45  # 400 draws of sigma 0.4
+    (tmp_path / "bad.json").write_text(json.dumps({"K": cam["K"]}))
+    with pytest.raises(ValueError, match="K_std"):
+        spec_of(tmp_path, 'calibration_std = "bad.json"\n', "b.toml")
+
+
+def test_a_study_target_at_another_pose(tmp_path):
+    """``angles`` and ``com`` move a study case's target; its truth is method 1 at that pose
+    (the estimate agrees with it as at the study's poses)."""
+    spec = spec_of(tmp_path, '[grid]\ncase = ["cylinder:9"]\nsize = [512]\nangles = [[10.0, 20.0, 30.0]]\n'
+                             'com = [[0.0, 0.3, 6.0]]\n')
+    (task,) = sweep.expand_tasks(spec)
+    row = sweep.run_task(task)
+    from ibs_force.render.targets import method1, study_target
+    from ibs_force.estimator.thruster import Thruster
+    from ibs_force.study import Pose
+
+    ref = method1(Thruster(), study_target("cylinder"), Pose((0.0, 0.3, 6.0), (10.0, 20.0, 30.0))).force_N
+    assert row["error"] == "" and row["F_truth_N"] == ref.tolist()
+    assert row["rel_error"] < 2e-4  # FORCE_REL_IMAGE_1024's goal holds at 512 px on this smooth case
+
+
+@pytest.mark.slow
+def test_200_tasks_survive_a_killed_worker(tmp_path):
+    """The issue's check: a 200-task sweep on 2 workers, one killed during the run: all 200
+    rows, each as the serial run has it (checked on every 20th)."""
+    from dask.distributed import Client
+
+    text = SMALL.format(draws=50)
+    tasks = sweep.expand_tasks(spec_of(tmp_path, text))
+    assert len(tasks) == 200
+    with sweep.local_cluster(2) as cluster:
+        with Client(cluster) as client:
+            pid = next(iter(client.run(os.getpid).values()))
+        t = threading.Timer(5.0, os.kill, (pid, 9))
+        t.start()
+        info = sweep.run_sweep(tasks, tmp_path / "k.parts", scheduler=cluster.scheduler_address)
+        t.join()
+    assert info["done"] == 200
+    rows = sweep.collect(tmp_path / "k.parts", tasks).to_pylist()
+    assert len(rows) == 200 and not any(r["error"] for r in rows)
+    some = tasks[::20]
+    sweep.run_sweep(some, tmp_path / "s.parts", workers=0)
+    assert same_rows(rows[::20], sweep.collect(tmp_path / "s.parts", some).to_pylist())

@@ -249,10 +249,6 @@ class Silhouette:
     psf_sigma_px: float = 0.0
     half: int = HALF_MIN
 
-    def border_points_px(self) -> np.ndarray:
-        """Segment ends that lie on the closure along the image border, (k, 2) pixels."""
-        return self.P_px[on_border(self.P_px, self.mask.shape)]
-
 
 def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
     """(n,) bool: points (n, 2) (u, v) pixels on the closure of a silhouette along the
@@ -320,7 +316,7 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
     Outside the image counts as space, so a target cut by the border is closed along the
-    border (``Silhouette.border_points_px`` says where). ``psf_sigma_px``: the optics'
+    border (``on_border`` says where). ``psf_sigma_px``: the optics'
     blur if known; by default measured on the image's own edges (``edge_psf_sigma``).
     """
     import cv2

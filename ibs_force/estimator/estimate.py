@@ -246,7 +246,6 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         check_range(range_m)
     elif not cam.at_apex:
         pixels_to_f_plane(cam, np.zeros((1, 2)), th.f)  # raises the clear error
-    lifting = depth_m is not None or range_m is not None
     levels = estimate_levels(gray, threshold)
     t1 = time.perf_counter()
     sil = silhouette(gray, levels)
@@ -262,14 +261,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         F, outline = _no_edges(gray, levels, full, q, warnings, cam, th, cut, depth_m, range_m)
         t3 = t4 = time.perf_counter()
     else:
-        if lifting:
-            from ibs_force.estimator.offset import outline_to_f_plane
-
-            outline = outline_to_f_plane(cam, sil.P_px, sil.Q_px, th.f, depth_m, range_m)
-            xy_P, xy_Q = outline.xy_P, outline.xy_Q
-        else:
-            xy = pixels_to_f_plane(cam, np.concatenate([sil.P_px, sil.Q_px]), th.f)
-            xy_P, xy_Q = xy[:n], xy[n:]
+        xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
         t3 = time.perf_counter()
         F = force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True)
         t4 = time.perf_counter()
@@ -297,6 +289,19 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     return Estimate(F, T, sil.n_contours, warnings, q, timings, sil, None if outline is None else z_T)
 
 
+def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m):
+    """Segments P_px -> Q_px (n, 2) pixels onto the f-plane as the apex sees them: through
+    the camera at the apex, or lifted with the depth image or the range (``offset``).
+    Returns (xy_P, xy_Q) (n, 2) metres and the ``offset.Outline`` (None at the apex)."""
+    if depth_m is None and range_m is None:
+        xy = pixels_to_f_plane(cam, np.concatenate([P_px, Q_px]), th.f)
+        return xy[: len(P_px)], xy[len(P_px):], None
+    from ibs_force.estimator.offset import outline_to_f_plane
+
+    outline = outline_to_f_plane(cam, P_px, Q_px, th.f, depth_m, range_m)
+    return outline.xy_P, outline.xy_Q, outline
+
+
 def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: Thruster, cut: bool,
               depth_m=None, range_m=None):
     """The force of an image without edges: zero (space only), or the whole beam in view
@@ -313,15 +318,7 @@ def _no_edges(gray, levels, full, q: Quality, warnings: list, cam: Camera, th: T
         t = np.linspace(0.0, 1.0, 65)[:-1]
         frame_px = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[0 * t + w - 1, t * (h - 1)],
                                    np.c_[(1 - t) * (w - 1), 0 * t + h - 1], np.c_[0 * t, (1 - t) * (h - 1)]])
-        outline = None
-        if depth_m is not None or range_m is not None:  # the frame lifted onto the target
-            from ibs_force.estimator.offset import outline_to_f_plane
-
-            outline = outline_to_f_plane(cam, frame_px, np.roll(frame_px, -1, axis=0), th.f, depth_m, range_m)
-            xy_P, xy_Q = outline.xy_P, outline.xy_Q
-        else:
-            xy_P = pixels_to_f_plane(cam, frame_px, th.f)
-            xy_Q = np.roll(xy_P, -1, axis=0)
+        xy_P, xy_Q, outline = _segments_to_f_plane(cam, frame_px, np.roll(frame_px, -1, axis=0), th, depth_m, range_m)
         F = force_from_segments(th, xy_P, xy_Q, cut=cut)
         _no_space(q, warnings, levels.background / full, F)
         return F, outline

@@ -1,24 +1,23 @@
 """A camera away from the beam's apex: the silhouette lifted to 3-D, projected from the apex.
 
-The camera at ``t_T_cam`` sees the target from elsewhere than the apex. Each point of its
-sub-pixel silhouette lies on a ray of the camera; its depth along that ray puts it in 3-D,
-and central projection from the apex puts it on the f-plane (physics notes §6, "A camera
-away from the apex"). Two sources of depth:
+The camera at ``t_T_cam`` sees the target from elsewhere than the apex. Each vertex of its
+sub-pixel outline lies on a ray of the camera; its depth along that ray puts it in 3-D, and
+central projection from the apex puts it on the f-plane (physics notes §6, "A camera away
+from the apex", which gives the steps). Two sources of depth:
 
-* a depth image registered to the camera's image (``lift_with_depth``): at each point of
-  the contour the depth is sampled on the target's side of the edge, along the inward
-  normal, and fitted with the profile of a surface seen edge-on,
-  ``a(e) = a0 + k e - c sqrt(e)`` (``a`` the distance along the camera ray, ``e`` the
-  distance from the ray, inwards): ``c = 0`` on a sharp edge, ``c = sqrt(2 rho)`` on a
-  smooth rim of radius of curvature ``rho`` across it. ``a0`` is the rim's depth, free of
-  the mixed pixels at the edge.
-* one range (``lift_with_range``): every point on the plane ``z_cam = range``.
+* a depth image registered to the camera's image (``lift_with_depth``): at each vertex the
+  depth is sampled on the target's side of the edge, along the inward normal (``a`` the
+  distance along the camera ray, ``e`` the distance from it, inwards), and fitted by a
+  sharp edge ``a = a0 + k e`` or a smooth rim, the circle ``a = a0 - sqrt(2 rho e - e^2)``
+  tangent to the ray (``_fit_profiles``); ``a0`` is the outline's depth, free of the mixed
+  pixels at the edge, ``rho`` the rim's radius across it (smoothed along the outline);
+* one range (``lift_with_range``): every vertex on the plane ``z_cam = range``.
 
-The rim slides. On a curved body the apex sees a different rim from the camera's: in the
-plane normal to the rim, the body is locally the circle of radius ``rho``, and the apex's
-tangent to it touches it at an angle ``alpha`` (between the two rays) further round. The
-lifted point is moved there (``rim_from_apex``); this is exact for a sphere and to second
-order in ``alpha`` elsewhere.
+The rim slides: on a curved body the apex sees another rim than the camera. In the plane
+normal to the rim the body is locally the circle of radius ``rho``; the vertex is moved to
+where the apex's tangent touches it (``_to_apex``): exact for a sphere, second order in the
+angle between the rays elsewhere. Surface inside the camera's outline that the apex sees
+as its outline (a crease, a face behind) is reached from the depth samples (``_reach_out``).
 """
 from __future__ import annotations
 
@@ -39,11 +38,13 @@ DEPTH_SAMPLES = 16
 #: WINDOW_ACCEPT times the depth's noise (the median residual of the longest fits, at
 #: least DEPTH_FLOOR_SHARE of the depth: quantisation, facets)
 DEPTH_WINDOWS = (16, 8, 3)
-#: the rim's radius is smoothed over the vertices within this many pixels
-SMOOTH_PX = 20.0
-SMOOTH_K = 48  # fewer (or every few vertices) leaves more of the depth noise in rho: 1.5e-3 on sphere case 11
 WINDOW_ACCEPT = 3.0
 DEPTH_FLOOR_SHARE = 1e-6
+#: the rim's radius: the median over the SMOOTH_K nearest vertices within SMOOTH_PX (fewer
+#: leave more of the depth's noise in it: 1.5e-3 instead of 8.8e-4 on sphere case 11 with
+#: 1 cm depth noise)
+SMOOTH_PX = 20.0
+SMOOTH_K = 48
 #: a vertex without a fit takes its nearest sample's depth, uncertain by this share of it
 UNFITTED_SHARE = 0.01
 #: Gauss-Newton steps of the rim's circle fit
