@@ -262,7 +262,9 @@ def cmd_validate(args) -> int:
         check_output_path(args.plot, "--plot")
     _check_int(args.supersample, 1, 8, "--supersample")
     psfs = PLOT_PSF_PX if args.plot is not None and c_T is None else ()
-    offsets = [o for o in PLOT_OFFSETS_M if o != (c_T or (0,))[0]] if args.plot is not None and c_T is not None else []
+    # the plot's lateral offsets, less the one the main rows already have
+    lateral = c_T is not None and c_T[1] == 0 and c_T[2] == 0
+    offsets = [o for o in PLOT_OFFSETS_M if not (lateral and o == c_T[0])] if args.plot is not None and c_T is not None else []
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("rendering and estimating", total=27 * (len(sizes) + len(psfs) + len(offsets)))
         tick = lambda: prog.advance(task)  # noqa: E731

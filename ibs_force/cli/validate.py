@@ -89,8 +89,8 @@ PLOT_OFFSETS_M = (0.0, 0.25, 0.5, 1.0, 1.5)
 
 
 def offsets_png(rows: list[dict], limit_depth: float) -> bytes:
-    """Error against the camera's lateral offset, depth and range modes, one line per
-    case: a PNG's bytes."""
+    """Error against the camera's lateral offset (rows with an offset along x_T only),
+    depth and range modes, one line per case: a PNG's bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -99,6 +99,7 @@ def offsets_png(rows: list[dict], limit_depth: float) -> bytes:
     from ibs_force.estimator.io import figure_png
 
     floor = 1e-9
+    rows = [r for r in rows if r["camera_offset_m"][1] == 0 and r["camera_offset_m"][2] == 0]  # lateral only
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), dpi=120, sharey=True)
     for ax, mode in zip(axes, ("depth", "range")):
         for target, marker, colour in (("cylinder", "o", "C0"), ("sphere", "s", "C1")):
