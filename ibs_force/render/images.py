@@ -60,13 +60,13 @@ _RENDERERS: dict = {}
 
 def _renderer(w: int, h: int, multisample: bool = True):
     """An off-screen renderer of w x h pixels (one size is kept, of either kind, per
-    thread: a Dask worker may render from several). pyrender
-    always draws into a 4-sample framebuffer and keeps one sample's depth, not the
-    pixel centre's (physics notes §7): the depth renderer (``multisample=False``) gets
-    single-sample buffers instead, so its depth is the centre's (to 1e-6)."""
-    import pyrender
-
+    thread: a Dask worker may render from several). pyrender always draws into a
+    4-sample framebuffer and keeps one sample's depth, not the pixel centre's (physics
+    notes §7): the depth renderer (``multisample=False``) gets single-sample buffers
+    instead (``_render``), so its depth is the centre's (to 1e-6)."""
     import threading
+
+    import pyrender
 
     thread = threading.get_ident()  # an EGL context is current in one thread: one set per thread
     key = (w, h, multisample, thread)
@@ -77,31 +77,28 @@ def _renderer(w: int, h: int, multisample: bool = True):
             # deleting one ends the EGL display that the others share
             for k in mine:
                 del _RENDERERS[k]
-        r = pyrender.OffscreenRenderer(w, h)
-        if not multisample:
-            _single_sample_buffers(r)
-        _RENDERERS[key] = r
+        _RENDERERS[key] = pyrender.OffscreenRenderer(w, h)
     return _RENDERERS[key]
 
 
-def _single_sample_buffers(r) -> None:
-    """Make renderer r allocate its framebuffers with 0 samples: pyrender's own
-    ``glRenderbufferStorageMultisample(..., 4, ...)`` calls, wrapped around its first
-    render (where it allocates them)."""
+def _render(w: int, h: int, scene, flags, multisample: bool = True):
+    """Render ``scene`` with the renderer of w x h pixels (``_renderer``). The single-sample
+    renderer allocates its framebuffers (at its first render) with pyrender's own
+    ``glRenderbufferStorageMultisample(..., 4, ...)`` calls asked for 0 samples: the call
+    is swapped around the render (nothing is stored on the renderer, which would tie it
+    in a cycle that the garbage collector frees at a random time, ending the EGL display
+    under the others)."""
+    r = _renderer(w, h, multisample)
+    if multisample:
+        return r.render(scene, flags=flags)
     import pyrender.renderer as pr
 
-    render = r.render
-
-    def first_render(*args, **kw):
-        orig = pr.glRenderbufferStorageMultisample
-        pr.glRenderbufferStorageMultisample = lambda target, samples, fmt, w, h: orig(target, 0, fmt, w, h)
-        try:
-            return render(*args, **kw)
-        finally:
-            pr.glRenderbufferStorageMultisample = orig
-            r.render = render
-
-    r.render = first_render
+    orig = pr.glRenderbufferStorageMultisample
+    pr.glRenderbufferStorageMultisample = lambda target, samples, fmt, w_, h_: orig(target, 0, fmt, w_, h_)
+    try:
+        return r.render(scene, flags=flags)
+    finally:
+        pr.glRenderbufferStorageMultisample = orig
 
 
 def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
@@ -156,10 +153,10 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
                pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
         return sc
 
-    col, _ = _renderer(w * s, h * s).render(scene(), flags=pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
+    col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
     img = col[..., [0, 3]].astype(np.float32) / 255.0
     if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
-        _, z = _renderer(w * s, h * s, multisample=False).render(scene(), flags=pyrender.RenderFlags.FLAT)
+        _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
         img = np.concatenate([img, z[..., None].astype(np.float32), (z[..., None] > 0).astype(np.float32)], axis=2)
     if s > 1:
         img = img.reshape(h, s, w, s, img.shape[2]).mean(axis=(1, 3))
