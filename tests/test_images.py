@@ -15,6 +15,7 @@ from ibs_force.study import rel_error
 from ibs_force.render.sensor import Sensor
 from ibs_force.render.images import Lighting, gl_intrinsics, render_coverage, render_target
 from ibs_force.render.targets import Target, method1, study_target
+from ibs_force.estimator.thruster import Thruster
 
 CAM = validation_camera(1024)
 
@@ -200,3 +201,23 @@ def test_pixel_f_plane_round_trip():
     uv = np.array([[10.5, 20.25], [400.0, 300.0], [790.0, 590.0]])
     xy = pixels_to_f_plane(cam, uv, 0.2)
     np.testing.assert_allclose(f_plane_to_pixels(cam, xy, 0.2), uv, atol=1e-6)
+
+
+def test_a_uniform_bright_image_with_quantisation_specks_is_the_target_filling_the_view():
+    """The study's sphere at 3 m fills the view: a uniform image at 80 % of full scale whose
+    faint noise (0.04 %) leaves a few pixels one quantum up. Those specks are no target:
+    the estimate is the whole cut beam, flagged ``no_space_visible`` with its error as
+    large as the force (it was a confident 1e-8 N)."""
+    from ibs_force.render.sensor import Sensor
+    from ibs_force.study import get_case
+
+    case = get_case("sphere", 3)
+    cam = validation_camera(1024)
+    img = render_target(study_target("sphere"), case.pose, cam,
+                        sensor=Sensor(psf_sigma_px=0.58, noise=0.0004, background=0.01, seed=3))
+    assert 0 < int(img.max()) - int(img.min()) <= 2
+    est = estimate_force(img, cam)
+    th = Thruster()
+    assert "no_space_visible" in est.quality.flags
+    assert est.force_N[2] == pytest.approx(th.total_thrust(True), rel=1e-6)
+    assert est.force_err_N >= 0.5 * np.linalg.norm(est.force_N)

@@ -37,6 +37,7 @@ THIN_SHARE_WARN = 1e-3  # share of |F|
 CONTRAST_WARN = 10.0  # noise deviations
 SATURATED_WARN = 0.01  # share of the target's pixels at full scale
 FILLS_VIEW_LEVEL = 0.06  # a uniform image brighter than this share of full scale: the target fills the view
+UNIFORM_QUANTA = 3  # an image whose values all lie within this many quanta is uniform
 INVERTED_BORDER = 0.5  # the target covers more than this share of the border ...
 INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale, and what is
 # taken as space is the more convex of the two (its largest blob's solidity): inverted?
@@ -256,6 +257,9 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
                 noise=levels.noise / full, full_scale=full)
     warnings = []
     n = len(sil.P_px)
+    if n and levels.background / full >= FILLS_VIEW_LEVEL and float(gray.max()) - float(gray.min()) <= \
+            UNIFORM_QUANTA * levels.quantum:
+        n = 0  # specks a quantum above a uniform bright image: no edges (the target fills the view)
     outline = None
     if n == 0:
         F, outline = _no_edges(gray, levels, full, q, warnings, cam, th, cut, depth_m, range_m)
