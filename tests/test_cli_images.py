@@ -130,8 +130,9 @@ def test_validate_json_small(capsys):
     d = json.loads(out)
     assert code == 0 and len(d["cases"]) == 27
     c = d["cases"][0]
-    assert set(c) == {"target", "case", "size_px", "psf_sigma_px", "force_N", "rel_error", "force_err_N",
-                      "naive_rel_error", "warnings"} and set(c["force_N"]) == {"image", "method1"}
+    assert set(c) == {"target", "case", "size_px", "psf_sigma_px", "camera_offset_m", "mode", "force_N", "rel_error",
+                      "force_err_N", "naive_rel_error", "warnings"} and set(c["force_N"]) == {"image", "method1"}
+    assert c["camera_offset_m"] == [0.0, 0.0, 0.0] and c["mode"] == "apex"
     assert c["size_px"] == 256
 
 
