@@ -178,7 +178,7 @@ def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
     # the last valid value before each sample, carried forward
     idx = np.where(ok, np.arange(a.shape[1])[None, :], 0)
     np.maximum.accumulate(idx, axis=1, out=idx)
-    last = np.take_along_axis(prev, np.maximum(idx - 0, 0), axis=1)
+    last = np.take_along_axis(prev, idx, axis=1)
     last = np.concatenate([last[:, :1], last[:, :-1]], axis=1)
     jump = ok & np.isfinite(last) & (np.abs(a - last) > JUMP_SHARE * np.abs(a))
     return ok & (np.cumsum(jump, axis=1) == 0)
@@ -278,12 +278,18 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     out = np.where(ok & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[:, None, :], n_f), -np.inf)
     reach = np.max(out, axis=1) if out.shape[1] else np.zeros(len(xy))
     # the samples' own noise on the plane: sigma along the ray times the rays' parallax over depth
-    d_T = _unit(lifted.p_T - t)
-    parallax = np.linalg.norm(np.cross(d_T, _unit(lifted.p_T)), axis=1)
-    noise_f = 3.0 * sig_m * parallax / lifted.p_T[:, 2]
+    noise_f = 3.0 * sig_m * _parallax_over_depth(lifted, cam)
     reach = np.where(reach > noise_f, reach, 0.0)
     lifted.reach_f = reach
     lifted.xy_f = xy + reach[:, None] * n_f
+
+
+def _parallax_over_depth(lifted: Lifted, cam: Camera) -> np.ndarray:
+    """Per vertex (n,), 1/m: the sine of the angle between the camera's ray and the apex's
+    to the lifted point, over its z_T: how far on the unit plane z_T = 1 a metre along the
+    camera's ray moves the point as the apex sees it."""
+    d_T = _unit(lifted.p_T - cam.t_T_cam)
+    return np.linalg.norm(np.cross(d_T, _unit(lifted.p_T)), axis=1) / lifted.p_T[:, 2]
 
 
 def lift_with_range(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, range_m: float) -> Lifted:
@@ -335,7 +341,9 @@ class Outline:
     """The silhouette's segments on the f-plane as the apex sees them: xy_P, xy_Q (n, 2)
     metres (frame T), from a camera away from the apex. ``lifted`` holds the vertices
     in 3-D, iP, iQ (n,) each segment's vertices among them; ``mode`` "depth" or "range";
-    ``xy_rim`` (k, 2) the vertices before the rim and crease corrections (f-plane)."""
+    ``xy_rim`` (k, 2) the vertices before the crease reach, ``xy_cam_rim`` before the rim's
+    slide too (f-plane); ``uv_px``, ``n_out_px`` (k, 2) the vertices in the image and their
+    outward normals; for a range, ``range_m`` and the depth ``spread_m`` it assumes."""
 
     xy_P: np.ndarray
     xy_Q: np.ndarray
@@ -345,8 +353,8 @@ class Outline:
     mode: str
     xy_rim: np.ndarray
     xy_cam_rim: np.ndarray
-    P_px: np.ndarray = None
-    Q_px: np.ndarray = None
+    uv_px: np.ndarray = None  # (k, 2) the vertices, pixels
+    n_out_px: np.ndarray = None  # (k, 2) their outward normals
     range_m: float = 0.0
     spread_m: float = 0.0
 
@@ -371,7 +379,7 @@ def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float
                          f"{cam.t_T_cam[2]:g} m): the camera must sit behind the target")
     xy = lifted_to_f_plane(lifted, f)
     out = Outline(xy[iP], xy[iQ], lifted, iP, iQ, mode, project_from_apex(lifted.p_apex_T, f),
-                  project_from_apex(lifted.p_T, f), P_px, Q_px)
+                  project_from_apex(lifted.p_T, f), uv, n_out)
     if mode == "range":
         p_cam = (lifted.p_T - cam.t_T_cam) @ cam.R_T_from_cam
         out.range_m = float(range_m)
@@ -382,7 +390,7 @@ def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float
 def range_variants(cam: Camera, f: float, outline: Outline):
     """The range model's alternatives, each (xy_P, xy_Q): the outline nearer and
     farther by its spread, and with a rim of that radius everywhere (``RANGE_DEPTH_SHARE``)."""
-    uv, iP, iQ, n_out = contour_vertices(outline.P_px, outline.Q_px)
+    uv, iP, iQ, n_out = outline.uv_px, outline.iP, outline.iQ, outline.n_out_px
     out = []
     for r in (outline.range_m - outline.spread_m, outline.range_m + outline.spread_m):
         if r > 0:
@@ -403,8 +411,6 @@ def depth_shifts(outline: Outline, cam: Camera, f: float):
     parallax between the camera's and the apex's rays (over the depth). Systematic: the
     rim correction's error (``RIM_REL_ERR`` of its shift)."""
     L = outline.lifted
-    d_T = _unit(L.p_T - cam.t_T_cam)
-    parallax = np.linalg.norm(np.cross(d_T, _unit(L.p_T)), axis=1)
-    rand_v = f * L.sigma_m * parallax / L.p_T[:, 2]
+    rand_v = f * L.sigma_m * _parallax_over_depth(L, cam)
     sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
     return 0.5 * (rand_v[outline.iP] + rand_v[outline.iQ]), 0.5 * (sys_v[outline.iP] + sys_v[outline.iQ])
