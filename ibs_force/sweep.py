@@ -158,15 +158,15 @@ def _calibration_std(path, sweep_path) -> dict:
     if not isinstance(path, str):
         raise ValueError(f"{where} takes a camera file's path, got {path!r}")
     f = Path(path) if Path(path).is_absolute() else Path(sweep_path).parent / path
+    from ibs_force.estimator.camera import load_camera
+
     try:
-        d = json.loads(f.read_text())
-        K, K_std = np.asarray(d["K"], float), np.asarray(d["K_std"], float)
-        dist_std = np.asarray(d.get("dist_std", [0.0] * 5), float)
-        ok = K.shape == (3, 3) and K_std.shape == (3, 3) and dist_std.shape == (5,) and K[0, 0] > 0
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{where}: {f} is no camera file with K and K_std ({' '.join(str(exc).split())})") from None
-    if not ok or not (np.all(np.isfinite(K_std)) and np.all(K_std >= 0) and np.all(np.isfinite(dist_std))):
-        raise ValueError(f"{where}: {f}: K_std must be 3 x 3 and dist_std 5 finite sigmas >= 0")
+        cam = load_camera(f)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    if cam.intrinsics_cov is None:
+        raise ValueError(f"{where}: {f} states no uncertainty (K_std and dist_std, as calibrate writes them)")
+    K, K_std, dist_std = cam.K, cam.K_std, cam.dist_std
     return {"calib_f_rel": ("normal", 0.0, float(K_std[0, 0] / K[0, 0])),
             "calib_c_px": ("normal", 0.0, float(0.5 * (K_std[0, 2] + K_std[1, 2]))),
             "calib_k1": ("normal", 0.0, float(abs(dist_std[0])))}

@@ -6,7 +6,7 @@ import pytest
 
 from ibs_force.calib.board import Board, render_board_views
 from ibs_force.calib.calibrate import calibrate_images
-from ibs_force.estimator.camera import camera_from_fov, load_camera
+from ibs_force.estimator.camera import Camera, camera_from_fov, load_camera
 from ibs_force.estimator.estimate import estimate_force
 from ibs_force.study import get_case
 from ibs_force.tolerances import FORCE_REL_CALIBRATED
@@ -15,15 +15,20 @@ from ibs_force.study import rel_error
 from ibs_force.render.images import render_target
 from ibs_force.render.targets import method1, study_target
 
-TRUE = camera_from_fov(1280, 960, 40.0, principal_offset_px=(12.3, -8.7), dist=np.array([-0.2, 0, 0, 0, 0]))
+#: a decentred lens with radial and tangential distortion
+TRUE = camera_from_fov(1280, 960, 40.0, principal_offset_px=(12.3, -8.7), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0]))
+#: a lens without tangential distortion
+RADIAL = camera_from_fov(800, 600, 50.0, principal_offset_px=(-6.1, 4.4), dist=np.array([-0.25, 0.08, 0, 0, 0]))
 
 
 @pytest.fixture(scope="module")
 def boards(tmp_path_factory):
+    """20 views through TRUE as a real camera takes them (PSF 0.6 px, 0.5 % noise, 8 bits)."""
     from ibs_force.estimator.io import write_png
+    from ibs_force.render.sensor import Sensor
 
     d = tmp_path_factory.mktemp("boards")
-    views, _ = render_board_views(Board(), TRUE, 20, seed=0)
+    views, _ = render_board_views(Board(), TRUE, 20, seed=0, sensor=Sensor.real_camera())
     for k, v in enumerate(views):
         write_png(d / f"board_{k:02d}.png", v)
     return d, views
@@ -39,22 +44,108 @@ def calibrated(boards, tmp_path_factory):
 
 
 def test_calibration_meets_its_goals(calibrated):
-    """20 views, 1280 x 960, k1 = -0.2: fx, fy within 0.1 %, cx, cy within 0.5 px."""
+    """20 blurred, noisy views of a decentred lens with tangential distortion: ``auto``
+    picks the full model; fx, fy within 0.02 %, k1 within 0.005 (the goals); cx, cy
+    within 3 of their own stated sigmas. (The 0.2 px goal for cx, cy lies below this data's
+    own 1 sigma, 0.2-0.33 px over 6 such sets: see the README.) The camera file holds
+    the uncertainty."""
     cam = load_camera(calibrated)
-    K = cam.K
-    assert abs(K[0, 0] / TRUE.K[0, 0] - 1) < 1e-3 and abs(K[1, 1] / TRUE.K[1, 1] - 1) < 1e-3
-    assert abs(K[0, 2] - TRUE.K[0, 2]) < 0.5 and abs(K[1, 2] - TRUE.K[1, 2]) < 0.5
-    assert cam.dist[0] == pytest.approx(-0.2, abs=0.02)
-    assert calibrated.with_suffix(".png").stat().st_size > 1000
     d = json.loads(calibrated.read_text())
-    assert set(d) >= {"image_size", "K", "dist"} and d["image_size"] == [1280, 960]
+    assert set(d) >= {"image_size", "K", "dist", "K_std", "dist_std", "intrinsics_cov"}
+    assert d["image_size"] == [1280, 960]
+    K, K_std = cam.K, cam.K_std
+    assert abs(K[0, 0] / TRUE.K[0, 0] - 1) < 2e-4 and abs(K[1, 1] / TRUE.K[1, 1] - 1) < 2e-4
+    assert abs(cam.dist[0] - TRUE.dist[0]) < 0.005
+    for i in range(2):
+        assert abs(K[i, 2] - TRUE.K[i, 2]) < 3 * K_std[i, 2]
+        assert 0 < K_std[i, 2] < 0.5
+    assert cam.dist_std[2] > 0 and abs(cam.dist[2] - TRUE.dist[2]) < 3 * cam.dist_std[2]  # p1 fitted
+    assert calibrated.with_suffix(".png").stat().st_size > 1000
 
 
-def test_rms_and_per_image_errors(boards, capsys):
+def test_auto_picks_the_model_by_held_out_error(boards, capsys):
+    """Tangential distortion present (the fixture): the full model, and its held-out error
+    lower than the radial one's. Absent (RADIAL, 20 views): the radial model. The choice
+    and its evidence are printed."""
+    from ibs_force.render.sensor import Sensor
+
     _, views = boards
     cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board())
-    assert cal.rms_px <= 0.1
-    assert len(cal.per_image_px) == 20 and max(cal.per_image_px.values()) < 0.2 and cal.rejected == {}
+    assert cal.model == "full" and cal.refinement == "smoothed"
+    assert cal.evidence[("full", "smoothed")] < cal.evidence[("radial", "smoothed")]
+    assert cal.rms_px <= 0.05 and len(cal.per_image_px) == 20 and cal.rejected == {}
+    rviews, _ = render_board_views(Board(), RADIAL, 20, seed=3, sensor=Sensor.real_camera())
+    rcal = calibrate_images({f"v{k}": v for k, v in enumerate(rviews)}, Board())
+    assert rcal.model == "radial"
+    assert np.all(rcal.camera.dist_std[2:4] == 0) and np.all(rcal.camera.dist[2:4] == 0)
+    assert abs(rcal.camera.K[0, 0] / RADIAL.K[0, 0] - 1) < 2e-4 and abs(rcal.camera.dist[0] - RADIAL.dist[0]) < 0.005
+
+
+def test_the_printed_choice_and_sigmas(boards, tmp_path, capsys):
+    d, _ = boards
+    out = tmp_path / "c.json"
+    assert main(["calibrate", *map(str, sorted(d.glob("*.png"))), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "model full" in text and "<- used" in text and "held-out" in text
+    assert "cx" in text and "+-" in text
+    assert main(["calibrate", *map(str, sorted(d.glob("*.png"))), "-o", str(out), "--model", "radial",
+                 "--refinement", "plain", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["model"] == "radial" and rep["refinement"] == "plain" and rep["held_out_rms_px"] == []
+    assert "p1" not in rep["std"] and rep["std"]["cx"] > 0
+
+
+def test_covariance_is_opencvs(boards):
+    """The intrinsics' sigmas from our normal matrix (Schur complement over the poses) are
+    calibrateCameraExtended's, an independent computation, to 1e-4 (measured 3e-6)."""
+    import cv2
+
+    from ibs_force.calib.calibrate import _flags, detect_corners
+
+    _, views = boards
+    cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board(), model="full", refinement="smoothed")
+    pts = [detect_corners(v, Board(), "smoothed") for v in views]
+    obj = [Board().corners_B().astype(np.float32)] * len(pts)
+    std = cv2.calibrateCameraExtended(obj, pts, TRUE.image_size, None, None, flags=_flags("full"))[5].ravel()[:9]
+    ours = np.sqrt(np.diag(cal.camera.intrinsics_cov))
+    assert ours == pytest.approx(std, rel=1e-4)
+
+
+def test_a_view_that_does_not_fit_is_left_out(boards, tmp_path, capsys):
+    """One view warped by 2 px (a moved board, a wrong detection): left out, with its
+    reprojection error on one line; the others calibrate as before."""
+    import cv2
+
+    from ibs_force.estimator.io import write_png
+
+    d, views = boards
+    h, w = views[0].shape
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    warped = cv2.remap(views[0], u + 2 * np.sin(v / 37).astype(np.float32), v + 2 * np.cos(u / 41).astype(np.float32),
+                       cv2.INTER_LINEAR)
+    write_png(tmp_path / "warped.png", warped)
+    files = [*map(str, sorted(d.glob("*.png"))[1:8]), str(tmp_path / "warped.png")]
+    assert main(["calibrate", *files, "-o", str(tmp_path / "c.json")]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "not used" in ln]
+    assert len(lines) == 1 and "warped.png" in lines[0] and "reprojection error" in lines[0]
+
+
+def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
+    """A camera file with an uncertainty adds ``force_err_calib_N`` to the error; one
+    without states None; K_std and dist_std alone (no covariance) are read as independent."""
+    c = get_case("sphere", 2)
+    img = render_target(study_target("sphere"), c.pose, TRUE)
+    cam = load_camera(calibrated)
+    est = estimate_force(img, cam)
+    assert est.quality.force_err_calib_N > 0
+    assert est.force_err_N >= est.quality.force_err_calib_N
+    assert estimate_force(img, Camera(cam.image_size, cam.K, cam.dist)).quality.force_err_calib_N is None
+    d = json.loads(calibrated.read_text())
+    del d["intrinsics_cov"]
+    (tmp_path / "diag.json").write_text(json.dumps(d))
+    diag = load_camera(tmp_path / "diag.json")
+    assert np.allclose(np.diag(diag.intrinsics_cov), np.diag(cam.intrinsics_cov))
+    assert np.count_nonzero(diag.intrinsics_cov - np.diag(np.diag(diag.intrinsics_cov))) == 0
 
 
 @pytest.mark.slow
@@ -70,7 +161,10 @@ def test_distorted_image_end_to_end(calibrated):
     img = render_target(study_target("cylinder"), c.pose, TRUE)
     ref = method1(th, study_target("cylinder"), c.pose).force_N
     cam = load_camera(calibrated)
-    e_cal = rel_error(estimate_force(img, cam, th).force_N, ref, th)
+    est = estimate_force(img, cam, th)
+    e_cal = rel_error(est.force_N, ref, th)
+    print(f"calibrated: {e_cal:.2e} of |F|, stated {est.quality.force_err_calib_N / np.linalg.norm(ref):.2e}")
+    assert np.max(np.abs(est.force_N - ref)) < 3 * est.force_err_N  # honest
     e_raw = rel_error(estimate_force(img, Camera(cam.image_size, cam.K), th).force_N, ref, th)
     e_true_raw = rel_error(estimate_force(img, Camera(TRUE.image_size, TRUE.K), th).force_N, ref, th)
     e_true = rel_error(estimate_force(img, TRUE, th).force_N, ref, th)
@@ -123,3 +217,29 @@ def test_a_corrupt_file_among_the_views_is_skipped(boards, tmp_path, capsys):
     assert code == 0 and out.exists()
     assert [ln for ln in err.splitlines() if "junk.png" in ln] == [ln for ln in err.splitlines() if "not used" in ln]
     assert len([ln for ln in err.splitlines() if "not used" in ln]) == 1
+
+
+@pytest.mark.slow
+def test_force_err_calib_is_honest_over_20_board_sets():
+    """20 calibrations of one decentred, distorted 640 x 480 lens, 20 real-camera views
+    each: the force's change from the calibration's errors (the image through the
+    calibrated camera against through the true one) is within 3 force_err_calib_N in at
+    least 19 of 20, and within 3e-4 of |F| in most (the goal; printed)."""
+    from ibs_force.render.sensor import Sensor
+
+    lens = camera_from_fov(640, 480, 40.0, principal_offset_px=(7.1, -5.2), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0]))
+    c = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), c.pose, lens)
+    F_true_cam = estimate_force(img, lens).force_N
+    within, goal = 0, 0
+    for s in range(20):
+        views, _ = render_board_views(Board(), lens, 20, seed=100 + s, sensor=Sensor.real_camera())
+        cam = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board()).camera
+        est = estimate_force(img, cam)
+        dF = est.force_N - F_true_cam
+        within += float(np.max(np.abs(dF))) <= 3 * est.quality.force_err_calib_N
+        goal += float(np.linalg.norm(dF)) <= 3e-4 * float(np.linalg.norm(F_true_cam))
+        print(f"set {s}: |dF|/|F| {np.linalg.norm(dF) / np.linalg.norm(F_true_cam):.2e}, stated "
+              f"{est.quality.force_err_calib_N / np.linalg.norm(F_true_cam):.2e}")
+    print(f"within 3 sigma: {within}/20, within 3e-4: {goal}/20")
+    assert within >= 19

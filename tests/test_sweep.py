@@ -161,12 +161,15 @@ def test_calibration_std_from_a_camera_file_sets_the_draws(tmp_path):
            "K_std": [[0.4, 0, 0.3], [0, 0.4, 0.5], [0, 0, 0]], "dist_std": [0.002, 0, 0, 0, 0]}
     (tmp_path / "cam.json").write_text(json.dumps(cam))
     spec = spec_of(tmp_path, 'calibration_std = "cam.json"\n[grid]\ncase = ["sphere:11"]\n[monte_carlo]\ndraws = 400\n')
-    assert spec["monte_carlo"]["calib_f_rel"] == ("normal", 0.0, 0.4 / 800.0)
-    assert spec["monte_carlo"]["calib_c_px"] == ("normal", 0.0, 0.4)
-    assert spec["monte_carlo"]["calib_k1"] == ("normal", 0.0, 0.002)
+    assert spec["monte_carlo"]["calib_f_rel"][:2] == ("normal", 0.0)
+    assert spec["monte_carlo"]["calib_f_rel"][2] == pytest.approx(0.4 / 800.0, rel=1e-12)
+    assert spec["monte_carlo"]["calib_c_px"][:2] == ("normal", 0.0)
+    assert spec["monte_carlo"]["calib_c_px"][2] == pytest.approx(0.4, rel=1e-12)
+    assert spec["monte_carlo"]["calib_k1"][:2] == ("normal", 0.0)
+    assert spec["monte_carlo"]["calib_k1"][2] == pytest.approx(0.002, rel=1e-12)
     c = [t["calib_c_px"] for t in sweep.expand_tasks(spec)]
     assert 0.35 < float(__import__("numpy").std(c)) < 0.45  # 400 draws of sigma 0.4
-    (tmp_path / "bad.json").write_text(json.dumps({"K": cam["K"]}))
+    (tmp_path / "bad.json").write_text(json.dumps({"image_size": [640, 480], "K": cam["K"]}))
     with pytest.raises(ValueError, match="K_std"):
         spec_of(tmp_path, 'calibration_std = "bad.json"\n', "b.toml")
 

@@ -9,6 +9,11 @@ from ibs_force.estimator.camera import Camera
 from ibs_force.estimator.frames import R_T_from_M_krylov
 
 TILT = 50.0  # degrees: the largest tilt of a synthetic board view about x and y
+#: share of the image width a synthetic board view fills, and the span of its centre as a
+#: share of the image (views near the corners are what separate the tangential terms from
+#: the principal point)
+FILL = (0.4, 0.8)
+CENTRE_SPAN = (0.15, 0.85)
 
 
 @dataclass(frozen=True)
@@ -77,10 +82,10 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
         tries += 1
         if tries > 1000 * n:
             raise ValueError("cannot place the board inside this camera's view: check the camera file")
-        fill = rng.uniform(0.4, 0.8)
+        fill = rng.uniform(*FILL)
         dist = fx * size[0] / (fill * w)
         R = R_T_from_M_krylov(*rng.uniform(-TILT, TILT, 2), rng.uniform(-30, 30))
-        uv_c = np.array([rng.uniform(0.15, 0.85) * w, rng.uniform(0.15, 0.85) * h])
+        uv_c = np.array([rng.uniform(*CENTRE_SPAN) * w, rng.uniform(*CENTRE_SPAN) * h])
         ray = np.linalg.solve(cam.K, np.r_[uv_c, 1.0])
         t = ray / np.linalg.norm(ray) * dist - R @ centre_B
         pts = (outline_B @ R.T + t)

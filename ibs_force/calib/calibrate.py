@@ -1,4 +1,18 @@
-"""Chessboard images -> intrinsics and distortion (OpenCV) -> the camera file."""
+"""Chessboard images -> intrinsics, distortion and their covariance (OpenCV) -> the camera file.
+
+The choices a calibration needs are made by evidence, on the user's own views:
+
+- the distortion model (radial, full or rational) and the corner refinement (plain or on
+  a smoothed copy) by held-out reprojection error: the views are split into folds, each
+  fold's views are left out of the fit, their poses fitted alone through the intrinsics
+  of the others, and their corners' residuals summed. A richer model is kept only if it
+  lowers that error by more than ``SIGNIFICANCE`` standard errors (paired over the views);
+- views whose reprojection error stands out (``OUTLIER_FACTOR`` times the median, and
+  above ``OUTLIER_FLOOR_PX``) are left out, each with its reason;
+- the covariance of the intrinsics is the least-squares one: the Gauss-Newton normal
+  matrix of every corner's residual in every parameter (intrinsics and each view's pose),
+  the views' poses eliminated (Schur complement), scaled by the residual variance.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,97 +21,311 @@ from pathlib import Path
 import numpy as np
 
 from ibs_force.calib.board import Board
-from ibs_force.estimator.camera import Camera
+from ibs_force.estimator.camera import INTRINSIC_NAMES, Camera
 
 #: cornerSubPix: half window (px) and stopping rule (11: measured corner RMS 0.047 px
 #: on rendered boards against 0.055 with 5)
 SUBPIX_WIN = 11
 SUBPIX_CRITERIA = (3, 100, 1e-4)  # cv2.TERM_CRITERIA_EPS | MAX_ITER, 100 iterations, 1e-4 px
-#: cornerSubPix runs on a copy smoothed by this Gaussian (px): a chessboard's X-junction is
-#: point-symmetric, so smoothing leaves it in place while it removes the pixel aliasing at
-#: the saddle (measured on rendered boards: corner RMS 0.035 -> 0.015 px, principal point
-#: errors over 6 board sets from up to 0.93 px down to 0.38 px)
+#: the "smoothed" refinement runs cornerSubPix on a copy smoothed by this Gaussian (px): a
+#: chessboard's X-junction is point-symmetric, so smoothing leaves it in place while it
+#: removes the pixel aliasing at the saddle (rendered boards, PSF 0.6 px, 0.5 % noise:
+#: corner RMS against the truth 0.046 -> 0.022 px). On real photos, whose blur and print
+#: need not be symmetric, it may bias the corners: the held-out error decides.
 SUBPIX_BLUR_SIGMA = 1.5
+#: the "plain" refinement: cornerSubPix on the image itself, OpenCV's usual half window
+SUBPIX_WIN_PLAIN = 5
+REFINEMENTS = ("smoothed", "plain")
+#: a window must not reach the next corner: its half width is at most this share of the
+#: view's smallest corner spacing (px), less a pixel, and at least MIN_HALF_WIN; the
+#: smoothing at most SPACING_PER_SIGMA times smaller than that spacing (rendered 640 x 480
+#: boards with 8.5 px squares: the fixed window merged corners, 2.6 px RMS)
+HALF_WIN_SHARE = 0.5
+MIN_HALF_WIN = 2
+SPACING_PER_SIGMA = 8.0
+
+#: distortion models, simplest first, and the parameters each fits (of INTRINSIC_NAMES)
+MODELS = ("radial", "full", "rational")
+MODEL_PARAMS = {"radial": ("fx", "fy", "cx", "cy", "k1", "k2", "k3"),
+                "full": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
+                "rational": INTRINSIC_NAMES}
+#: folds of the held-out error (at most one per view)
+HELD_OUT_FOLDS = 5
+#: a richer model must lower the held-out squared error by this many standard errors
+SIGNIFICANCE = 2.0
+#: a view is an outlier if its RMS exceeds this many times the median view's and the floor
+OUTLIER_FACTOR = 3.0
+OUTLIER_FLOOR_PX = 0.1
+MIN_VIEWS = 3
 
 
 @dataclass
 class Calibration:
+    """A calibration's result.
+
+    camera : the camera file's content (K, dist, intrinsics_cov).
+    rms_px : RMS reprojection error over all corners of the views used, px.
+    per_image_px : view name -> its RMS reprojection error, px.
+    rejected : view name -> why it was not used.
+    residuals_px : view name -> (n, 2) observed - projected corners, px.
+    model, refinement : what was used.
+    evidence : (model, refinement) -> held-out RMS reprojection error, px (empty when
+    both were forced).
+    """
+
     camera: Camera
     rms_px: float
-    per_image_px: dict  # image name -> RMS reprojection error, px
-    rejected: dict  # image name -> why it was not used
-    residuals_px: dict = field(default_factory=dict)  # image name -> (n, 2) observed - projected
+    per_image_px: dict
+    rejected: dict
+    residuals_px: dict = field(default_factory=dict)
+    model: str = "full"
+    refinement: str = "smoothed"
+    evidence: dict = field(default_factory=dict)
+
+    def std(self) -> dict:
+        """Parameter name -> 1-sigma, for the parameters the model fits."""
+        s = np.sqrt(np.diag(self.camera.intrinsics_cov))
+        return {n: float(v) for n, v in zip(INTRINSIC_NAMES, s) if n in MODEL_PARAMS[self.model]}
 
     def to_json(self) -> dict:
         return {"camera": self.camera.to_json(), "rms_px": self.rms_px, "per_image_px": self.per_image_px,
-                "rejected": self.rejected}
+                "rejected": self.rejected, "model": self.model, "refinement": self.refinement,
+                "std": self.std(),
+                "held_out_rms_px": [{"model": m, "refinement": r, "rms_px": v}
+                                    for (m, r), v in self.evidence.items()]}
 
 
-def detect_corners(gray: np.ndarray, board: Board):
-    """Inner corners (n, 2) float32 pixels, refined to sub-pixel, or None."""
+def find_board(gray: np.ndarray, board: Board):
+    """The board's inner corners (cols * rows, 2) float32 pixels, to about a pixel, in one
+    order for every view (the first nearest the image's top-left), or None."""
     import cv2
 
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     ok, corners = cv2.findChessboardCorners(gray, (board.cols, board.rows), flags=flags)
     if not ok:
         return None
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, SUBPIX_CRITERIA[1], SUBPIX_CRITERIA[2])
-    smooth = cv2.GaussianBlur(gray, (0, 0), SUBPIX_BLUR_SIGMA)
-    corners = cv2.cornerSubPix(smooth, corners, (SUBPIX_WIN, SUBPIX_WIN), (-1, -1), crit)
-    return corners.reshape(-1, 2)
-
-
-def _orient_like_board(corners: np.ndarray, board: Board) -> np.ndarray:
-    """findChessboardCorners may start from either end of a symmetric pattern: keep the
-    order whose first corner is nearest the image's top-left (one convention for all views)."""
+    corners = corners.reshape(-1, 2)
+    # findChessboardCorners may start from either end of a symmetric pattern
     return corners[::-1].copy() if corners[-1].sum() < corners[0].sum() else corners
 
 
-#: distortion models: "radial" (k1, k2, k3; p1 = p2 = 0, the default: tangential terms
-#: trade with the principal point, measured 5 of 6 synthetic sessions within 0.5 px against
-#: 3 of 6 with them) and "full" (k1, k2, p1, p2, k3)
-MODELS = ("radial", "full")
+def _corner_spacing_px(corners_px: np.ndarray, board: Board) -> float:
+    """The smallest distance (px) between neighbouring corners of a view (board order)."""
+    g = corners_px.reshape(board.rows, board.cols, 2)
+    return float(min(np.min(np.linalg.norm(np.diff(g, axis=0), axis=2)),
+                     np.min(np.linalg.norm(np.diff(g, axis=1), axis=2))))
 
 
-def calibrate_images(images: dict, board: Board, model: str = "radial", progress=None) -> Calibration:
-    """images : name -> grey array. Returns the calibration; raises ValueError with a clear
-    message for mixed sizes, fewer than 3 usable views or no board at all."""
+def refine_corners(gray: np.ndarray, corners_px: np.ndarray, board: Board,
+                   refinement: str = "smoothed") -> np.ndarray:
+    """Corners (n, 2) px of ``board`` refined to sub-pixel by cornerSubPix, on a smoothed
+    copy ("smoothed") or on the image itself ("plain"), in windows that stay clear of the
+    next corner."""
     import cv2
 
-    if model not in MODELS:
-        raise ValueError(f"distortion model must be one of {MODELS}, got {model!r}")
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, SUBPIX_CRITERIA[1], SUBPIX_CRITERIA[2])
+    spacing = _corner_spacing_px(corners_px, board)
+    cap = max(MIN_HALF_WIN, int(HALF_WIN_SHARE * spacing) - 1)
+    if refinement == "smoothed":
+        sigma = min(SUBPIX_BLUR_SIGMA, spacing / SPACING_PER_SIGMA)
+        img, win = cv2.GaussianBlur(gray, (0, 0), sigma), min(SUBPIX_WIN, cap)
+    else:
+        img, win = gray, min(SUBPIX_WIN_PLAIN, cap)
+    c = corners_px.reshape(-1, 1, 2).astype(np.float32).copy()
+    return cv2.cornerSubPix(img, c, (win, win), (-1, -1), crit).reshape(-1, 2)
 
+
+def detect_corners(gray: np.ndarray, board: Board, refinement: str = "smoothed"):
+    """Inner corners (n, 2) float32 pixels, refined to sub-pixel, or None."""
+    c = find_board(gray, board)
+    return None if c is None else refine_corners(gray, c, board, refinement)
+
+
+def _flags(model: str) -> int:
+    import cv2
+
+    return {"radial": cv2.CALIB_ZERO_TANGENT_DIST, "full": 0, "rational": cv2.CALIB_RATIONAL_MODEL}[model]
+
+
+@dataclass
+class _Fit:
+    K: np.ndarray
+    dist: np.ndarray  # (5,) or (8,)
+    rvecs: list
+    tvecs: list
+    rms_px: float
+
+
+def _fit(obj: list, pts: list, size: tuple, model: str) -> _Fit:
+    import cv2
+
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, pts, size, None, None, flags=_flags(model))
+    n = 8 if model == "rational" else 5
+    return _Fit(K, np.asarray(dist, float).ravel()[:n], list(rvecs), list(tvecs), float(rms))
+
+
+def _project(o: np.ndarray, rvec, tvec, K, dist, jacobian: bool = False):
+    import cv2
+
+    uv, J = cv2.projectPoints(o.astype(np.float64), rvec, tvec, K, dist)
+    return (uv.reshape(-1, 2), J) if jacobian else uv.reshape(-1, 2)
+
+
+def held_out_sq_px(obj: list, pts: list, size: tuple, model: str, folds: int = HELD_OUT_FOLDS) -> np.ndarray:
+    """Per view (n_views,), the sum of squared reprojection residuals (px^2) of its corners
+    when it is left out of the fit: the intrinsics from the other folds' views, its pose
+    fitted to its own corners alone (solvePnP)."""
+    import cv2
+
+    n = len(obj)
+    k = min(folds, n)
+    out = np.zeros(n)
+    for f in range(k):
+        test = [i for i in range(n) if i % k == f]
+        train = [i for i in range(n) if i % k != f]
+        fit = _fit([obj[i] for i in train], [pts[i] for i in train], size, model)
+        for i in test:
+            ok, r, t = cv2.solvePnP(obj[i], pts[i], fit.K, fit.dist)
+            d = pts[i] - _project(obj[i], r, t, fit.K, fit.dist) if ok else np.full(pts[i].shape, np.inf)
+            out[i] = float(np.sum(d * d))
+    return out
+
+
+def choose_model(held_out: dict) -> str:
+    """The simplest model whose held-out squared error (per view, ``held_out`` model ->
+    (n_views,)) is not worse than the best's by more than SIGNIFICANCE standard errors."""
+    best = min(held_out, key=lambda m: float(np.sum(held_out[m])))
+    for m in MODELS:
+        if m not in held_out:
+            continue
+        d = held_out[m] - held_out[best]
+        if m == best or float(np.mean(d)) <= SIGNIFICANCE * float(np.std(d, ddof=1)) / np.sqrt(len(d)):
+            return m
+    return best
+
+
+def intrinsics_covariance(obj: list, pts: list, fit: _Fit, model: str) -> np.ndarray:
+    """Covariance (4 + len(dist),) x (4 + len(dist)) of (fx, fy, cx, cy, *dist) from the
+    least-squares fit: sigma^2 (J^T J)^-1 over every corner of every view, each view's pose
+    eliminated by its Schur complement; sigma^2 the residual variance per coordinate.
+    Rows and columns of parameters the model fixes are zero."""
+    names = INTRINSIC_NAMES[: 4 + len(fit.dist)]
+    free = np.array([n in MODEL_PARAMS[model] for n in names])
+    m = int(free.sum())
+    S = np.zeros((m, m))
+    ss, n_res = 0.0, 0
+    for o, p, r, t in zip(obj, pts, fit.rvecs, fit.tvecs):
+        uv, J = _project(o, r, t, fit.K, fit.dist, jacobian=True)
+        d = (p - uv).ravel()
+        ss += float(d @ d)
+        n_res += d.size
+        Je = J[:, :6]  # rvec, tvec
+        Ji = J[:, 6:6 + len(names)][:, free]  # fx, fy, cx, cy, dist
+        C = Je.T @ Je
+        B = Ji.T @ Je
+        S += Ji.T @ Ji - B @ np.linalg.solve(C, B.T)
+    dof = n_res - m - 6 * len(obj)
+    sigma2 = ss / max(dof, 1)
+    cov = np.zeros((len(names), len(names)))
+    cov[np.ix_(free, free)] = sigma2 * np.linalg.inv(S)
+    return 0.5 * (cov + cov.T)
+
+
+def _residuals(obj, pts, fit: _Fit):
+    return [p - _project(o, r, t, fit.K, fit.dist) for o, p, r, t in zip(obj, pts, fit.rvecs, fit.tvecs)]
+
+
+def _rms(d: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+def calibrate_images(images: dict, board: Board, model: str = "auto", refinement: str = "auto",
+                     progress=None) -> Calibration:
+    """Calibrate one camera from views of a chessboard.
+
+    Parameters
+    ----------
+    images : dict
+        View name -> grey image (h, w), all of one size.
+    board : Board
+        The board's inner corners and square.
+    model : str
+        "auto" (chosen by held-out error), or one of MODELS.
+    refinement : str
+        "auto" (chosen by held-out error), or one of REFINEMENTS.
+    progress : callable or None
+        Called once per view searched.
+
+    Returns
+    -------
+    Calibration
+        Raises ValueError with a clear message for mixed sizes, fewer than 3 usable views
+        or no board at all.
+    """
+    if model != "auto" and model not in MODELS:
+        raise ValueError(f"distortion model must be auto or one of {MODELS}, got {model!r}")
+    if refinement != "auto" and refinement not in REFINEMENTS:
+        raise ValueError(f"corner refinement must be auto or one of {REFINEMENTS}, got {refinement!r}")
     sizes = {name: img.shape[:2] for name, img in images.items()}
     if len(set(sizes.values())) > 1:
         listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in list(sizes.items())[:4])
         raise ValueError(f"images of mixed sizes ({listing}, ...): calibrate one camera at a time")
-    obj, pts, names, rejected = [], [], [], {}
+    h, w = next(iter(sizes.values()))
+    refinements = REFINEMENTS if refinement == "auto" else (refinement,)
     objp = board.corners_B().astype(np.float32)
+    pts = {r: {} for r in refinements}
+    rejected = {}
     for name, img in images.items():
-        c = detect_corners(img, board)
+        c = find_board(img, board)
         if progress:
             progress()
         if c is None:
             rejected[name] = f"no {board.cols} x {board.rows} chessboard found"
             continue
-        obj.append(objp)
-        pts.append(_orient_like_board(c, board).astype(np.float32))
-        names.append(name)
+        for r in refinements:
+            pts[r][name] = refine_corners(img, c, board, r).astype(np.float32)
+    names = list(pts[refinements[0]])
     if not names:
         raise ValueError(f"no {board.cols} x {board.rows} chessboard found in any of the {len(images)} images")
-    if len(names) < 3:
-        raise ValueError(f"only {len(names)} usable view(s) of the board; calibration needs at least 3")
-    h, w = next(iter(sizes.values()))
-    flags = cv2.CALIB_ZERO_TANGENT_DIST if model == "radial" else 0
-    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, pts, (w, h), None, None, flags=flags)
-    per, resid = {}, {}
-    for name, o, p, r, t in zip(names, obj, pts, rvecs, tvecs):
-        proj, _ = cv2.projectPoints(o, r, t, K, dist)
-        d = p - proj.reshape(-1, 2)
-        resid[name] = d
-        per[name] = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
-    cam = Camera((w, h), K, np.asarray(dist, float).ravel()[:5])
-    return Calibration(cam, float(rms), per, rejected, resid)
+    _need_views(names)
+    # views whose reprojection error stands out, from a first fit (the first refinement,
+    # the full model)
+    first = [pts[refinements[0]][n] for n in names]
+    fit0 = _fit([objp] * len(names), first, (w, h), "full" if model == "auto" else model)
+    per0 = np.array([_rms(d) for d in _residuals([objp] * len(names), first, fit0)])
+    limit = max(OUTLIER_FACTOR * float(np.median(per0)), OUTLIER_FLOOR_PX)
+    for n, e in zip(names, per0):
+        if e > limit:
+            rejected[n] = (f"reprojection error {e:.3f} px, over {OUTLIER_FACTOR:g} times the median view's "
+                           f"({np.median(per0):.3f} px): a moved board, blur or a wrong detection")
+    names = [n for n in names if n not in rejected]
+    _need_views(names)
+    obj = [objp] * len(names)
+    evidence, chosen = {}, {}
+    models = MODELS if model == "auto" else (model,)
+    if len(models) > 1 or len(refinements) > 1:
+        for r in refinements:
+            held = {m: held_out_sq_px(obj, [pts[r][n] for n in names], (w, h), m) for m in models}
+            n_corners = 2 * len(names) * len(objp)  # per coordinate, like the RMS per corner
+            for m in models:
+                evidence[(m, r)] = float(np.sqrt(2 * np.sum(held[m]) / n_corners))
+            chosen[r] = choose_model(held)
+        refinement_used = min(refinements, key=lambda r: evidence[(chosen[r], r)])
+        model_used = chosen[refinement_used]
+    else:
+        refinement_used, model_used = refinements[0], models[0]
+    used = [pts[refinement_used][n] for n in names]
+    fit = _fit(obj, used, (w, h), model_used)
+    cov = intrinsics_covariance(obj, used, fit, model_used)
+    resid = dict(zip(names, _residuals(obj, used, fit)))
+    per = {n: _rms(d) for n, d in resid.items()}
+    cam = Camera((w, h), fit.K, fit.dist, intrinsics_cov=cov)
+    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence)
+
+
+def _need_views(names: list) -> None:
+    if len(names) < MIN_VIEWS:
+        raise ValueError(f"only {len(names)} usable view(s) of the board; calibration needs at least {MIN_VIEWS}")
 
 
 def residuals_png(cal: Calibration) -> bytes:
@@ -120,7 +348,7 @@ def residuals_png(cal: Calibration) -> bytes:
     a.axvline(0, color="k", lw=0.5)
     a.set_xlabel("du (px)")
     a.set_ylabel("dv (px)")
-    a.set_title(f"reprojection residuals, RMS {cal.rms_px:.3f} px")
+    a.set_title(f"reprojection residuals, RMS {cal.rms_px:.3f} px ({cal.model}, {cal.refinement})")
     names = list(cal.per_image_px)
     b.bar(range(len(names)), [cal.per_image_px[n] for n in names])
     b.set_xticks(range(len(names)), [Path(n).name for n in names], rotation=70, fontsize=6)

@@ -28,7 +28,7 @@ def cmd_calibrate(args) -> int:
     from rich.progress import Progress
 
     from ibs_force.calib.calibrate import calibrate_images, residuals_png
-    from ibs_force.estimator.camera import camera_bytes
+    from ibs_force.estimator.camera import INTRINSIC_NAMES, camera_bytes
     from ibs_force.estimator.io import check_output_path, read_image, write_all
     from ibs_force.cli.common import console
 
@@ -50,7 +50,7 @@ def cmd_calibrate(args) -> int:
                         f"({why})")
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("finding corners", total=len(images))
-        cal = calibrate_images(images, board, args.model, progress=lambda: prog.advance(task))
+        cal = calibrate_images(images, board, args.model, args.refinement, progress=lambda: prog.advance(task))
     for p, why in unreadable.items():
         print(f"warning: not used: {why}", file=sys.stderr)
     outputs = {args.output: camera_bytes(cal.camera)}
@@ -61,11 +61,17 @@ def cmd_calibrate(args) -> int:
         print_json(cal.to_json())
         return 0
     con = console()
-    K, d = cal.camera.K, cal.camera.dist
     con.print(f"wrote {args.output}: {len(cal.per_image_px)} views, RMS reprojection error {cal.rms_px:.4f} px "
-              f"(model {args.model})")
-    con.print(f"  fx {K[0, 0]:.3f}  fy {K[1, 1]:.3f}  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f} px")
-    con.print("  k1 {:.6f}  k2 {:.6f}  p1 {:.6f}  p2 {:.6f}  k3 {:.6f}".format(*d))
+              f"(model {cal.model}, corners {cal.refinement})")
+    if cal.evidence:
+        con.print("  held-out RMS reprojection error (px), the choice's evidence:")
+        for (m, r), v in cal.evidence.items():
+            mark = "  <- used" if (m, r) == (cal.model, cal.refinement) else ""
+            con.print(f"    {m:8s} {r:8s} {v:.4f}{mark}")
+    std = cal.std()
+    for n, v in zip(INTRINSIC_NAMES, cal.camera.intrinsics):
+        if n in std:
+            con.print(f"  {n:2s} {v: .6g} +- {std[n]:.3g}" + (" px" if n in ("fx", "fy", "cx", "cy") else ""))
     for name, e in cal.per_image_px.items():
         con.print(f"  {name}: {e:.4f} px")
     for name, why in cal.rejected.items():
@@ -141,8 +147,12 @@ def add_parsers(sub) -> None:
     p.add_argument("images", nargs="+", help="chessboard photos or renders (at least 3 usable views)")
     p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (OpenCV's pattern size), default 9x6")
     p.add_argument("--square", type=float, default=0.03, help="square side, metres (default 0.03)")
-    p.add_argument("--model", choices=("radial", "full"), default="radial",
-                   help="radial: k1 k2 k3 (default); full: with tangential p1 p2")
+    p.add_argument("--model", choices=("auto", "radial", "full", "rational"), default="auto",
+                   help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
+                        "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)")
+    p.add_argument("--refinement", choices=("auto", "smoothed", "plain"), default="auto",
+                   help="corner refinement: auto (default) picks by held-out error; smoothed: cornerSubPix on a "
+                        "smoothed copy; plain: on the image itself")
     p.add_argument("-o", "--output", required=True, help="camera file (JSON) to write")
     p.add_argument("--plot", default=None, help="PNG of the reprojection residuals")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

@@ -194,6 +194,10 @@ def cmd_estimate(args) -> int:
         con.print(f"force  F = [{F[0]: .6e}, {F[1]: .6e}, {F[2]: .6e}] N  (frame T)")
         con.print(f"        +- {est.force_err_N:.2e} N per component (1 sigma, {100 * est.force_err_N / max(np.linalg.norm(F), 1e-300):.3f} % of |F|)"
                   if np.any(F) else f"        +- {est.force_err_N:.2e} N per component (1 sigma)")
+        if est.quality.force_err_calib_N is not None:
+            con.print(f"        of which the calibration's uncertainty: {est.quality.force_err_calib_N:.2e} N")
+        else:
+            con.print("        (the camera file states no calibration uncertainty, K_std: the error leaves it out)")
         if est.torque_Nm is not None:
             T = est.torque_Nm
             con.print(f"torque T = [{T[0]: .6e}, {T[1]: .6e}, {T[2]: .6e}] N m  (about the CoM)")

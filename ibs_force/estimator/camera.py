@@ -25,24 +25,37 @@ DIST_MAX = 1e4
 #: returns every pixel to within this many pixels
 DIST_ROUND_TRIP_PX = 0.01
 CAMERA_FILE_MAX_BYTES = 1 << 20
+#: distortion models a camera file may hold: (k1, k2, p1, p2, k3), or the rational model's
+#: (k1, k2, p1, p2, k3, k4, k5, k6)
+DIST_LENGTHS = (5, 8)
+#: the intrinsic parameters, in the order of the covariance ``intrinsics_cov``
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+#: a covariance's eigenvalues may dip below zero by this share of the largest (rounding)
+COV_NEGATIVE_REL = 1e-9
 
 
 @dataclass(frozen=True, eq=False)  # arrays inside: identity is the only equality that holds
 class Camera:
-    """image_size: (w, h) pixels. K: (3, 3). dist: (5,) k1, k2, p1, p2, k3.
-    R_T_from_cam: (3, 3). t_T_cam: (3,) camera centre in T, metres."""
+    """image_size: (w, h) pixels. K: (3, 3). dist: (5,) k1, k2, p1, p2, k3, or (8,) with
+    the rational model's k4, k5, k6. R_T_from_cam: (3, 3). t_T_cam: (3,) camera centre in
+    T, metres. intrinsics_cov: None, or the calibration's covariance (4 + len(dist),) x
+    (4 + len(dist)) of (fx, fy, cx, cy, *dist), px and unitless (rows of fixed parameters
+    zero)."""
 
     image_size: tuple
     K: np.ndarray
     dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
     R_T_from_cam: np.ndarray = field(default_factory=lambda: np.eye(3))
     t_T_cam: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    intrinsics_cov: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         w, h = self.image_size
         object.__setattr__(self, "image_size", (int(w), int(h)))
         for name in ("K", "dist", "R_T_from_cam", "t_T_cam"):
             object.__setattr__(self, name, np.asarray(getattr(self, name), float))
+        if self.intrinsics_cov is not None:
+            object.__setattr__(self, "intrinsics_cov", np.asarray(self.intrinsics_cov, float))
         _check_camera(self)
 
     @property
@@ -61,9 +74,38 @@ class Camera:
     def distorted(self) -> bool:
         return bool(np.any(self.dist != 0))
 
+    @property
+    def K_std(self) -> np.ndarray | None:
+        """(3, 3) standard deviations of K's entries (px), or None without a covariance."""
+        if self.intrinsics_cov is None:
+            return None
+        s = np.sqrt(np.clip(np.diag(self.intrinsics_cov), 0.0, None))
+        return np.array([[s[0], 0.0, s[2]], [0.0, s[1], s[3]], [0.0, 0.0, 0.0]])
+
+    @property
+    def dist_std(self) -> np.ndarray | None:
+        """Standard deviations of the distortion coefficients (like dist), or None."""
+        if self.intrinsics_cov is None:
+            return None
+        return np.sqrt(np.clip(np.diag(self.intrinsics_cov)[4:], 0.0, None))
+
+    def with_intrinsics(self, p: np.ndarray) -> "Camera":
+        """The same camera with intrinsics p = (fx, fy, cx, cy, *dist) (its pose kept)."""
+        K = np.array([[p[0], 0.0, p[2]], [0.0, p[1], p[3]], [0.0, 0.0, 1.0]])
+        return Camera(self.image_size, K, np.asarray(p[4:], float), self.R_T_from_cam, self.t_T_cam)
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """(4 + len(dist),) fx, fy, cx, cy, *dist."""
+        return np.r_[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2], self.dist]
+
     def to_json(self) -> dict:
-        return {"image_size": list(self.image_size), "K": self.K.tolist(), "dist": self.dist.tolist(),
-                "R_T_from_cam": self.R_T_from_cam.tolist(), "t_T_cam": self.t_T_cam.tolist()}
+        d = {"image_size": list(self.image_size), "K": self.K.tolist(), "dist": self.dist.tolist(),
+             "R_T_from_cam": self.R_T_from_cam.tolist(), "t_T_cam": self.t_T_cam.tolist()}
+        if self.intrinsics_cov is not None:
+            d.update(K_std=self.K_std.tolist(), dist_std=self.dist_std.tolist(),
+                     intrinsics_cov=self.intrinsics_cov.tolist())
+        return d
 
 
 def _check_camera(cam: Camera) -> None:
@@ -84,8 +126,8 @@ def _check_camera(cam: Camera) -> None:
     if not (-w <= cx <= 2 * w and -h <= cy <= 2 * h):
         raise ValueError(f"camera principal point ({cx:g}, {cy:g}) lies more than an image width or height "
                          f"outside the {w} x {h} image")
-    if cam.dist.shape != (5,) or not np.all(np.isfinite(cam.dist)):
-        raise ValueError("camera dist must hold 5 finite numbers (k1, k2, p1, p2, k3)")
+    if cam.dist.ndim != 1 or len(cam.dist) not in DIST_LENGTHS or not np.all(np.isfinite(cam.dist)):
+        raise ValueError("camera dist must hold 5 finite numbers (k1, k2, p1, p2, k3) or 8 (with k4, k5, k6)")
     if np.any(np.abs(cam.dist) > DIST_MAX):
         raise ValueError(f"camera dist coefficients must lie within +-{DIST_MAX:g}, got {cam.dist.tolist()}")
     R = cam.R_T_from_cam
@@ -94,6 +136,35 @@ def _check_camera(cam: Camera) -> None:
         raise ValueError("camera R_T_from_cam must be a 3 x 3 rotation matrix")
     if cam.t_T_cam.shape != (3,) or not np.all(np.isfinite(cam.t_T_cam)):
         raise ValueError("camera t_T_cam must hold 3 finite numbers (metres)")
+    if cam.intrinsics_cov is not None:
+        check_intrinsics_cov(cam.intrinsics_cov, len(cam.dist))
+
+
+def check_intrinsics_cov(cov: np.ndarray, n_dist: int) -> None:
+    """A covariance of (fx, fy, cx, cy, *dist): square of side 4 + n_dist, finite,
+    symmetric, positive semi-definite. Raises ValueError."""
+    m = 4 + n_dist
+    if cov.shape != (m, m) or not np.all(np.isfinite(cov)):
+        raise ValueError(f"camera intrinsics_cov must be a finite {m} x {m} matrix (fx, fy, cx, cy and the "
+                         f"{n_dist} distortion coefficients)")
+    scale = float(np.max(np.abs(cov))) or 1.0
+    if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-12 * scale):
+        raise ValueError("camera intrinsics_cov must be symmetric")
+    if float(np.min(np.linalg.eigvalsh(cov))) < -COV_NEGATIVE_REL * scale:
+        raise ValueError("camera intrinsics_cov must be positive semi-definite (a covariance)")
+
+
+def intrinsics_sigma_points(cam: Camera) -> list:
+    """Cameras whose intrinsics lie one standard deviation from ``cam``'s along each
+    principal axis of its covariance: p + sqrt(lambda_i) v_i for cov = V diag(lambda) V^T.
+    For any smooth function g of the camera, sum_i (g(cam_i) - g(cam))^2 is its variance
+    to first order. Empty without a covariance."""
+    if cam.intrinsics_cov is None:
+        return []
+    lam, V = np.linalg.eigh(cam.intrinsics_cov)
+    p = cam.intrinsics
+    keep = lam > COV_NEGATIVE_REL * max(float(lam.max()), 0.0)
+    return [cam.with_intrinsics(p + math.sqrt(l) * v) for l, v in zip(lam[keep], V.T[keep])]
 
 
 def distortion_warning(cam: Camera, n: int = 33) -> str | None:
@@ -194,7 +265,9 @@ def load_camera(path: str | Path) -> Camera:
         if len(size) != 2 or any(float(s) != int(s) for s in size):
             raise ValueError
         arrays = {}
-        for k, shape in (("K", (3, 3)), ("dist", (5,)), ("R_T_from_cam", (3, 3)), ("t_T_cam", (3,))):
+        n_dist = len(d["dist"]) if isinstance(d.get("dist"), list) and len(d["dist"]) in DIST_LENGTHS else 5
+        for k, shape in (("K", (3, 3)), ("dist", (n_dist,)), ("R_T_from_cam", (3, 3)), ("t_T_cam", (3,)),
+                         ("K_std", (3, 3)), ("dist_std", (n_dist,)), ("intrinsics_cov", (4 + n_dist,) * 2)):
             if k in d:
                 try:
                     a = np.asarray(d[k], dtype=float)
@@ -203,6 +276,7 @@ def load_camera(path: str | Path) -> Camera:
                 if a.shape != shape:
                     raise ValueError(f"{k} must have shape {shape}, got {a.shape}")
                 arrays[k] = a
+        _covariance_from_file(arrays, n_dist)
     except ValueError as exc:
         msg = str(exc) or "image_size must be [width, height] in whole pixels"
         raise ValueError(f"camera file {path}: {msg}") from None
@@ -212,6 +286,28 @@ def load_camera(path: str | Path) -> Camera:
         return Camera((int(size[0]), int(size[1])), **arrays)
     except ValueError as exc:
         raise ValueError(f"camera file {path}: {exc}") from None
+
+
+def _covariance_from_file(arrays: dict, n_dist: int) -> None:
+    """A camera file's uncertainty: ``intrinsics_cov`` as it is, else the diagonal of
+    ``K_std`` (fx, fy, cx, cy) and ``dist_std`` (zeros if absent); K_std and dist_std
+    given with a covariance must be its diagonal's roots. Pops K_std and dist_std."""
+    K_std, dist_std = arrays.pop("K_std", None), arrays.pop("dist_std", None)
+    for name, a in (("K_std", K_std), ("dist_std", dist_std)):
+        if a is not None and not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+            raise ValueError(f"{name} must hold finite standard deviations >= 0")
+    if K_std is None and dist_std is None:
+        return
+    if K_std is None:
+        raise ValueError("dist_std without K_std: give both (the calibration's standard deviations)")
+    s = np.r_[K_std[0, 0], K_std[1, 1], K_std[0, 2], K_std[1, 2],
+              np.zeros(n_dist) if dist_std is None else dist_std]
+    if "intrinsics_cov" not in arrays:
+        arrays["intrinsics_cov"] = np.diag(s**2)
+        return
+    s_cov = np.sqrt(np.clip(np.diag(arrays["intrinsics_cov"]), 0.0, None))
+    if not np.allclose(s, s_cov, rtol=1e-6, atol=1e-12):
+        raise ValueError("K_std and dist_std disagree with the diagonal of intrinsics_cov")
 
 
 def camera_bytes(cam: Camera) -> bytes:

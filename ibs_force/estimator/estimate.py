@@ -73,6 +73,10 @@ class Quality:
         Estimated 1-sigma error of each force component, N.
     depth_err_N : float
         Its part from a camera away from the apex: the depth's, or the range model's, N.
+    force_err_calib_N : float or None
+        Its part from the camera file's calibration uncertainty (``intrinsics_cov``, or
+        ``K_std`` and ``dist_std``), propagated through the estimator, N; None when the
+        camera file states no uncertainty (then the error does not include it).
     flags : list of str
         Short names of what was found wrong (``no_space_visible``, ``inverted``,
         ``noise_only``, ``saturated``, ``thin_parts``, ``low_contrast``, ``border``,
@@ -91,11 +95,13 @@ class Quality:
     dilation_N: np.ndarray = field(default_factory=lambda: np.zeros(3))
     force_err_N: float = 0.0
     depth_err_N: float = 0.0
+    force_err_calib_N: Optional[float] = None
     flags: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("psf_sigma_px", "background", "gradient", "noise", "full_scale",
-                                            "saturated", "thin_share", "force_err_N", "depth_err_N")}
+                                            "saturated", "thin_share", "force_err_N", "depth_err_N",
+                                            "force_err_calib_N")}
         d["contrast_sigma"] = None if not np.isfinite(self.contrast_sigma) else float(self.contrast_sigma)
         d["dilation_0.01px_N"] = self.dilation_N.tolist()
         d["flags"] = list(self.flags)
@@ -279,6 +285,9 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
                             "the force is a lower bound")
     if outline is not None:
         _diagnose_lift(outline, F, q, warnings, cam, th, cut)
+    t5 = time.perf_counter()
+    if cam.intrinsics_cov is not None and n:
+        _diagnose_calibration(cam, sil, F, q, warnings, th, cut, depth_m, range_m)
     dist_warn = _distortion_warning(cam)
     if dist_warn:
         q.flags.append("distortion")
@@ -289,7 +298,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         warnings.append("the beam's cut cone leaves the camera's field of view: the force is a lower bound")
     T = None if com_T is None else torque_from_force(com_T, F)
     timings = {"segmentation": 1e3 * (t1 - t0), "contour": 1e3 * (t2 - t1), "projection": 1e3 * (t3 - t2),
-               "integration": 1e3 * (t4 - t3)}
+               "integration": 1e3 * (t4 - t3), "calibration": 1e3 * (time.perf_counter() - t5)}
     return Estimate(F, T, sil.n_contours, warnings, q, timings, sil, None if outline is None else z_T)
 
 
@@ -393,6 +402,31 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
                         f"is uncertain by {100 * float(np.max(err)) / normF:.2f} % of |F|")
     q.depth_err_N = float(np.max(err))
     q.force_err_N = float(np.hypot(q.force_err_N, np.max(err)))
+
+
+#: share of |F| beyond which the calibration's uncertainty gets a warning
+CALIB_SHARE_WARN = 1e-3
+
+
+def _diagnose_calibration(cam: Camera, sil: Silhouette, F: np.ndarray, q: Quality, warnings: list,
+                          th: Thruster, cut: bool, depth_m, range_m) -> None:
+    """The force's 1-sigma error from the camera's calibration uncertainty: the outline
+    taken through each of the cameras one standard deviation away along the principal
+    axes of ``cam.intrinsics_cov`` (linear propagation: var F = sum_i (F_i - F)^2), added
+    to ``force_err_N``; a warning where it matters."""
+    from ibs_force.estimator.camera import intrinsics_sigma_points
+
+    var = np.zeros(3)
+    for cam_i in intrinsics_sigma_points(cam):
+        xy_P, xy_Q, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
+        var += (force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True) - F) ** 2
+    err = float(np.sqrt(np.max(var)))
+    q.force_err_calib_N = err
+    q.force_err_N = float(np.hypot(q.force_err_N, err))
+    normF = max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    if err > CALIB_SHARE_WARN * normF:
+        warnings.append(f"the camera's calibration is uncertain enough to move the force by {100 * err / normF:.2f} % "
+                        "of |F| (1 sigma): calibrate with more or wider views of the board")
 
 
 def crossing_noise_px(half: int, noise: float, contrast: float) -> float:
