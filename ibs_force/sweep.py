@@ -19,7 +19,9 @@ Factors (defaults in ``DEFAULTS``):
   ``"range"`` and ``depth_noise`` (metres);
 * calibration error, the camera the estimator is given: ``calib_f_rel`` (fx, fy scaled by
   1 + it), ``calib_c_px`` (cx, cy moved by it), ``calib_k1`` (added to k1); or drawn from
-  a calibrated camera file's ``K_std`` and ``dist_std`` (top-level ``calibration_std``);
+  a calibrated camera file's ``K_std`` and ``dist_std`` (top-level ``calibration_std``;
+  then the camera estimated through states those sigmas, as the file does, and each row's
+  stated error includes ``force_err_calib_N``);
 * sensor: ``psf``, ``noise``, ``background``, ``gradient`` (``render.sensor.Sensor``).
 """
 from __future__ import annotations
@@ -144,10 +146,12 @@ def load_sweep(path: str | Path) -> dict:
                 raise ValueError(f"sweep file {p}: [monte_carlo] {key} and calibration_std both draw it: give one")
             dists[key] = spec
         draws = max(draws, 1)
+    stated = "calibration_std" in d
     n = math.prod(len(v) for v in grid.values()) * max(draws, 1)
     if n > MAX_TASKS:
         raise ValueError(f"sweep file {p}: {n} tasks, more than {MAX_TASKS}")
-    return {"seed": seed, "grid": grid, "draws": draws, "monte_carlo": dists, "path": str(p)}
+    return {"seed": seed, "grid": grid, "draws": draws, "monte_carlo": dists, "path": str(p),
+            "calibration_stated": stated}
 
 
 def _calibration_std(path, sweep_path) -> dict:
@@ -203,6 +207,8 @@ def expand_tasks(spec: dict) -> list[dict]:
                 if key in ("psf", "noise", "background", "gradient", "depth_noise"):
                     val = abs(val)
                 params[key] = float(val)
+            if spec.get("calibration_stated"):  # the camera estimated through states the sigmas drawn
+                params["calib_sigma"] = [spec["monte_carlo"][k][2] for k in ("calib_f_rel", "calib_c_px", "calib_k1")]
             params["draw"] = draw
             params["task_id"] = task_id({**params, "sweep_seed": spec["seed"]})
             params["seed"] = int(params["task_id"][:8], 16)
@@ -233,7 +239,15 @@ def _cameras(task: dict, com_T, alpha0_deg: float):
     K[:2, 2] += task["calib_c_px"] * rng.choice([-1.0, 1.0], 2)  # the principal point off in a drawn direction
     dist_cal = dist.copy()
     dist_cal[0] += task["calib_k1"]
-    return true, Camera(cam.image_size, K, dist_cal, cam.R_T_from_cam, cam.t_T_cam)
+    cov = None
+    if task.get("calib_sigma"):  # the draws' sigmas as the camera file would state them
+        s_f, s_c, s_k1 = task["calib_sigma"]
+        cov = np.zeros((9, 9))
+        f_xy = np.array([K[0, 0], K[1, 1]])
+        cov[:2, :2] = np.outer(f_xy, f_xy) * s_f**2  # one drawn error scales both focal lengths
+        cov[2, 2] = cov[3, 3] = s_c**2
+        cov[4, 4] = s_k1**2
+    return true, Camera(cam.image_size, K, dist_cal, cam.R_T_from_cam, cam.t_T_cam, intrinsics_cov=cov)
 
 
 @lru_cache(maxsize=128)
@@ -309,7 +323,7 @@ def run_task(task: dict) -> dict:
         t3 = time.perf_counter()
         err = rel_error(est.force_N, ref, th)
         row.update({"F_image_N": est.force_N.tolist(), "F_truth_N": ref.tolist(), "rel_error": err,
-                    "force_err_N": est.force_err_N,
+                    "force_err_N": est.force_err_N, "force_err_calib_N": est.quality.force_err_calib_N,
                     "err_over_stated": float(np.max(np.abs(est.force_N - ref)) / est.force_err_N)
                     if est.force_err_N > 0 else math.inf,
                     "flags": ",".join(est.quality.flags), "psf_est_px": est.quality.psf_sigma_px,
@@ -327,7 +341,8 @@ def _schema():
         fields.append((k, pa.string() if isinstance(v, (str, list)) else pa.int64() if k == "size" else pa.float64()))
     fields += [("draw", pa.int64()), ("task_id", pa.string()), ("seed", pa.int64()),
                ("F_image_N", pa.list_(pa.float64())), ("F_truth_N", pa.list_(pa.float64())),
-               ("rel_error", pa.float64()), ("force_err_N", pa.float64()), ("err_over_stated", pa.float64()),
+               ("rel_error", pa.float64()), ("force_err_N", pa.float64()),
+               ("force_err_calib_N", pa.float64()), ("err_over_stated", pa.float64()),
                ("flags", pa.string()), ("psf_est_px", pa.float64()), ("render_s", pa.float64()),
                ("estimate_ms", pa.float64()), ("truth_s", pa.float64()), ("error", pa.string())]
     return pa.schema(fields)

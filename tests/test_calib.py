@@ -243,3 +243,24 @@ def test_force_err_calib_is_honest_over_20_board_sets():
               f"{est.quality.force_err_calib_N / np.linalg.norm(F_true_cam):.2e}")
     print(f"within 3 sigma: {within}/20, within 3e-4: {goal}/20")
     assert within >= 19
+
+
+def test_a_rational_lens_end_to_end(tmp_path):
+    """A camera file with the rational model's 8 coefficients: rendered and estimated
+    through it, the force is method 1's within FORCE_REL_CALIBRATED; dropping k4-k6 errs
+    20 times more (measured 200)."""
+    from ibs_force.estimator.camera import save_camera
+    from ibs_force.estimator.thruster import Thruster
+
+    lens = camera_from_fov(800, 600, 40.0, dist=np.array([-0.3, 0.1, 0, 0, 0, 0.2, 0.05, 0.0]))
+    save_camera(lens, tmp_path / "r.json")
+    cam = load_camera(tmp_path / "r.json")
+    assert len(cam.dist) == 8 and np.allclose(cam.dist, lens.dist)
+    c = get_case("cylinder", 9)
+    img = render_target(study_target("cylinder"), c.pose, cam)
+    th = Thruster()
+    ref = method1(th, study_target("cylinder"), c.pose).force_N
+    e = rel_error(estimate_force(img, cam, th).force_N, ref, th)
+    e_trunc = rel_error(estimate_force(img, Camera(cam.image_size, cam.K, cam.dist[:5]), th).force_N, ref, th)
+    print(f"rational: {e:.2e}, without k4-k6: {e_trunc:.2e}")
+    assert e < FORCE_REL_CALIBRATED and e_trunc > 20 * e  # measured 2.3e-6 against 4.7e-4

@@ -169,6 +169,9 @@ def test_calibration_std_from_a_camera_file_sets_the_draws(tmp_path):
     assert spec["monte_carlo"]["calib_k1"][2] == pytest.approx(0.002, rel=1e-12)
     c = [t["calib_c_px"] for t in sweep.expand_tasks(spec)]
     assert 0.35 < float(__import__("numpy").std(c)) < 0.45  # 400 draws of sigma 0.4
+    row = sweep.run_task({**sweep.expand_tasks(spec)[0], "size": 256})
+    assert not row["error"] and row["force_err_calib_N"] > 0  # the drawn errors' sigmas are stated
+    assert row["force_err_N"] >= row["force_err_calib_N"]
     (tmp_path / "bad.json").write_text(json.dumps({"image_size": [640, 480], "K": cam["K"]}))
     with pytest.raises(ValueError, match="K_std"):
         spec_of(tmp_path, 'calibration_std = "bad.json"\n', "b.toml")
