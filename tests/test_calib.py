@@ -139,6 +139,19 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     est = estimate_force(img, cam)
     assert est.quality.force_err_calib_N > 0
     assert est.force_err_N >= est.quality.force_err_calib_N
+    # the linearised rays against re-projecting the outline through each sigma camera (an
+    # independent path: undistortion per camera), to 1e-3 (measured 1.3e-5 on cylinder 9)
+    from ibs_force.estimator.camera import intrinsics_sigma_deltas
+    from ibs_force.estimator.estimate import _segments_to_f_plane
+    from ibs_force.estimator.method3 import force_from_segments
+    from ibs_force.estimator.thruster import Thruster
+
+    th, var = Thruster(), np.zeros(3)
+    for delta in intrinsics_sigma_deltas(cam):
+        xy_P, xy_Q, _ = _segments_to_f_plane(cam.with_intrinsics(cam.intrinsics + delta), est.sil.P_px, est.sil.Q_px,
+                                             th, None, None)
+        var += (force_from_segments(th, xy_P, xy_Q, cut=True, fast=True) - est.force_N) ** 2
+    assert est.quality.force_err_calib_N == pytest.approx(float(np.sqrt(var.max())), rel=1e-3)
     assert estimate_force(img, Camera(cam.image_size, cam.K, cam.dist)).quality.force_err_calib_N is None
     d = json.loads(calibrated.read_text())
     del d["intrinsics_cov"]

@@ -154,17 +154,17 @@ def check_intrinsics_cov(cov: np.ndarray, n_dist: int) -> None:
         raise ValueError("camera intrinsics_cov must be positive semi-definite (a covariance)")
 
 
-def intrinsics_sigma_points(cam: Camera) -> list:
-    """Cameras whose intrinsics lie one standard deviation from ``cam``'s along each
-    principal axis of its covariance: p + sqrt(lambda_i) v_i for cov = V diag(lambda) V^T.
-    For any smooth function g of the camera, sum_i (g(cam_i) - g(cam))^2 is its variance
-    to first order. Empty without a covariance."""
+def intrinsics_sigma_deltas(cam: Camera) -> np.ndarray:
+    """Steps (k, 4 + len(dist)) of the intrinsics p = (fx, fy, cx, cy, *dist) to one
+    standard deviation along each principal axis of ``cam.intrinsics_cov``:
+    sqrt(lambda_i) v_i for cov = V diag(lambda) V^T. For any smooth function g of the
+    intrinsics, sum_i (g(p + delta_i) - g(p))^2 is its variance to first order. No rows
+    without a covariance."""
     if cam.intrinsics_cov is None:
-        return []
+        return np.zeros((0, len(cam.intrinsics)))
     lam, V = np.linalg.eigh(cam.intrinsics_cov)
-    p = cam.intrinsics
     keep = lam > COV_NEGATIVE_REL * max(float(lam.max()), 0.0)
-    return [cam.with_intrinsics(p + math.sqrt(l) * v) for l, v in zip(lam[keep], V.T[keep])]
+    return (V[:, keep] * np.sqrt(lam[keep])).T
 
 
 def distortion_warning(cam: Camera, n: int = 33) -> str | None:
@@ -344,13 +344,35 @@ def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
     if not cam.at_apex:
         raise ValueError("a camera away from the beam's apex (t_T_cam != 0) needs the target's depth: "
                          "give a depth image (--depth) or a range (--range)")
-    xy_n = pixels_to_normalised(cam, uv_px)
+    return normalised_to_f_plane(cam, pixels_to_normalised(cam, uv_px), f)
+
+
+def normalised_to_f_plane(cam: Camera, xy_n: np.ndarray, f: float) -> np.ndarray:
+    """Rays (x_n, y_n, 1) (n, 2) of a camera at the apex onto the plane z_T = f: xy_f
+    (n, 2), metres."""
     R = cam.R_T_from_cam
     if np.array_equal(R, np.eye(3)):
         return f * xy_n
     ray_T = xy_n @ R[:, :2].T + R[:, 2]
     check_ahead_of_apex(ray_T, "the camera looks away from the beam: part of its image")
     return project_from_apex(ray_T, f)
+
+
+def normalised_sensitivity(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
+    """How the undistorted rays of fixed pixels move with the intrinsics: d xy_n / d p
+    (n, 2, 4 + len(dist)) for p = (fx, fy, cx, cy, *dist), at rays xy_n (n, 2). From the
+    projection's Jacobian (OpenCV's projectPoints): with u(x_n, p) fixed,
+    d x_n = -(du/dx_n)^-1 (du/dp) dp."""
+    import cv2
+
+    X = np.c_[xy_n, np.ones(len(xy_n))].reshape(-1, 1, 3)
+    _, J = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam.K, cam.dist)
+    J = J.reshape(len(xy_n), 2, -1)
+    a, b, c, d = J[:, 0, 3], J[:, 0, 4], J[:, 1, 3], J[:, 1, 4]  # du/dx_n: a translation moves
+    det = a * d - b * c                                            # a point at z = 1 as x_n does
+    du_dp = J[:, :, 6:]
+    return -np.stack([d[:, None] * du_dp[:, 0] - b[:, None] * du_dp[:, 1],
+                      a[:, None] * du_dp[:, 1] - c[:, None] * du_dp[:, 0]], axis=1) / det[:, None, None]
 
 
 def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:

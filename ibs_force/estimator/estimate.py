@@ -410,16 +410,30 @@ CALIB_SHARE_WARN = 1e-3
 
 def _diagnose_calibration(cam: Camera, sil: Silhouette, F: np.ndarray, q: Quality, warnings: list,
                           th: Thruster, cut: bool, depth_m, range_m) -> None:
-    """The force's 1-sigma error from the camera's calibration uncertainty: the outline
-    taken through each of the cameras one standard deviation away along the principal
-    axes of ``cam.intrinsics_cov`` (linear propagation: var F = sum_i (F_i - F)^2), added
-    to ``force_err_N``; a warning where it matters."""
-    from ibs_force.estimator.camera import intrinsics_sigma_points
+    """The force's 1-sigma error from the camera's calibration uncertainty, linearised: the
+    outline taken through the intrinsics one standard deviation away along each principal
+    axis of ``cam.intrinsics_cov`` (var F = sum_i (F_i - F)^2), added to ``force_err_N``;
+    a warning where it matters. At the apex the rays move by the projection's Jacobian
+    (one undistortion); a camera elsewhere lifts the outline again per direction."""
+    from ibs_force.estimator.camera import (intrinsics_sigma_deltas, normalised_sensitivity,
+                                            normalised_to_f_plane, pixels_to_normalised)
 
     var = np.zeros(3)
-    for cam_i in intrinsics_sigma_points(cam):
-        xy_P, xy_Q, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
-        var += (force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True) - F) ** 2
+    deltas = intrinsics_sigma_deltas(cam)
+    if depth_m is None and range_m is None:
+        from ibs_force.estimator.offset import contour_vertices
+
+        uv, iP, iQ, _ = contour_vertices(sil.P_px, sil.Q_px)
+        xy_n = pixels_to_normalised(cam, uv)
+        dxn_dp = normalised_sensitivity(cam, xy_n)
+        for delta in deltas:
+            xy_f = normalised_to_f_plane(cam, xy_n + dxn_dp @ delta, th.f)
+            var += (force_from_segments(th, xy_f[iP], xy_f[iQ], cut=cut, fast=True) - F) ** 2
+    else:
+        for delta in deltas:
+            cam_i = cam.with_intrinsics(cam.intrinsics + delta)
+            xy_P, xy_Q, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
+            var += (force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True) - F) ** 2
     err = float(np.sqrt(np.max(var)))
     q.force_err_calib_N = err
     q.force_err_N = float(np.hypot(q.force_err_N, err))
