@@ -104,8 +104,7 @@ def test_covariance_is_opencvs(boards):
 
     _, views = boards
     cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board(), model="full", refinement="smoothed")
-    pts = [detect_corners(v, Board(), "smoothed") for v in views]
-    obj = [Board().corners_B().astype(np.float32)] * len(pts)
+    obj, pts = zip(*(detect_corners(v, Board(), "smoothed") for v in views))
     std = cv2.calibrateCameraExtended(obj, pts, TRUE.image_size, None, None, flags=_flags("full"))[5].ravel()[:9]
     ours = np.sqrt(np.diag(cal.camera.intrinsics_cov))
     assert ours == pytest.approx(std, rel=1e-4)
@@ -277,3 +276,66 @@ def test_a_rational_lens_end_to_end(tmp_path):
     e_trunc = rel_error(estimate_force(img, Camera(cam.image_size, cam.K, cam.dist[:5]), th).force_N, ref, th)
     print(f"rational: {e:.2e}, without k4-k6: {e_trunc:.2e}")
     assert e < FORCE_REL_CALIBRATED and e_trunc > 20 * e  # measured 2.3e-6 against 4.7e-4
+
+
+#: the decentred, tangentially distorted lens at 960 x 720 (the pattern tests)
+LENS_960 = camera_from_fov(960, 720, 40.0, principal_offset_px=(9.2, -6.5), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0]))
+
+
+def test_circle_grid_meets_the_principal_point_goal():
+    """An asymmetric 4 x 11 circle grid, 20 real-camera views (PSF 0.6 px, 0.5 % noise):
+    its centres, corrected for the perspective offset of a tilted circle's centroid,
+    give fx, fy within 0.02 % and cx, cy within 0.2 px (the goals; measured 0.07-0.10
+    px at 1280 x 960); the full model is picked. The predicted centroid offsets, through
+    the true camera and poses, explain most of the measured centres' offsets from the
+    true centres' images (an independent check of the correction)."""
+    import cv2
+
+    from ibs_force.calib.calibrate import _Fit, circle_centroid_bias_px, find_board
+    from ibs_force.calib.board import CIRCLE_RADIUS
+    from ibs_force.render.sensor import Sensor
+
+    board = Board(4, 11, 0.02, pattern="acircles")
+    views, poses = render_board_views(board, LENS_960, 20, seed=5, sensor=Sensor.real_camera())
+    cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, board)
+    cam = cal.camera
+    assert cal.model == "full" and len(cal.per_image_px) >= 12
+    assert abs(cam.K[0, 0] / LENS_960.K[0, 0] - 1) < 2e-4 and abs(cam.K[1, 1] / LENS_960.K[1, 1] - 1) < 2e-4
+    assert abs(cam.K[0, 2] - LENS_960.K[0, 2]) < 0.2 and abs(cam.K[1, 2] - LENS_960.K[1, 2]) < 0.2
+    raw, pred = [], []
+    for v, (R, t) in zip(views, poses):
+        found = find_board(v, board)
+        if found is None:
+            continue
+        obj, uv = found
+        fit = _Fit(LENS_960.K, LENS_960.dist, [cv2.Rodrigues(R)[0]], [t.reshape(3, 1)], 0.0)
+        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K,
+                                    LENS_960.dist)[0].reshape(-1, 2)
+        raw.append(uv - true_uv)
+        pred.append(circle_centroid_bias_px([obj], fit, CIRCLE_RADIUS * board.square)[0])
+    raw, pred = np.concatenate(raw), np.concatenate(pred)
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(d * d, axis=1))))  # noqa: E731
+    assert rms(raw - pred) < 0.5 * rms(raw)
+
+
+def test_charuco_views_that_show_part_of_the_board():
+    """A ChArUco board: views with a third of the board hidden still count (their corners
+    by id); the calibration lies within 3 sigma of the lens."""
+    from ibs_force.render.sensor import Sensor
+
+    board = Board(9, 6, 0.03, pattern="charuco")
+    views, _ = render_board_views(board, LENS_960, 14, seed=2, sensor=Sensor.real_camera())
+    hidden = {}
+    for k, v in enumerate(views):
+        if k % 2:
+            v = v.copy()
+            v[:, : v.shape[1] // 3] = 0  # the left third covered
+        hidden[f"v{k}"] = v
+    cal = calibrate_images(hidden, board)
+    assert cal.rejected == {} and cal.refinement == "OpenCV's"
+    n_full = len(board.corners_B())
+    counts = [len(d) for d in cal.residuals_px.values()]
+    assert min(counts) < n_full  # partial views were used
+    cam, s = cal.camera, cal.std()
+    for name, i in (("fx", 0), ("fy", 1), ("cx", 2), ("cy", 3), ("k1", 4)):
+        assert abs(cam.intrinsics[i] - LENS_960.intrinsics[i]) < 3 * s[name], name

@@ -16,45 +16,111 @@ FILL = (0.4, 0.8)
 CENTRE_SPAN = (0.15, 0.85)
 
 
+#: board patterns: a chessboard (``cols`` x ``rows`` inner corners), OpenCV's asymmetric
+#: circle grid (``cols`` x ``rows`` circles, rows offset by half a step), a ChArUco board
+#: (a chessboard of ``cols`` x ``rows`` inner corners with ArUco markers in its white
+#: squares: each corner known by its id, so views that show part of it count)
+PATTERNS = ("chessboard", "acircles", "charuco")
+#: asymmetric circles: a circle's radius as a share of ``square`` (the row spacing; along
+#: a row the circles are 2 ``square`` apart)
+CIRCLE_RADIUS = 0.4
+CIRCLE_SIDES = 48  # polygon sides of a rendered circle
+WHITE_BEHIND = 1e-3  # the circles' white sheet lies this share of a square behind them
+#: ChArUco: the marker's side as a share of the square, its dictionary, and the modules
+#: (marker bits and border) per square of a rendered board: 6 of 8 at 0.75
+CHARUCO_MARKER = 0.75
+CHARUCO_DICT = "DICT_4X4_250"
+CHARUCO_MODULES = 8
+
+
 @dataclass(frozen=True)
 class Board:
-    """cols x rows inner corners (OpenCV's pattern size), square side in metres, and a white
-    margin of ``margin`` squares around the pattern (findChessboardCorners wants one)."""
+    """A calibration board: ``pattern`` (PATTERNS), ``cols`` x ``rows`` (OpenCV's pattern
+    size: inner corners, or circles), the square side (the circles' row spacing) in
+    metres, and a white margin of ``margin`` squares around the pattern."""
 
     cols: int = 9
     rows: int = 6
     square: float = 0.03
     margin: float = 1.0
+    pattern: str = "chessboard"
 
     def __post_init__(self):
         if self.cols < 2 or self.rows < 2 or not (self.square > 0 and np.isfinite(self.square)):
             raise ValueError(f"board needs at least 2 x 2 inner corners and a positive square, "
                              f"got {self.cols} x {self.rows}, {self.square}")
+        if self.pattern not in PATTERNS:
+            raise ValueError(f"board pattern must be one of {PATTERNS}, got {self.pattern!r}")
+
+    @property
+    def what(self) -> str:
+        """The pattern in words, for messages."""
+        kind = {"chessboard": "chessboard", "acircles": "asymmetric circle grid", "charuco": "ChArUco board"}
+        return f"{self.cols} x {self.rows} {kind[self.pattern]}"
 
     def corners_B(self) -> np.ndarray:
-        """Inner corners (cols * rows, 3), board frame B (metres, z = 0), OpenCV's order
-        (row by row)."""
+        """The points a view finds (cols * rows, 3), board frame B (metres, z = 0), in
+        OpenCV's order: inner corners row by row (chessboard, ChArUco ids), or circle
+        centres (asymmetric grid: row i at y = i square, x = (2 j + i mod 2) square)."""
         j, i = np.mgrid[: self.rows, : self.cols]
+        if self.pattern == "acircles":
+            return np.c_[(2 * i.ravel() + j.ravel() % 2) * self.square, j.ravel() * self.square, np.zeros(i.size)]
         return np.c_[i.ravel() * self.square, j.ravel() * self.square, np.zeros(i.size)]
 
-    def mesh_B(self):
-        """Triangles of the board's squares and margin, with grey levels (1 white, 0 black):
-        vertices (n, 3), faces (m, 3), face levels (m,)."""
+    def extent_B(self) -> tuple:
+        """(x0, y0, x1, y1) metres in B: the printed pattern, without the margin."""
         s = self.square
-        nx, ny = self.cols + 1, self.rows + 1  # squares
+        if self.pattern == "acircles":
+            return (-s, -s, 2 * self.cols * s, self.rows * s)
+        return (-s, -s, self.cols * s, self.rows * s)
+
+    def charuco(self):
+        """The OpenCV CharucoBoard of a "charuco" pattern."""
+        import cv2
+
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, CHARUCO_DICT))
+        return cv2.aruco.CharucoBoard((self.cols + 1, self.rows + 1), self.square, CHARUCO_MARKER * self.square, d)
+
+    def mesh_B(self):
+        """Triangles of the pattern and margin, with grey levels (1 white, 0 black):
+        vertices (n, 3), faces (m, 3), face levels (m,). Normals towards -z (the camera)."""
+        s = self.square
         V, F, L = [], [], []
 
         def quad(x0, y0, x1, y1, level):
             k = len(V)
             V.extend([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
-            F.extend([[k, k + 2, k + 1], [k, k + 3, k + 2]])  # normals towards -z (the camera)
+            F.extend([[k, k + 2, k + 1], [k, k + 3, k + 2]])
             L.extend([level, level])
 
-        for a in range(nx):
-            for b in range(ny):
-                quad((a - 1) * s, (b - 1) * s, a * s, b * s, 0.0 if (a + b) % 2 == 0 else 1.0)
+        x0, y0, x1, y1 = self.extent_B()
+        if self.pattern == "chessboard":
+            for a in range(self.cols + 1):
+                for b in range(self.rows + 1):
+                    quad((a - 1) * s, (b - 1) * s, a * s, b * s, 0.0 if (a + b) % 2 == 0 else 1.0)
+        elif self.pattern == "charuco":  # the board's own image: a quad per run of modules in a row
+            n = CHARUCO_MODULES
+            img = self.charuco().generateImage(((self.cols + 1) * n, (self.rows + 1) * n), marginSize=0, borderBits=1)
+            px = s / n
+            for r, row in enumerate(img >= 128):
+                edges = np.flatnonzero(np.diff(np.r_[-1, row.astype(int), -1]) != 0)
+                for c0, c1 in zip(edges[:-1], edges[1:]):
+                    quad(x0 + c0 * px, y0 + r * px, x0 + c1 * px, y0 + (r + 1) * px, float(row[c0]))
+        else:  # black discs on a white sheet (margin included) just behind them
+            m = self.margin * s
+            quad(x0 - m, y0 - m, x1 + m, y1 + m, 1.0)
+            V[-4:] = [[x, y, WHITE_BEHIND * s] for x, y, _ in V[-4:]]
+            t = np.linspace(0.0, 2 * np.pi, CIRCLE_SIDES, endpoint=False)
+            ring = np.c_[np.cos(t), np.sin(t)] * CIRCLE_RADIUS * s
+            for cx, cy, _ in self.corners_B():
+                k = len(V)
+                V.append([cx, cy, 0.0])
+                V.extend([[cx + x, cy + y, 0.0] for x, y in ring])
+                for e in range(CIRCLE_SIDES):
+                    F.append([k, k + 1 + (e + 1) % CIRCLE_SIDES, k + 1 + e])
+                    L.append(0.0)
+            return np.array(V), np.array(F), np.array(L)
         m = self.margin * s
-        x0, y0, x1, y1 = -s, -s, self.cols * s, self.rows * s
         quad(x0 - m, y0 - m, x1 + m, y0, 1.0)
         quad(x0 - m, y1, x1 + m, y1 + m, 1.0)
         quad(x0 - m, y0, x0, y1, 1.0)
@@ -71,9 +137,10 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     w, h = cam.image_size
     fx = cam.K[0, 0]
-    size = np.array([(board.cols + 1 + 2 * board.margin) * board.square,
-                     (board.rows + 1 + 2 * board.margin) * board.square])
-    centre_B = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0.0])
+    x0, y0, x1, y1 = board.extent_B()
+    m = board.margin * board.square
+    size = np.array([x1 - x0 + 2 * m, y1 - y0 + 2 * m])
+    centre_B = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
     outline_B = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * (size / 2) + centre_B[:2]
     outline_B = np.c_[outline_B, np.zeros(4)]
     poses = []

@@ -51,8 +51,13 @@ MODEL_PARAMS = {"radial": ("fx", "fy", "cx", "cy", "k1", "k2", "k3"),
                 "rational": INTRINSIC_NAMES}
 #: folds of the held-out error (at most one per view)
 HELD_OUT_FOLDS = 5
-#: a richer model must lower the held-out squared error by this many standard errors
+#: a richer model must lower the held-out squared error by this many standard errors;
+#: the rational one must also lower the full model's held-out RMS by RATIONAL_GAIN (its
+#: k1 ... k6 trade with each other and extrapolate wildly beyond the views: a 1 % gain
+#: picked it, k1 = 188, on a 40-degree lens seen through circle grids). No such share
+#: for the tangential terms: a 1.2 % gain was a 5-sigma principal point (ChArUco views)
 SIGNIFICANCE = 2.0
+RATIONAL_GAIN = 0.03
 #: a view is an outlier if its RMS exceeds this many times the median view's and the floor
 OUTLIER_FACTOR = 3.0
 OUTLIER_FLOOR_PX = 0.1
@@ -95,36 +100,57 @@ class Calibration:
                                     for (m, r), v in self.evidence.items()]}
 
 
+#: a ChArUco view needs this many corners (pose and intrinsics from fewer are fragile)
+CHARUCO_MIN_CORNERS = 8
+
+
 def find_board(gray: np.ndarray, board: Board):
-    """The board's inner corners (cols * rows, 2) float32 pixels, to about a pixel, in one
-    order for every view (the first nearest the image's top-left), or None."""
+    """The board's points in one view: (obj_B (n, 3) float32 metres in the board's frame,
+    uv_px (n, 2) float32 pixels, to about a pixel), or None. A chessboard's or circle
+    grid's points all, in one order for every view (the first nearest the image's
+    top-left); a ChArUco board's those it finds, by id."""
     import cv2
 
+    obj = board.corners_B().astype(np.float32)
+    if board.pattern == "charuco":
+        corners, ids, _, _ = cv2.aruco.CharucoDetector(board.charuco()).detectBoard(gray)
+        if ids is None or len(ids) < CHARUCO_MIN_CORNERS:
+            return None
+        return obj[ids.ravel()], corners.reshape(-1, 2).astype(np.float32)
+    if board.pattern == "acircles":
+        params = cv2.SimpleBlobDetector_Params()
+        params.maxArea = float(gray.shape[0] * gray.shape[1]) / 4  # near views have large circles
+        detector = cv2.SimpleBlobDetector_create(params)
+        for flags in (cv2.CALIB_CB_ASYMMETRIC_GRID, cv2.CALIB_CB_ASYMMETRIC_GRID | cv2.CALIB_CB_CLUSTERING):
+            ok, corners = cv2.findCirclesGrid(gray, (board.cols, board.rows), flags=flags, blobDetector=detector)
+            if ok:  # the grid's finder fails on some perspectives, the clustering one on others
+                return obj, corners.reshape(-1, 2).astype(np.float32)
+        return None
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     ok, corners = cv2.findChessboardCorners(gray, (board.cols, board.rows), flags=flags)
     if not ok:
         return None
     corners = corners.reshape(-1, 2)
     # findChessboardCorners may start from either end of a symmetric pattern
-    return corners[::-1].copy() if corners[-1].sum() < corners[0].sum() else corners
+    return obj, (corners[::-1].copy() if corners[-1].sum() < corners[0].sum() else corners)
 
 
-def _corner_spacing_px(corners_px: np.ndarray, board: Board) -> float:
-    """The smallest distance (px) between neighbouring corners of a view (board order)."""
-    g = corners_px.reshape(board.rows, board.cols, 2)
-    return float(min(np.min(np.linalg.norm(np.diff(g, axis=0), axis=2)),
-                     np.min(np.linalg.norm(np.diff(g, axis=1), axis=2))))
+def _corner_spacing_px(corners_px: np.ndarray) -> float:
+    """The smallest distance (px) between a view's corners."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(corners_px).query(corners_px, k=2)
+    return float(np.min(d[:, 1]))
 
 
-def refine_corners(gray: np.ndarray, corners_px: np.ndarray, board: Board,
-                   refinement: str = "smoothed") -> np.ndarray:
-    """Corners (n, 2) px of ``board`` refined to sub-pixel by cornerSubPix, on a smoothed
-    copy ("smoothed") or on the image itself ("plain"), in windows that stay clear of the
+def refine_corners(gray: np.ndarray, corners_px: np.ndarray, refinement: str = "smoothed") -> np.ndarray:
+    """X-corners (n, 2) px refined to sub-pixel by cornerSubPix, on a smoothed copy
+    ("smoothed") or on the image itself ("plain"), in windows that stay clear of the
     next corner."""
     import cv2
 
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, SUBPIX_CRITERIA[1], SUBPIX_CRITERIA[2])
-    spacing = _corner_spacing_px(corners_px, board)
+    spacing = _corner_spacing_px(corners_px)
     cap = max(MIN_HALF_WIN, int(HALF_WIN_SHARE * spacing) - 1)
     if refinement == "smoothed":
         sigma = min(SUBPIX_BLUR_SIGMA, spacing / SPACING_PER_SIGMA)
@@ -136,9 +162,14 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray, board: Board,
 
 
 def detect_corners(gray: np.ndarray, board: Board, refinement: str = "smoothed"):
-    """Inner corners (n, 2) float32 pixels, refined to sub-pixel, or None."""
-    c = find_board(gray, board)
-    return None if c is None else refine_corners(gray, c, board, refinement)
+    """A view's points (obj_B (n, 3), uv_px (n, 2) float32), a chessboard's X-corners
+    refined to sub-pixel (circle centres, and ChArUco corners refined by OpenCV, as
+    found), or None."""
+    found = find_board(gray, board)
+    if found is None:
+        return None
+    obj, c = found
+    return obj, (c if board.pattern != "chessboard" else refine_corners(gray, c, refinement).astype(np.float32))
 
 
 def _flags(model: str) -> int:
@@ -193,7 +224,12 @@ def held_out_sq_px(obj: list, pts: list, size: tuple, model: str, folds: int = H
 
 def choose_model(held_out: dict) -> str:
     """The simplest model whose held-out squared error (per view, ``held_out`` model ->
-    (n_views,)) is not worse than the best's by more than SIGNIFICANCE standard errors."""
+    (n_views,)) is not worse than the best's by more than SIGNIFICANCE standard errors
+    (the rational model: and by RATIONAL_GAIN of the full model's RMS)."""
+    held_out = dict(held_out)
+    if "rational" in held_out and "full" in held_out and \
+            np.sqrt(np.sum(held_out["full"]) / np.sum(held_out["rational"])) <= 1 + RATIONAL_GAIN:
+        del held_out["rational"]
     best = min(held_out, key=lambda m: float(np.sum(held_out[m])))
     for m in MODELS:
         if m not in held_out:
@@ -229,6 +265,30 @@ def intrinsics_covariance(obj: list, pts: list, fit: _Fit, model: str) -> np.nda
     cov = np.zeros((len(names), len(names)))
     cov[np.ix_(free, free)] = sigma2 * np.linalg.inv(S)
     return 0.5 * (cov + cov.T)
+
+
+#: polygon sides of a circle's outline when its image's centroid is predicted
+CIRCLE_OUTLINE_SIDES = 64
+
+
+def circle_centroid_bias_px(obj: list, fit: _Fit, radius: float) -> list:
+    """Per view (n, 2) px: where the centroid of each circle's image lies from the image
+    of its centre, through the fitted camera and pose. A tilted circle's image is not
+    centred on its centre's image (perspective and distortion); a blob detector measures
+    the centroid, so this is its bias."""
+    t = np.linspace(0.0, 2 * np.pi, CIRCLE_OUTLINE_SIDES, endpoint=False)
+    ring = np.c_[np.cos(t), np.sin(t), np.zeros_like(t)] * radius
+    out = []
+    for o, r, tv in zip(obj, fit.rvecs, fit.tvecs):
+        P = (o[:, None, :].astype(float) + ring[None]).reshape(-1, 3)
+        uv = _project(P, r, tv, fit.K, fit.dist).reshape(len(o), -1, 2)
+        x, y = uv[..., 0], uv[..., 1]
+        x1, y1 = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+        cross = x * y1 - x1 * y
+        area = 0.5 * cross.sum(axis=1)
+        centroid = np.c_[((x + x1) * cross).sum(axis=1), ((y + y1) * cross).sum(axis=1)] / (6 * area[:, None])
+        out.append(centroid - _project(o, r, tv, fit.K, fit.dist))
+    return out
 
 
 def _residuals(obj, pts, fit: _Fit):
@@ -271,28 +331,34 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
         listing = ", ".join(f"{n}: {s[1]}x{s[0]}" for n, s in list(sizes.items())[:4])
         raise ValueError(f"images of mixed sizes ({listing}, ...): calibrate one camera at a time")
     h, w = next(iter(sizes.values()))
-    refinements = REFINEMENTS if refinement == "auto" else (refinement,)
-    objp = board.corners_B().astype(np.float32)
+    if board.pattern != "chessboard":  # circle centres, and ChArUco corners refined by OpenCV
+        refinement = {"acircles": "blob centres", "charuco": "OpenCV's"}[board.pattern]  # in windows clear
+        refinements = (refinement,)                                                       # of the markers
+    else:
+        refinements = REFINEMENTS if refinement == "auto" else (refinement,)
     pts = {r: {} for r in refinements}
-    rejected = {}
+    objs, rejected = {}, {}
     for name, img in images.items():
-        c = find_board(img, board)
+        found = find_board(img, board)
         if progress:
             progress()
-        if c is None:
-            rejected[name] = f"no {board.cols} x {board.rows} chessboard found"
+        if found is None:
+            rejected[name] = f"no {board.what} found" + (
+                f" (a view needs {CHARUCO_MIN_CORNERS} of its corners)" if board.pattern == "charuco" else "")
             continue
+        objs[name], c = found
         for r in refinements:
-            pts[r][name] = refine_corners(img, c, board, r).astype(np.float32)
-    names = list(pts[refinements[0]])
+            pts[r][name] = c if board.pattern != "chessboard" else refine_corners(img, c, r).astype(np.float32)
+    names = list(objs)
     if not names:
-        raise ValueError(f"no {board.cols} x {board.rows} chessboard found in any of the {len(images)} images")
+        raise ValueError(f"no {board.what} found in any of the {len(images)} images")
     _need_views(names)
     # views whose reprojection error stands out, from a first fit (the first refinement,
     # the full model)
     first = [pts[refinements[0]][n] for n in names]
-    fit0 = _fit([objp] * len(names), first, (w, h), "full" if model == "auto" else model)
-    per0 = np.array([_rms(d) for d in _residuals([objp] * len(names), first, fit0)])
+    obj = [objs[n] for n in names]
+    fit0 = _fit(obj, first, (w, h), "full" if model == "auto" else model)
+    per0 = np.array([_rms(d) for d in _residuals(obj, first, fit0)])
     limit = max(OUTLIER_FACTOR * float(np.median(per0)), OUTLIER_FLOOR_PX)
     for n, e in zip(names, per0):
         if e > limit:
@@ -300,15 +366,19 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
                            f"({np.median(per0):.3f} px): a moved board, blur or a wrong detection")
     names = [n for n in names if n not in rejected]
     _need_views(names)
-    obj = [objp] * len(names)
+    obj = [objs[n] for n in names]
+    if board.pattern == "acircles":  # circle centroids to centres, by the first fit
+        fit0 = _fit(obj, [pts[refinement][n] for n in names], (w, h), "full" if model == "auto" else model)
+        raw = {n: pts[refinement][n] for n in names}
+        _uncentre(pts[refinement], raw, names, obj, fit0, board)
     evidence, chosen = {}, {}
     models = MODELS if model == "auto" else (model,)
     if len(models) > 1 or len(refinements) > 1:
+        n_points = sum(len(o) for o in obj)
         for r in refinements:
             held = {m: held_out_sq_px(obj, [pts[r][n] for n in names], (w, h), m) for m in models}
-            n_corners = 2 * len(names) * len(objp)  # per coordinate, like the RMS per corner
             for m in models:
-                evidence[(m, r)] = float(np.sqrt(2 * np.sum(held[m]) / n_corners))
+                evidence[(m, r)] = float(np.sqrt(np.sum(held[m]) / n_points))
             chosen[r] = choose_model(held)
         refinement_used = min(refinements, key=lambda r: evidence[(chosen[r], r)])
         model_used = chosen[refinement_used]
@@ -316,11 +386,23 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
         refinement_used, model_used = refinements[0], models[0]
     used = [pts[refinement_used][n] for n in names]
     fit = _fit(obj, used, (w, h), model_used)
+    if board.pattern == "acircles":  # once more, through the final fit
+        _uncentre(pts[refinement_used], raw, names, obj, fit, board)
+        used = [pts[refinement_used][n] for n in names]
+        fit = _fit(obj, used, (w, h), model_used)
     cov = intrinsics_covariance(obj, used, fit, model_used)
     resid = dict(zip(names, _residuals(obj, used, fit)))
     per = {n: _rms(d) for n, d in resid.items()}
     cam = Camera((w, h), fit.K, fit.dist, intrinsics_cov=cov)
     return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence)
+
+
+def _uncentre(pts: dict, raw: dict, names: list, obj: list, fit: _Fit, board: Board) -> None:
+    """pts[name] = raw[name] less the circles' centroid bias through ``fit``."""
+    from ibs_force.calib.board import CIRCLE_RADIUS
+
+    for n, b in zip(names, circle_centroid_bias_px(obj, fit, CIRCLE_RADIUS * board.square)):
+        pts[n] = (raw[n] - b).astype(np.float32)
 
 
 def _need_views(names: list) -> None:

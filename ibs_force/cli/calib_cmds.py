@@ -18,10 +18,10 @@ def _board(args):
     except ValueError:
         raise UserError(f"--board takes COLSxROWS inner corners, e.g. 9x6, got {args.board!r}") from None
     if not (2 <= cols <= 100 and 2 <= rows <= 100):
-        raise UserError(f"--board: 2 to 100 inner corners each way, got {args.board!r}")
+        raise UserError(f"--board: 2 to 100 inner corners (or circles) each way, got {args.board!r}")
     if not (math.isfinite(args.square) and 1e-4 <= args.square <= 10):
         raise UserError(f"--square: a square's side in metres, 1e-4 to 10, got {args.square}")
-    return Board(cols, rows, args.square)
+    return Board(cols, rows, args.square, pattern=args.pattern)
 
 
 def cmd_calibrate(args) -> int:
@@ -140,13 +140,23 @@ def cmd_camera(args) -> int:
     return 0
 
 
+def add_pattern_options(p) -> None:
+    p.add_argument("--pattern", choices=("chessboard", "acircles", "charuco"), default="chessboard",
+                   help="chessboard (default); acircles: OpenCV's asymmetric circle grid (most accurate principal "
+                        "point); charuco: a chessboard with ArUco markers (views showing part of it count)")
+    p.add_argument("--board", default="9x6",
+                   help="COLSxROWS: inner corners (chessboard, charuco) or circles (acircles, e.g. 4x11), default 9x6")
+    p.add_argument("--square", type=float, default=0.03,
+                   help="square side, metres (acircles: the row spacing; along a row circles are 2 apart), "
+                        "default 0.03")
+
+
 def add_parsers(sub) -> None:
     from ibs_force.cli.common import add_sensor_options
 
-    p = sub.add_parser("calibrate", help="camera file from chessboard images")
-    p.add_argument("images", nargs="+", help="chessboard photos or renders (at least 3 usable views)")
-    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS (OpenCV's pattern size), default 9x6")
-    p.add_argument("--square", type=float, default=0.03, help="square side, metres (default 0.03)")
+    p = sub.add_parser("calibrate", help="camera file from views of a calibration board")
+    p.add_argument("images", nargs="+", help="board photos or renders (at least 3 usable views)")
+    add_pattern_options(p)
     p.add_argument("--model", choices=("auto", "radial", "full", "rational"), default="auto",
                    help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
                         "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)")
@@ -162,8 +172,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--camera", required=True, help="camera file (JSON) to render through, distortion included")
     p.add_argument("-n", type=int, default=20, help="number of views (default 20)")
     p.add_argument("--out", required=True, help="folder for board_NN.png")
-    p.add_argument("--board", default="9x6", help="inner corners COLSxROWS, default 9x6")
-    p.add_argument("--square", type=float, default=0.03, help="square side, metres (default 0.03)")
+    add_pattern_options(p)
     p.add_argument("--supersample", type=int, default=2, help="render at N times the resolution (default 2)")
     add_sensor_options(p)
     p.set_defaults(func=cmd_render_board)
