@@ -132,25 +132,33 @@ def test_a_view_that_does_not_fit_is_left_out(boards, tmp_path, capsys):
 def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     """A camera file with an uncertainty adds ``force_err_calib_N`` to the error; one
     without states None; K_std and dist_std alone (no covariance) are read as independent."""
-    c = get_case("sphere", 2)
-    img = render_target(study_target("sphere"), c.pose, TRUE)
+    c = get_case("cylinder", 9)  # its outline crosses the cut circle (a target covering it feels no camera)
+    img = render_target(study_target("cylinder"), c.pose, TRUE)
     cam = load_camera(calibrated)
     est = estimate_force(img, cam)
     assert est.quality.force_err_calib_N > 0
     assert est.force_err_N >= est.quality.force_err_calib_N
-    # the linearised rays against re-projecting the outline through each sigma camera (an
-    # independent path: undistortion per camera), to 1e-3 (measured 1.3e-5 on cylinder 9)
+    # the boundary's first-order shift against re-projecting the outline through each
+    # sigma camera (an independent path: undistortion per camera, exact integration), for
+    # the camera as calibrated and turned by 3 degrees at the apex; to 1e-2, enough for a
+    # 1-sigma error (measured 1.2e-3: finite 1-sigma steps against the first order)
     from ibs_force.estimator.camera import intrinsics_sigma_deltas
     from ibs_force.estimator.estimate import _segments_to_f_plane
+    from ibs_force.estimator.frames import R_T_from_M_krylov
     from ibs_force.estimator.method3 import force_from_segments
     from ibs_force.estimator.thruster import Thruster
 
-    th, var = Thruster(), np.zeros(3)
-    for delta in intrinsics_sigma_deltas(cam):
-        xy_P, xy_Q, _ = _segments_to_f_plane(cam.with_intrinsics(cam.intrinsics + delta), est.sil.P_px, est.sil.Q_px,
-                                             th, None, None)
-        var += (force_from_segments(th, xy_P, xy_Q, cut=True, fast=True) - est.force_N) ** 2
-    assert est.quality.force_err_calib_N == pytest.approx(float(np.sqrt(var.max())), rel=1e-3)
+    th = Thruster()
+    turned = Camera(cam.image_size, cam.K, cam.dist, R_T_from_M_krylov(3.0, -2.0, 10.0),
+                    intrinsics_cov=cam.intrinsics_cov)
+    for c_ in (cam, turned):
+        e_ = estimate_force(img, c_, th)
+        var = np.zeros(3)
+        for delta in intrinsics_sigma_deltas(c_):
+            xy_P, xy_Q, _ = _segments_to_f_plane(c_.with_intrinsics(c_.intrinsics + delta), e_.sil.P_px,
+                                                 e_.sil.Q_px, th, None, None)
+            var += (force_from_segments(th, xy_P, xy_Q, cut=True, fast=True) - e_.force_N) ** 2
+        assert e_.quality.force_err_calib_N == pytest.approx(float(np.sqrt(var.max())), rel=1e-2)
     assert estimate_force(img, Camera(cam.image_size, cam.K, cam.dist)).quality.force_err_calib_N is None
     d = json.loads(calibrated.read_text())
     del d["intrinsics_cov"]

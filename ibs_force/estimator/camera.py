@@ -358,6 +358,25 @@ def normalised_to_f_plane(cam: Camera, xy_n: np.ndarray, f: float) -> np.ndarray
     return project_from_apex(ray_T, f)
 
 
+def f_plane_to_normalised(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:
+    """The inverse of ``normalised_to_f_plane``: rays (x_n, y_n) (n, 2) of a camera at the
+    apex through f-plane points xy_f (n, 2), metres."""
+    ray_cam = np.c_[xy_f, np.full(len(xy_f), f)] @ cam.R_T_from_cam  # R^T p, row-wise
+    return ray_cam[:, :2] / ray_cam[:, 2:3]
+
+
+def f_plane_jacobian(cam: Camera, xy_n: np.ndarray, f: float) -> np.ndarray:
+    """d xy_f / d xy_n (n, 2, 2) of ``normalised_to_f_plane`` at rays xy_n (n, 2): for the
+    ray r_T = R (x_n, y_n, 1), xy_f = f (r_x, r_y) / r_z."""
+    R = cam.R_T_from_cam
+    r = np.c_[xy_n, np.ones(len(xy_n))] @ R.T
+    J = np.empty((len(xy_n), 2, 2))
+    for i in range(2):  # d(r_i / r_z)/d x_n_j = (R[i, j] r_z - r_i R[2, j]) / r_z^2
+        for j in range(2):
+            J[:, i, j] = f * (R[i, j] * r[:, 2] - r[:, i] * R[2, j]) / r[:, 2] ** 2
+    return J
+
+
 def normalised_sensitivity(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
     """How the undistorted rays of fixed pixels move with the intrinsics: d xy_n / d p
     (n, 2, 4 + len(dist)) for p = (fx, fy, cx, cy, *dist), at rays xy_n (n, 2). From the

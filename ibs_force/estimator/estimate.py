@@ -287,7 +287,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         _diagnose_lift(outline, F, q, warnings, cam, th, cut)
     t5 = time.perf_counter()
     if cam.intrinsics_cov is not None and n:
-        _diagnose_calibration(cam, sil, F, q, warnings, th, cut, depth_m, range_m)
+        _diagnose_calibration(cam, sil, xy_P, xy_Q, F, q, warnings, th, cut, depth_m, range_m)
     dist_warn = _distortion_warning(cam)
     if dist_warn:
         q.flags.append("distortion")
@@ -408,32 +408,39 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
 CALIB_SHARE_WARN = 1e-3
 
 
-def _diagnose_calibration(cam: Camera, sil: Silhouette, F: np.ndarray, q: Quality, warnings: list,
-                          th: Thruster, cut: bool, depth_m, range_m) -> None:
-    """The force's 1-sigma error from the camera's calibration uncertainty, linearised: the
-    outline taken through the intrinsics one standard deviation away along each principal
-    axis of ``cam.intrinsics_cov`` (var F = sum_i (F_i - F)^2), added to ``force_err_N``;
-    a warning where it matters. At the apex the rays move by the projection's Jacobian
-    (one undistortion); a camera elsewhere lifts the outline again per direction."""
-    from ibs_force.estimator.camera import (intrinsics_sigma_deltas, normalised_sensitivity,
-                                            normalised_to_f_plane, pixels_to_normalised)
+def _diagnose_calibration(cam: Camera, sil: Silhouette, xy_P: np.ndarray, xy_Q: np.ndarray, F: np.ndarray,
+                          q: Quality, warnings: list, th: Thruster, cut: bool, depth_m, range_m) -> None:
+    """The force's 1-sigma error from the camera's calibration uncertainty, linearised
+    along each principal axis of ``cam.intrinsics_cov`` (steps delta_i of one sigma;
+    var F = sum_i dF_i^2), added to ``force_err_N``; a warning where it matters.
 
-    var = np.zeros(3)
+    At the apex the outline's segments move with the intrinsics as fixed pixels' rays do
+    (the projection's Jacobian, ``camera.normalised_sensitivity``): a segment of length L
+    whose midpoint moves outward by s changes the force by the pressure there times L s
+    (``method3.boundary_pressure``). A camera elsewhere lifts the outline again through
+    each camera p + delta_i."""
+    from ibs_force.estimator.camera import intrinsics_sigma_deltas
+
     deltas = intrinsics_sigma_deltas(cam)
     if depth_m is None and range_m is None:
-        from ibs_force.estimator.offset import contour_vertices
+        from ibs_force.estimator.camera import f_plane_jacobian, f_plane_to_normalised, normalised_sensitivity
+        from ibs_force.estimator.method3 import boundary_pressure
 
-        uv, iP, iQ, _ = contour_vertices(sil.P_px, sil.Q_px)
-        xy_n = pixels_to_normalised(cam, uv)
-        dxn_dp = normalised_sensitivity(cam, xy_n)
-        for delta in deltas:
-            xy_f = normalised_to_f_plane(cam, xy_n + dxn_dp @ delta, th.f)
-            var += (force_from_segments(th, xy_f[iP], xy_f[iQ], cut=cut, fast=True) - F) ** 2
+        mid_f = 0.5 * (xy_P + xy_Q)
+        xy_n = f_plane_to_normalised(cam, mid_f, th.f)
+        dmid_dp = f_plane_jacobian(cam, xy_n, th.f) @ normalised_sensitivity(cam, xy_n)  # (n, 2, m) metres
+        d = xy_Q - xy_P
+        out_L = np.c_[d[:, 1], -d[:, 0]]  # outward normal times length (the target on the left), metres
+        scale = th.f * th.tan_a0  # metres per normalised unit
+        shift = np.einsum("ni,nik,jk->nj", out_L, dmid_dp, deltas) / scale**2  # (n, steps): L s, normalised
+        dF = boundary_pressure(th, mid_f / scale, cut).T @ shift  # (3, steps)
+        var = np.sum(dF**2, axis=1)
     else:
+        var = np.zeros(3)
         for delta in deltas:
             cam_i = cam.with_intrinsics(cam.intrinsics + delta)
-            xy_P, xy_Q, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
-            var += (force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True) - F) ** 2
+            a, b, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
+            var += (force_from_segments(th, a, b, cut=cut, fast=True) - F) ** 2
     err = float(np.sqrt(np.max(var)))
     q.force_err_calib_N = err
     q.force_err_N = float(np.hypot(q.force_err_N, err))

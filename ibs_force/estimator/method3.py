@@ -212,6 +212,18 @@ def edge_sensitivity_sums(th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, L_px: 
     return th.K * sg, th.K**2 * sg2, th.K * sfb
 
 
+def boundary_pressure(th: Thruster, m_n: np.ndarray, cut: bool = True) -> np.ndarray:
+    """The force per unit area of the normalised plane, N, frame T, at points m_n (n, 2):
+    K (tan a0 m, 1) exp(-C |m|^2 / 2) (the integrand of method 3), zero outside the cut
+    circle if cut. Moving a boundary element of length L outward by s changes the force
+    by this times L s."""
+    r2 = np.einsum("ij,ij->i", m_n, m_n)
+    e = th.K * np.exp(-0.5 * th.C * r2)
+    if cut:
+        e = np.where(r2 <= 1.0, e, 0.0)
+    return np.c_[th.tan_a0 * m_n * e[:, None], e]
+
+
 def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut: bool = True):
     """The study's grid: I rings of equal angle step alpha0/I, J = 2I sectors.
 
