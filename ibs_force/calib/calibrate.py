@@ -7,6 +7,7 @@ The choices a calibration needs are made by evidence, on the user's own views:
   fold's views are left out of the fit, their poses fitted alone through the intrinsics
   of the others, and their corners' residuals summed. A richer model is kept only if it
   lowers that error by more than ``SIGNIFICANCE`` standard errors (paired over the views);
+  the tangential terms also where a full fit shows them beyond ``TANGENTIAL_CHI2``;
 - views whose reprojection error stands out (``OUTLIER_FACTOR`` times the median, and
   above ``OUTLIER_FLOOR_PX``) are left out, each with its reason;
 - the covariance of the intrinsics is the least-squares one: the Gauss-Newton normal
@@ -51,6 +52,12 @@ MODEL_PARAMS = {"radial": ("fx", "fy", "cx", "cy", "k1", "k2", "k3"),
                 "rational": INTRINSIC_NAMES}
 #: folds of the held-out error (at most one per view)
 HELD_OUT_FOLDS = 5
+#: the tangential terms are also kept when a full fit shows them beyond this chi-square
+#: (2 degrees of freedom: 0.3 % of lenses without them pass): noisy corners (ChArUco)
+#: hide them from the held-out error, yet leaving them out moved the principal point by
+#: 4-5 sigma there, because the principal point trades with them at nearly no cost in
+#: reprojection
+TANGENTIAL_CHI2 = 11.8
 #: a richer model must lower the held-out squared error by this many standard errors;
 #: the rational one must also lower the full model's held-out RMS by RATIONAL_GAIN (its
 #: k1 ... k6 trade with each other and extrapolate wildly beyond the views: a 1 % gain
@@ -76,6 +83,8 @@ class Calibration:
     model, refinement : what was used.
     evidence : (model, refinement) -> held-out RMS reprojection error, px (empty when
     both were forced).
+    tangential_chi2 : where the held-out error chose the radial model, the full fit's
+    chi-square of (p1, p2) (None otherwise).
     """
 
     camera: Camera
@@ -86,6 +95,7 @@ class Calibration:
     model: str = "full"
     refinement: str = "smoothed"
     evidence: dict = field(default_factory=dict)
+    tangential_chi2: float | None = None
 
     def std(self) -> dict:
         """Parameter name -> 1-sigma, for the parameters the model fits."""
@@ -97,7 +107,8 @@ class Calibration:
                 "rejected": self.rejected, "model": self.model, "refinement": self.refinement,
                 "std": self.std(),
                 "held_out_rms_px": [{"model": m, "refinement": r, "rms_px": v}
-                                    for (m, r), v in self.evidence.items()]}
+                                    for (m, r), v in self.evidence.items()],
+                "tangential_chi2": self.tangential_chi2}
 
 
 #: a ChArUco view needs this many corners (pose and intrinsics from fewer are fragile)
@@ -240,6 +251,16 @@ def choose_model(held_out: dict) -> str:
     return best
 
 
+def tangential_chi2(obj: list, pts: list, fit: _Fit) -> float:
+    """How strongly a full-model fit shows tangential distortion: p^T cov_p^-1 p for
+    p = (p1, p2) and their 2 x 2 covariance (chi-square with 2 degrees of freedom where
+    the lens has none)."""
+    cov = intrinsics_covariance(obj, pts, fit, "full")
+    i = [INTRINSIC_NAMES.index("p1"), INTRINSIC_NAMES.index("p2")]
+    p = fit.dist[[2, 3]]
+    return float(p @ np.linalg.solve(cov[np.ix_(i, i)], p))
+
+
 def intrinsics_covariance(obj: list, pts: list, fit: _Fit, model: str) -> np.ndarray:
     """Covariance (4 + len(dist),) x (4 + len(dist)) of (fx, fy, cx, cy, *dist) from the
     least-squares fit: sigma^2 (J^T J)^-1 over every corner of every view, each view's pose
@@ -371,7 +392,7 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
         fit0 = _fit(obj, [pts[refinement][n] for n in names], (w, h), "full" if model == "auto" else model)
         raw = {n: pts[refinement][n] for n in names}
         _uncentre(pts[refinement], raw, names, obj, fit0, board)
-    evidence, chosen = {}, {}
+    evidence, chosen, chi2 = {}, {}, {}
     models = MODELS if model == "auto" else (model,)
     if len(models) > 1 or len(refinements) > 1:
         n_points = sum(len(o) for o in obj)
@@ -380,6 +401,11 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
             for m in models:
                 evidence[(m, r)] = float(np.sqrt(np.sum(held[m]) / n_points))
             chosen[r] = choose_model(held)
+            if chosen[r] == "radial" and "full" in models:
+                view_pts = [pts[r][n] for n in names]
+                chi2[r] = tangential_chi2(obj, view_pts, _fit(obj, view_pts, (w, h), "full"))
+                if chi2[r] > TANGENTIAL_CHI2:
+                    chosen[r] = "full"
         refinement_used = min(refinements, key=lambda r: evidence[(chosen[r], r)])
         model_used = chosen[refinement_used]
     else:
@@ -394,7 +420,8 @@ def calibrate_images(images: dict, board: Board, model: str = "auto", refinement
     resid = dict(zip(names, _residuals(obj, used, fit)))
     per = {n: _rms(d) for n, d in resid.items()}
     cam = Camera((w, h), fit.K, fit.dist, intrinsics_cov=cov)
-    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence)
+    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence,
+                       chi2.get(refinement_used))
 
 
 def _uncentre(pts: dict, raw: dict, names: list, obj: list, fit: _Fit, board: Board) -> None:

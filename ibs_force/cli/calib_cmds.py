@@ -27,7 +27,7 @@ def _board(args):
 def cmd_calibrate(args) -> int:
     from rich.progress import Progress
 
-    from ibs_force.calib.calibrate import calibrate_images, residuals_png
+    from ibs_force.calib.calibrate import TANGENTIAL_CHI2, calibrate_images, residuals_png
     from ibs_force.estimator.camera import INTRINSIC_NAMES, camera_bytes
     from ibs_force.estimator.io import check_output_path, read_image, write_all
     from ibs_force.cli.common import console
@@ -68,6 +68,9 @@ def cmd_calibrate(args) -> int:
         for (m, r), v in cal.evidence.items():
             mark = "  <- used" if (m, r) == (cal.model, cal.refinement) else ""
             con.print(f"    {m:8s} {r:8s} {v:.4f}{mark}")
+    if cal.tangential_chi2 is not None:
+        con.print(f"  tangential terms in a full fit: chi-square {cal.tangential_chi2:.1f} (2 dof; kept beyond "
+                  f"{TANGENTIAL_CHI2:g})")
     std = cal.std()
     for n, v in zip(INTRINSIC_NAMES, cal.camera.intrinsics):
         if n in std:
