@@ -251,3 +251,30 @@ def test_python_api_takes_a_depth_file(tmp_path):
     np.testing.assert_array_equal(a.force_N, b.force_N)
     with pytest.raises(ValueError, match="range"):
         ibs_force.estimate(img, cam)
+
+
+def test_calibration_uncertainty_from_a_camera_away_from_the_apex():
+    """A camera 0.5 m beside the apex whose file states an uncertainty (0.3 px in the
+    principal point, 1e-4 in the focal lengths, 1e-3 in k1): ``force_err_calib_N``, the
+    lifted points moved at their depth, agrees with lifting the outline again through
+    each sigma camera (an independent path: the depth fits, the rim's slide) to 10 %,
+    enough for a 1-sigma error (measured 0.45 % and 0.3 %), in depth and in range mode."""
+    from ibs_force.estimator.camera import Camera, intrinsics_sigma_deltas
+    from ibs_force.estimator.estimate import _segments_to_f_plane
+
+    case = get_case("sphere", 11)
+    cam0, img, depth_m = render(case, BESIDE, size=512)
+    fx, fy = cam0.K[0, 0], cam0.K[1, 1]
+    cov = np.diag([(1e-4 * fx) ** 2, (1e-4 * fy) ** 2, 0.3**2, 0.3**2, 1e-3**2, 0, 0, 0, 0])
+    cam = Camera(cam0.image_size, cam0.K, cam0.dist, cam0.R_T_from_cam, cam0.t_T_cam, intrinsics_cov=cov)
+    for kw in ({"depth_m": depth_m}, {"range_m": float(np.linalg.norm(np.asarray(case.pose.com_T) - cam.t_T_cam))}):
+        est = estimate_force(img, cam, TH, **kw)
+        var = np.zeros(3)
+        for delta in intrinsics_sigma_deltas(cam):
+            a, b, _ = _segments_to_f_plane(cam.with_intrinsics(cam.intrinsics + delta), est.sil.P_px, est.sil.Q_px,
+                                           TH, kw.get("depth_m"), kw.get("range_m"))
+            var += (force_from_segments(TH, a, b, cut=True, fast=True) - est.force_N) ** 2
+        ref = float(np.sqrt(var.max()))
+        assert ref > 1e-4 * np.linalg.norm(est.force_N)  # the uncertainty matters here
+        assert est.quality.force_err_calib_N == pytest.approx(ref, rel=0.1), kw
+        assert est.force_err_N >= est.quality.force_err_calib_N

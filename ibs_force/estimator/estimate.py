@@ -287,7 +287,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         _diagnose_lift(outline, F, q, warnings, cam, th, cut)
     t5 = time.perf_counter()
     if cam.intrinsics_cov is not None and n:
-        _diagnose_calibration(cam, sil, xy_P, xy_Q, F, q, warnings, th, cut, depth_m, range_m)
+        _diagnose_calibration(cam, sil, xy_P, xy_Q, outline, F, q, warnings, th, cut)
     dist_warn = _distortion_warning(cam)
     if dist_warn:
         q.flags.append("distortion")
@@ -408,40 +408,42 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
 CALIB_SHARE_WARN = 1e-3
 
 
-def _diagnose_calibration(cam: Camera, sil: Silhouette, xy_P: np.ndarray, xy_Q: np.ndarray, F: np.ndarray,
-                          q: Quality, warnings: list, th: Thruster, cut: bool, depth_m, range_m) -> None:
+def _diagnose_calibration(cam: Camera, sil: Silhouette, xy_P: np.ndarray, xy_Q: np.ndarray, outline,
+                          F: np.ndarray, q: Quality, warnings: list, th: Thruster, cut: bool) -> None:
     """The force's 1-sigma error from the camera's calibration uncertainty, linearised
     along each principal axis of ``cam.intrinsics_cov`` (steps delta_i of one sigma;
     var F = sum_i dF_i^2), added to ``force_err_N``; a warning where it matters.
 
-    At the apex the outline's segments move with the intrinsics as fixed pixels' rays do
-    (the projection's Jacobian, ``camera.normalised_sensitivity``): a segment of length L
-    whose midpoint moves outward by s changes the force by the pressure there times L s
-    (``method3.boundary_pressure``). A camera elsewhere lifts the outline again through
-    each camera p + delta_i."""
-    from ibs_force.estimator.camera import intrinsics_sigma_deltas
+    The outline's points move with the intrinsics as fixed pixels' rays do (the
+    projection's Jacobian, ``camera.normalised_sensitivity``): at the apex straight onto
+    the f-plane; from elsewhere at their depth along the camera's axis (``outline``'s
+    lifted points), then projected from the apex. A segment of length L whose midpoint
+    moves outward by s changes the force by the pressure there times L s
+    (``method3.boundary_pressure``)."""
+    from ibs_force.estimator.camera import (f_plane_jacobian, f_plane_to_normalised, intrinsics_sigma_deltas,
+                                            normalised_sensitivity, pixels_to_normalised)
+    from ibs_force.estimator.method3 import boundary_pressure
 
     deltas = intrinsics_sigma_deltas(cam)
-    if depth_m is None and range_m is None:
-        from ibs_force.estimator.camera import f_plane_jacobian, f_plane_to_normalised, normalised_sensitivity
-        from ibs_force.estimator.method3 import boundary_pressure
-
+    if outline is None:
         mid_f = 0.5 * (xy_P + xy_Q)
         xy_n = f_plane_to_normalised(cam, mid_f, th.f)
         dmid_dp = f_plane_jacobian(cam, xy_n, th.f) @ normalised_sensitivity(cam, xy_n)  # (n, 2, m) metres
-        d = xy_Q - xy_P
-        out_L = np.c_[d[:, 1], -d[:, 0]]  # outward normal times length (the target on the left), metres
-        scale = th.f * th.tan_a0  # metres per normalised unit
-        shift = np.einsum("ni,nik,jk->nj", out_L, dmid_dp, deltas) / scale**2  # (n, steps): L s, normalised
-        dF = boundary_pressure(th, mid_f / scale, cut).T @ shift  # (3, steps)
-        var = np.sum(dF**2, axis=1)
     else:
-        var = np.zeros(3)
-        for delta in deltas:
-            cam_i = cam.with_intrinsics(cam.intrinsics + delta)
-            a, b, _ = _segments_to_f_plane(cam_i, sil.P_px, sil.Q_px, th, depth_m, range_m)
-            var += (force_from_segments(th, a, b, cut=cut, fast=True) - F) ** 2
-    err = float(np.sqrt(np.max(var)))
+        R, c_T = cam.R_T_from_cam, cam.t_T_cam
+        p_T = outline.lifted.p_T
+        z_cam = (p_T - c_T) @ R[:, 2]  # depth along the camera's axis, held
+        dxn_dp = normalised_sensitivity(cam, pixels_to_normalised(cam, outline.uv_px))
+        dp_dp = z_cam[:, None, None] * np.einsum("ij,kjm->kim", R[:, :2], dxn_dp)  # (k, 3, m)
+        pz = p_T[:, 2][:, None, None]
+        dv_dp = th.f * (dp_dp[:, :2] * pz - p_T[:, :2, None] * dp_dp[:, 2:3]) / pz**2  # (k, 2, m)
+        dmid_dp = 0.5 * (dv_dp[outline.iP] + dv_dp[outline.iQ])
+    d = xy_Q - xy_P
+    out_L = np.c_[d[:, 1], -d[:, 0]]  # outward normal times length (the target on the left), metres
+    scale = th.f * th.tan_a0  # metres per normalised unit
+    shift = np.einsum("ni,nik,jk->nj", out_L, dmid_dp, deltas) / scale**2  # (n, steps): L s, normalised
+    dF = boundary_pressure(th, 0.5 * (xy_P + xy_Q) / scale, cut).T @ shift  # (3, steps)
+    err = float(np.sqrt(np.max(np.sum(dF**2, axis=1))))
     q.force_err_calib_N = err
     q.force_err_N = float(np.hypot(q.force_err_N, err))
     normF = max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
