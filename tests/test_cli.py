@@ -100,6 +100,7 @@ def test_bench_json_quick(capsys):
     assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED
     assert d["stream_frames"] == 100 and np.isfinite(d["stream_ms_per_frame"])
     assert d["startup_s"] > d["python_numpy_startup_s"]
+    assert d["silhouette_90k_over_all_faces"] < 1  # the silhouette builder beats the union of every face
 
 
 def test_every_subcommand_and_option_explains_itself():

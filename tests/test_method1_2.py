@@ -193,3 +193,59 @@ def test_convex_silhouette_is_the_union_of_the_faces(th):
     hull = force_exact(th, mesh_silhouette_f(th, tgt, pose))
     union = force_exact(th, mesh_silhouette_f(th, dataclasses.replace(tgt, convex=False, _tm=None), pose))
     assert np.max(np.abs(hull - union)) < 1e-9 * np.linalg.norm(union)
+
+
+def _scenes_for_the_union():
+    """Meshes whose projections test every part of the union builder: a torus (a real
+    hole) with a third of its faces flipped, a frame in front of a plate (the frame's
+    hole covered: an enclosed region to fill), a box inside the torus's hole (an island
+    in a real hole), an open, non-watertight torus (faces missing)."""
+    torus = trimesh.creation.torus(1.0, 0.3, major_sections=80, minor_sections=40)
+    F = np.asarray(torus.faces).copy()
+    flip = np.random.default_rng(1).random(len(F)) < 0.33
+    F[flip] = F[flip][:, ::-1]
+    bars = [trimesh.creation.box((2.0, 0.5, 0.1), trimesh.transformations.translation_matrix((0, y, 0)))
+            for y in (-0.75, 0.75)] + \
+           [trimesh.creation.box((0.5, 1.0, 0.1), trimesh.transformations.translation_matrix((x, 0, 0)))
+            for x in (-0.75, 0.75)]
+    plate = trimesh.creation.box((3.0, 3.0, 0.1), trimesh.transformations.translation_matrix((0, 0, 1.0)))
+    framed = trimesh.util.concatenate(bars + [plate])
+    island = trimesh.util.concatenate([torus, trimesh.creation.box((0.3, 0.3, 0.3))])
+    open_torus = trimesh.Trimesh(torus.vertices, np.asarray(torus.faces)[::3], process=False)
+    return {"torus, flipped faces": (torus.vertices, F), "frame before a plate": (framed.vertices, framed.faces),
+            "box in the torus's hole": (island.vertices, island.faces),
+            "open torus": (open_torus.vertices, open_torus.faces)}
+
+
+@pytest.mark.parametrize("name", list(_scenes_for_the_union()))
+def test_the_silhouette_builder_is_the_union_of_all_faces(name):
+    """``projected_union`` (the faces at fold edges, their enclosed regions filled where
+    other faces cover them) against shapely's union of every projected face, an
+    independent computation: the same region to 1e-9 of its area."""
+    import shapely
+
+    from ibs_force.estimator.frames import project_from_apex
+    from ibs_force.render.targets import fold_faces, projected_union
+
+    V, F = _scenes_for_the_union()[name]
+    pose = Pose((0.1, 0.2, 8.0), (10.0, 5.0, 0.0))
+    xy = project_from_apex(pose.to_T(np.asarray(V, float)), 0.2)
+    F = np.asarray(F)
+    mine = projected_union(xy, F)
+    ref = shapely.unary_union(shapely.polygons(xy[F]))
+    assert mine.symmetric_difference(ref).area < 1e-9 * ref.area
+    if name == "torus, flipped faces":  # a smooth closed surface: few faces are needed (measured 5 %)
+        assert fold_faces(xy, F).mean() < 0.2
+
+
+def test_a_fine_torus_is_not_convex():
+    """trimesh's own test calls a 1 M-face torus convex (its dihedral angles within its
+    tolerance); the volume against the hull's does not, and a sphere, a cylinder and a
+    box stay convex."""
+    from ibs_force.render.targets import is_convex_closed
+
+    fine = trimesh.creation.torus(1.0, 0.3, major_sections=1000, minor_sections=500)
+    assert fine.is_convex and not is_convex_closed(fine)  # the first: what we work around
+    for m in (trimesh.creation.icosphere(4), trimesh.creation.cylinder(1.0, 2.0, sections=64),
+              trimesh.creation.box()):
+        assert is_convex_closed(m)

@@ -49,6 +49,7 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     ref = force_exact(th, [study_silhouette_f(case, th.f)])
     out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
     out.update(bench_estimate(th, repeat))
+    out.update(bench_silhouette(th, quick))
     out["_rows"] = [
         ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
         ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
@@ -72,7 +73,42 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
         ("startup_over_numpy", "  estimate / baseline", "", ""),
         ("estimate_over_naive", "estimate / baseline", "", ""),
+        ("silhouette_90k_s", "truth's silhouette of a 90 k-face torus (faces at fold edges)", "s", ""),
+        ("silhouette_90k_all_faces_s", "  baseline: the union of every projected face", "s", "baseline"),
+        ("silhouette_90k_over_all_faces", "  silhouette / baseline", "", "must be < 1"),
+        ("silhouette_1M_s", "truth's silhouette of a 1 M-face torus", "s", "goal <= 20 s"),
+        ("silhouette_1M_peak_GB", "  peak memory of its process (after the 90 k runs)", "GB", "goal <= 4 GB"),
     ]
+    return out
+
+
+def bench_silhouette(th, quick: bool = False) -> dict:
+    """truth's silhouette builder on fine tori (non-convex, a real hole) against the union
+    of every projected face, and its time and memory at 1 M faces (skipped by --quick)."""
+    import resource
+
+    import shapely
+    import trimesh
+
+    from ibs_force.estimator.frames import project_from_apex
+    from ibs_force.render.targets import projected_union
+    from ibs_force.study import Pose
+
+    pose = Pose((0.0, 0.5, 8.0), (40.0, 20.0, 0.0))
+
+    def projected(n):
+        tm = trimesh.creation.torus(1.0, 0.3, major_sections=n, minor_sections=n // 2)
+        return project_from_apex(pose.to_T(np.asarray(tm.vertices)), th.f), np.asarray(tm.faces)
+
+    out = {}
+    xy, F = projected(300)
+    out["silhouette_90k_s"] = _median_time(lambda: projected_union(xy, F), 1 if quick else 3)
+    out["silhouette_90k_all_faces_s"] = _median_time(lambda: shapely.unary_union(shapely.polygons(xy[F])), 1)
+    out["silhouette_90k_over_all_faces"] = out["silhouette_90k_s"] / out["silhouette_90k_all_faces_s"]
+    if not quick:
+        xy, F = projected(1000)
+        out["silhouette_1M_s"] = _median_time(lambda: projected_union(xy, F), 1)
+        out["silhouette_1M_peak_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     return out
 
 

@@ -89,5 +89,6 @@ def bench_report(con, out: dict) -> None:
     t.add_column("time", justify="right")
     t.add_column("note")
     for key, label, unit, note in out["_rows"]:
-        t.add_row(label, f"{out[key]:.4g} {unit}", note)
+        if key in out:  # --quick leaves some out
+            t.add_row(label, f"{out[key]:.4g} {unit}", note)
     con.print(t)

@@ -41,7 +41,8 @@ class Quadrature:
     (the beam's Gaussian has width 1/sqrt(C) = 0.41 there). n_theta, n_r, n_split: polar
     rule on faces that the cut crosses (nodes per angular piece, radial nodes, pieces per
     interval between breakpoints). max_shadow_depth: how often a face that a shadow
-    edge crosses is split in four (non-convex meshes only)."""
+    edge crosses is split in four (non-convex meshes only), down to pieces of edge
+    cell / 2^max_shadow_depth at the finest (a fine mesh's faces are split fewer times)."""
 
     cell: float = 0.05
     n_theta: int = 6
@@ -139,7 +140,8 @@ FirstHit = Callable[[np.ndarray], np.ndarray]
 
 
 def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut: bool = True,
-               first_hit: Optional[FirstHit] = None, quad: Quadrature = Quadrature()) -> Method1Result:
+               first_hit: Optional[FirstHit] = None, quad: Quadrature = Quadrature(),
+               outward: bool = False) -> Method1Result:
     """Method 1 on a triangle mesh placed in T.
 
     V_T : (nv, 3) float, vertices in T, metres. faces : (nf, 3) int; counter-clockwise
@@ -148,7 +150,9 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     (n, 3) from the apex that returns the index of the first face hit (-1 for none): every
     face then counts where it is hit first, whatever its winding (non-watertight and
     multi-body meshes included); None means the mesh is convex with outward normals, so
-    that every face towards the apex is wholly lit.
+    that every face towards the apex is wholly lit. outward : the mesh is closed with
+    outward normals, so that faces turned away from the apex are never hit first (rays
+    are cast for the others only).
     """
     V_T = np.asarray(V_T, float)
     faces = np.asarray(faces)
@@ -165,19 +169,38 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     facing = np.einsum("ij,ij->i", nu, tri3.mean(axis=1)) < 0
     if first_hit is None:  # convex, outward normals: the faces towards the apex are lit
         front = keep & facing
+    elif outward:  # closed, outward: the faces towards the apex; the rays tell which are lit
+        front = keep & facing
     else:  # whatever the winding: every face, its normal towards the apex; the rays tell the first surface
         front = keep
         nu = np.where(facing[:, None], nu, -nu)
-    idx = np.nonzero(front)[0]
+    idx_all = np.nonzero(front)[0]
+    com = None if com_T is None else np.asarray(com_T, float)
+    F, T, n_nodes = np.zeros(3), np.zeros(3), 0
+    seen_lit = np.zeros(len(faces), bool)  # faces that some ray hits first (non-convex meshes)
+    for start in range(0, len(idx_all), FACES_PER_CHUNK):  # bounded memory on large meshes
+        idx = idx_all[start:start + FACES_PER_CHUNK]
+        dF_sum, dT_sum, n = _force_faces(th, tri3, nu, idx, com, cut, first_hit, quad, seen_lit)
+        F, T, n_nodes = F + dF_sum, T + dT_sum, n_nodes + n
+    idx = idx_all
+    n_front = len(idx) if first_hit is None else int(seen_lit.sum())
+    return Method1Result(F, None if com is None else T, n_front, n_nodes)
+
+
+#: method 1 takes a large mesh's faces this many at a time (its rays and nodes in memory)
+FACES_PER_CHUNK = 50_000
+
+
+def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, idx: np.ndarray, com, cut: bool,
+                 first_hit, quad: Quadrature, seen_lit: np.ndarray):
+    """Method 1's force (3,), torque (3,) and node count over the faces idx of the mesh
+    tri3 (m, 3, 3) with normals nu (m, 3); marks seen_lit (m,) where a ray hits first."""
     tri = tri3[idx, :, :2] / tri3[idx, :, 2:3] / th.tan_a0  # (n, 3, 2) normalised plane
     # front faces project counter-clockwise only if seen from their outer side: make sure
     area2 = _cross2(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     tri = np.where((area2 < 0)[:, None, None], tri[:, ::-1], tri)
-    com = None if com_T is None else np.asarray(com_T, float)
-
     F, T, n_nodes = np.zeros(3), np.zeros(3), 0
     parent = idx  # mesh face of each piece
-    seen_lit = np.zeros(len(faces), bool)  # faces that some ray hits first (non-convex meshes)
     for depth in range(quad.max_shadow_depth + 1):
         xi, w, piece = _nodes(tri, cut, quad)
         if len(xi) == 0:
@@ -192,8 +215,11 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
             n_lit = np.bincount(piece, lit, minlength=len(tri))
             n_all = np.bincount(piece, minlength=len(tri))
             mixed = (n_lit > 0) & (n_lit < n_all)
+            # a mixed piece is split until its edges reach the finest shadow cell
+            size = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2).max(axis=1)
+            mixed &= size > quad.cell * 2.0 ** -quad.max_shadow_depth
             w = w * lit
-            if not last:  # pieces wholly lit or dark are done; mixed ones are split
+            if not last:  # pieces wholly lit or dark (or as small as the finest cell) are done; mixed ones split
                 done = ~mixed[piece]
                 xi, w, f, omega = xi[done], w[done], f[done], omega[done]
         dF, p = _force_at_nodes(th, nu[f], tri3[f, 0], omega, w)
@@ -203,8 +229,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
         if last or not mixed.any():
             break
         tri, parent = _split4(tri[mixed]), np.repeat(parent[mixed], 4)
-    n_front = len(idx) if first_hit is None else int(seen_lit.sum())
-    return Method1Result(F, None if com is None else T, n_front, n_nodes)
+    return F, T, n_nodes
 
 
 def _split4(tri: np.ndarray) -> np.ndarray:

@@ -24,12 +24,15 @@ STUDY_MESH = {"cylinder": 512, "sphere": 7}
 
 @dataclass
 class Target:
-    """A mesh in frame M: vertices (n, 3) m, faces (m, 3) int (outward normals)."""
+    """A mesh in frame M: vertices (n, 3) m, faces (m, 3) int. convex: a convex closed
+    surface with outward normals. outward: closed, every face's normal outward (then no
+    face seen from its inner side is ever the first surface along a ray)."""
 
     name: str
     V_M: np.ndarray
     faces: np.ndarray
     convex: bool
+    outward: bool = False
     _tm: object = None  # trimesh.Trimesh, built on demand (rays, rendering)
 
     @property
@@ -49,7 +52,7 @@ def study_target(name: str, resolution: Optional[int] = None) -> Target:
     if shape is None:
         raise ValueError(f"unknown study target {name!r} (cylinder or sphere)")
     V, F = shape.mesh_M(resolution or STUDY_MESH[name])
-    return Target(name, V, F, convex=True)
+    return Target(name, V, F, convex=True, outward=True)
 
 
 #: metres per unit of a mesh file
@@ -79,11 +82,24 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
     if not np.all(np.isfinite(tm.vertices)):
         raise ValueError(f"mesh {path} has non-finite vertices")
     if tm.is_watertight:
-        trimesh.repair.fix_normals(tm)
+        trimesh.repair.fix_normals(tm, multibody=True)
     if com_M is None:
         com_M = tm.center_mass if tm.is_watertight and tm.is_volume else tm.triangles_center.mean(axis=0)
     V = (np.asarray(tm.vertices, float) - np.asarray(com_M, float)) * scale
-    return Target(path.stem, V, np.asarray(tm.faces, np.int64), convex=bool(tm.is_convex))
+    outward = bool(tm.is_volume)  # watertight, consistently wound, outward
+    return Target(path.stem, V, np.asarray(tm.faces, np.int64), convex=outward and is_convex_closed(tm),
+                  outward=outward)
+
+
+#: a closed mesh is convex if its volume is its convex hull's to this share (trimesh's own
+#: test passes a 1 M-face torus: its dihedral angles are all within its tolerance)
+CONVEX_VOLUME_REL = 1e-9
+
+
+def is_convex_closed(tm) -> bool:
+    """Whether a watertight trimesh (normals fixed) is convex: its volume that of its hull."""
+    hull = tm.convex_hull.volume
+    return bool(hull > 0 and abs(hull - abs(tm.volume)) <= CONVEX_VOLUME_REL * hull)
 
 
 def combine(*targets: Target, name: str = "assembly") -> Target:
@@ -116,15 +132,14 @@ def method1(th: Thruster, target: Target, pose: Pose, cut: bool = True,
     V_T = pose.to_T(target.V_M)
     hit = None if target.convex else first_hit_function(target, pose)
     return force_mesh(th, V_T, target.faces, com_T=np.asarray(pose.com_T, float), cut=cut,
-                      first_hit=hit, quad=quad)
+                      first_hit=hit, quad=quad, outward=target.outward)
 
 
 def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarray]:
     """Central projection of a mesh on the f-plane as oriented contours (metres):
     counter-clockwise outlines, clockwise holes. A convex target's projection is the
-    convex hull of its projected vertices (one outline); any other's, the shapely union
-    of its projected faces."""
-    import shapely
+    convex hull of its projected vertices (one outline); any other's, the union of its
+    projected faces (``projected_union``)."""
     from shapely.geometry import Polygon
 
     from ibs_force.estimator.frames import project_from_apex
@@ -135,11 +150,7 @@ def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarr
 
         return [convex_silhouette_f(pose.to_T(target.V_M), th.f)]
     xy = project_from_apex(pose.to_T(target.V_M), th.f)
-    tri = xy[target.faces]
-    area2 = np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
-                   - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
-    polys = shapely.polygons(tri[area2 > 1e-18 * max(1.0, np.abs(xy).max()) ** 2])
-    union = shapely.unary_union(polys)
+    union = projected_union(xy, target.faces)
     # the union of many triangles leaves slivers of rounding size: drop rings below
     # 1e-9 of the silhouette's area
     tiny = 1e-9 * union.area
@@ -150,3 +161,55 @@ def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarr
             out.extend(orient(np.asarray(r.coords)[:-1], hole=True) for r in g.interiors
                        if Polygon(r).area > tiny)
     return out
+
+
+def fold_faces(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Which faces (m,) bool touch an edge that may bound the union of the projected
+    triangles xy[faces]: an edge of one face only, of three or more, or of two faces on
+    the same side of it (a fold). An edge between two faces on opposite sides has their
+    union on both sides: it cannot bound it. Winding and normals play no part."""
+    e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2).reshape(-1, 2)
+    opp = faces[:, [2, 0, 1]].reshape(-1)  # each edge's opposite vertex
+    key = e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    start = np.r_[True, k[1:] != k[:-1]]
+    count = np.bincount(np.cumsum(start) - 1)[np.cumsum(start) - 1]
+    a, b, c = xy[e[order, 0]], xy[e[order, 1]], xy[opp[order]]
+    side = np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    bounding = count != 2
+    first = np.flatnonzero((count == 2) & start)  # a pair's first edge; its partner follows
+    fold = first[side[first] * side[first + 1] >= 0]  # both faces on one side (or one on the line)
+    bounding[fold] = bounding[fold + 1] = True
+    touch = np.zeros(len(e), bool)
+    touch[order] = bounding
+    return touch.reshape(-1, 3).any(axis=1)
+
+
+def projected_union(xy: np.ndarray, faces: np.ndarray):
+    """The union (shapely geometry) of the projected triangles xy[faces] (xy (n, 2),
+    faces (m, 3)). Only the faces at fold edges (``fold_faces``) can bound it: their union
+    is taken, and each region it encloses filled where a face inside covers it (the other
+    faces only tell which enclosed regions are holes). Scales with the silhouette's edges,
+    not the mesh's faces."""
+    import shapely
+
+    tri = xy[faces]
+    area2 = np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+                   - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+    faces = faces[area2 > 1e-18 * max(1.0, float(np.abs(xy).max())) ** 2]
+    rim = fold_faces(xy, faces)
+    part = shapely.unary_union(shapely.polygons(xy[faces[rim]]))
+    # the regions the fold faces enclose (holes of the union of them all, or between its
+    # pieces, which may touch at a vertex only): each lies wholly inside the silhouette
+    # or wholly outside it, for the silhouette's boundary is in ``part``
+    x0, y0, x1, y1 = part.bounds
+    box = shapely.box(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
+    rest = box.difference(part)
+    enclosed = [g for g in getattr(rest, "geoms", [rest]) if isinstance(g, shapely.Polygon)
+                and not g.exterior.intersects(box.exterior)]
+    if not enclosed or not np.any(~rim):
+        return part
+    tree = shapely.STRtree(shapely.polygons(xy[faces[~rim]]))
+    hit, _ = tree.query([g.representative_point() for g in enclosed], predicate="intersects")
+    return shapely.unary_union([part, *(enclosed[i] for i in np.unique(hit))])
