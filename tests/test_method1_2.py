@@ -249,3 +249,44 @@ def test_a_fine_torus_is_not_convex():
     for m in (trimesh.creation.icosphere(4), trimesh.creation.cylinder(1.0, 2.0, sections=64),
               trimesh.creation.box()):
         assert is_convex_closed(m)
+
+
+@pytest.mark.parametrize("name, k, coarse, fine", [("cylinder", 9, (16, 32, 64), 512), ("cylinder", 3, (16, 32), 512),
+                                                   ("sphere", 11, (2, 3, 4), 7), ("sphere", 10, (2, 3, 4), 7)])
+def test_a_faceted_outline_states_how_far_it_may_be_from_the_curved_body(th, name, k, coarse, fine):
+    """``facet_error_N`` against the truth of the curved body (a much finer mesh of it):
+    at every coarser resolution the force's true distance from the fine mesh's lies within
+    the stated bound, and the bound falls as the mesh is refined. A box's outline (sharp
+    edges) states none."""
+    from ibs_force.render.targets import facet_error_N
+
+    pose = get_case(name, k).pose
+    F_fine = force_exact(th, mesh_silhouette_f(th, study_target(name, fine), pose))
+    bounds = []
+    for res in coarse:
+        tgt = study_target(name, res)
+        sil = mesh_silhouette_f(th, tgt, pose)
+        bound, turn = facet_error_N(th, tgt, pose, sil)
+        assert np.all(np.abs(force_exact(th, sil) - F_fine) <= bound + 1e-12 * np.linalg.norm(F_fine)), res
+        assert 0 < turn < 30
+        bounds.append(float(np.max(bound)))
+    assert bounds[-1] < 0.5 * bounds[0]  # refined, the bound falls (sphere 11: 7.2e-2 -> 5.0e-3)
+    box = trimesh.creation.box((1.0, 1.0, 1.0))
+    tgt = Target("box", box.vertices, box.faces, convex=True, outward=True)
+    bpose = Pose((0.0, 0.3, 6.0), (30.0, 20.0, 0.0))
+    assert np.all(facet_error_N(th, tgt, bpose, mesh_silhouette_f(th, tgt, bpose))[0] == 0)
+
+
+def test_truth_warns_of_a_coarse_mesh(tmp_path, capsys):
+    """A 16-sided cylinder: one warning line with the bound; a box (sharp edges): none."""
+    from ibs_force.cli import main
+
+    trimesh.creation.cylinder(0.5, 1.5, sections=16).export(tmp_path / "c16.stl")
+    trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.stl")
+    assert main(["truth", "--target", str(tmp_path / "c16.stl"), "--com", "0,0.3,6", "--angles", "30,20,0"]) == 0
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "faceted" in err and "finer mesh" in err
+    assert main(["truth", "--target", str(tmp_path / "box.stl"), "--com", "0,0.3,6", "--angles", "30,20,0",
+                 "--json"]) == 0
+    cap = capsys.readouterr()
+    assert "faceted" not in cap.err and __import__("json").loads(cap.out)["facet_err_N"] == 0

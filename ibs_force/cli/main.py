@@ -70,7 +70,25 @@ def cmd_truth(args) -> int:
             f, t = out["force_N"][k], out["torque_Nm"][k]
             con.print(f"  {k:14s} F = [{f[0]: .6e}, {f[1]: .6e}, {f[2]: .6e}] N   "
                       f"T = [{t[0]: .6e}, {t[1]: .6e}, {t[2]: .6e}] N m")
+    warn = facet_warning(out)
+    if warn:
+        print(f"warning: {warn}", file=sys.stderr)
     return 0
+
+
+def facet_warning(out: dict):
+    """A sentence when ``truth``'s faceted outline may matter beyond method 1's own
+    accuracy (FORCE_REL_CONVERGED of |F|), else None."""
+    import numpy as np
+
+    from ibs_force.tolerances import FORCE_REL_CONVERGED
+
+    normF = float(np.linalg.norm(out["force_N"]["method1"]))
+    if normF == 0 or out["facet_err_N"] <= FORCE_REL_CONVERGED * normF:
+        return None
+    return (f"the mesh's outline is faceted (its faces turn by up to {out['facet_max_turn_deg']:.1f} degrees there): "
+            f"if it stands for a curved body, the force may be off by up to {100 * out['facet_err_N'] / normF:.2g} % "
+            f"of |F| (more than method 1's {FORCE_REL_CONVERGED:g}); give a finer mesh")
 
 
 # --- bench ----------------------------------------------------------------------------

@@ -38,13 +38,16 @@ def resolve_target(spec: str, case: int | None, com, angles, com_M=None, scale: 
 
 
 def truth(th, target, pose, cut: bool = True) -> dict:
-    from ibs_force.render.targets import mesh_silhouette_f, method1
+    """Methods 1 and 3 on a target at a pose, and how far a faceted outline may put them
+    from the curved body the mesh stands for (``facet_err_N``, ``facet_max_turn_deg``)."""
+    from ibs_force.render.targets import facet_error_N, mesh_silhouette_f, method1
 
     r1 = method1(th, target, pose, cut=cut)
     sil = mesh_silhouette_f(th, target, pose)
     F3 = force_exact(th, sil, cut=cut)
+    facet_N, turn_deg = facet_error_N(th, target, pose, sil, cut=cut)
     com = np.asarray(pose.com_T, float)
-    return {"target": target.name, "com_m": list(map(float, pose.com_T)),
+    return {"facet_err_N": float(np.max(facet_N)), "facet_max_turn_deg": turn_deg,"target": target.name, "com_m": list(map(float, pose.com_T)),
             "angles_deg": list(map(float, pose.angles_deg)), "cut": cut, "model": th.model,
             "force_N": {"method1": r1.force_N.tolist(), "method3_exact": F3.tolist()},
             "torque_Nm": {"method1": r1.torque_Nm.tolist(), "method3_exact": torque_from_force(com, F3).tolist()},

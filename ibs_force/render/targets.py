@@ -163,27 +163,114 @@ def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarr
     return out
 
 
+def _edge_faces(xy: np.ndarray, faces: np.ndarray):
+    """The mesh's edges as seen from the apex. Returns, over its edges e (k, 2) vertex
+    indices: the faces' count on each (k,), and for edges of exactly two faces, the
+    two faces (k, 2) (-1 elsewhere) and whether their third vertices project on the same
+    side of the edge (k,) (a fold; False elsewhere)."""
+    e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2).reshape(-1, 2)
+    opp = faces[:, [2, 0, 1]].reshape(-1)  # each edge's opposite vertex
+    face = np.repeat(np.arange(len(faces)), 3)
+    key = e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    start = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    count = np.diff(np.r_[start, len(k)])
+    a, b, c = xy[e[order, 0]], xy[e[order, 1]], xy[opp[order]]
+    side = np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    two = count == 2
+    pair_faces = np.full((len(start), 2), -1)
+    pair_faces[two] = np.c_[face[order][start[two]], face[order][start[two] + 1]]
+    fold = np.zeros(len(start), bool)
+    fold[two] = side[start[two]] * side[start[two] + 1] >= 0  # both on one side (or one on the line)
+    return e[order][start], count, pair_faces, fold, order, start
+
+
 def fold_faces(xy: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Which faces (m,) bool touch an edge that may bound the union of the projected
     triangles xy[faces]: an edge of one face only, of three or more, or of two faces on
     the same side of it (a fold). An edge between two faces on opposite sides has their
     union on both sides: it cannot bound it. Winding and normals play no part."""
-    e = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2).reshape(-1, 2)
-    opp = faces[:, [2, 0, 1]].reshape(-1)  # each edge's opposite vertex
-    key = e[:, 0].astype(np.int64) * (int(faces.max()) + 1) + e[:, 1]
-    order = np.argsort(key, kind="stable")
-    k = key[order]
-    start = np.r_[True, k[1:] != k[:-1]]
-    count = np.bincount(np.cumsum(start) - 1)[np.cumsum(start) - 1]
-    a, b, c = xy[e[order, 0]], xy[e[order, 1]], xy[opp[order]]
-    side = np.sign((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    bounding = count != 2
-    first = np.flatnonzero((count == 2) & start)  # a pair's first edge; its partner follows
-    fold = first[side[first] * side[first + 1] >= 0]  # both faces on one side (or one on the line)
-    bounding[fold] = bounding[fold + 1] = True
-    touch = np.zeros(len(e), bool)
-    touch[order] = bounding
+    _, count, _, fold, order, start = _edge_faces(xy, faces)
+    bounding = (count != 2) | fold  # per edge
+    per_slot = np.repeat(bounding, count)  # per (face, edge) slot, in sorted order
+    touch = np.zeros(3 * len(faces), bool)
+    touch[order] = per_slot
     return touch.reshape(-1, 3).any(axis=1)
+
+
+#: an outline edge whose two faces turn by less than this is taken as a facet of a curved
+#: surface (sharper ones as the body's own edges)
+FACET_MAX_TURN_DEG = 30.0
+
+
+def facet_error_N(th: Thruster, target: Target, pose: Pose, contours: list, cut: bool = True):
+    """How far the force may be from a curved body's that the mesh stands for: along the
+    outline, where two faces meet at a turn theta below FACET_MAX_TURN_DEG, the surface
+    between their vertices may bulge out by the sagitta w theta / 8 (w the faces' width
+    across the edge); where the outline itself turns by phi below it from one edge to the
+    next (a rim that is a polygon), the edge of length L by L phi / 8. Moving each such
+    outline edge out by its sagitta, projected onto the f-plane, changes the force by at
+    most sum |pressure| L s (``method3.boundary_pressure``).
+
+    contours : the mesh's silhouette (``mesh_silhouette_f``), f-plane metres.
+    Returns (the bound (3,) N, frame T, the largest such turn at the outline in degrees).
+    """
+    import shapely
+
+    from ibs_force.estimator.frames import project_from_apex
+    from ibs_force.estimator.method3 import boundary_pressure
+
+    V_T = pose.to_T(target.V_M)
+    xy = project_from_apex(V_T, th.f)
+    edges, count, pair, fold, _, _ = _edge_faces(xy, target.faces)
+    keep = fold | (count != 2)  # the edges that may lie on the outline
+    edges, pair, fold = edges[keep], pair[keep], fold[keep]
+    tri = V_T[target.faces[np.where(pair >= 0, pair, 0)]]  # (k, 2, 3, 3); the turn only where two faces fold
+    n = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
+    area2 = np.linalg.norm(n, axis=2)
+    n = n / np.maximum(area2, 1e-300)[..., None]
+    turn = np.where(fold, np.arccos(np.clip(np.abs(np.einsum("ki,ki->k", n[:, 0], n[:, 1])), 0.0, 1.0)),
+                    np.pi)  # winding-blind; an edge of one face (or of three) has no turn across it
+    L = np.linalg.norm(V_T[edges[:, 1]] - V_T[edges[:, 0]], axis=1)
+    mid_f = 0.5 * (xy[edges[:, 0]] + xy[edges[:, 1]])
+    ring = shapely.MultiLineString([np.vstack([c, c[:1]]) for c in contours]) if contours else None
+    if ring is None or not len(edges):
+        return np.zeros(3), 0.0
+    scale = th.f * th.tan_a0
+    on_outline = shapely.distance(shapely.points(mid_f), ring) <= 1e-9 * max(scale, float(np.abs(mid_f).max()))
+    # the outline's own turn at each end of an edge, between it and the next outline edge
+    # (3-D directions, either sense): a sharp rim that is itself a polygon standing for a curve
+    on = np.flatnonzero(on_outline & (L > 0))
+    d = V_T[edges[on, 1]] - V_T[edges[on, 0]]
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    rim_turn = np.full(len(edges), np.pi)
+    ends = np.r_[edges[on, 0], edges[on, 1]]
+    which = np.r_[on, on]
+    by_end = np.argsort(ends, kind="stable")
+    e_sorted, w_sorted = ends[by_end], which[by_end]
+    same = np.flatnonzero(e_sorted[1:] == e_sorted[:-1])  # two outline edges meeting at a vertex
+    pos = {int(v): i for i, v in enumerate(on)}
+    for i in same:
+        a, b = w_sorted[i], w_sorted[i + 1]
+        ang = float(np.arccos(np.clip(abs(d[pos[int(a)]] @ d[pos[int(b)]]), 0.0, 1.0)))
+        rim_turn[a] = min(rim_turn[a], ang) if rim_turn[a] < np.pi else ang
+        rim_turn[b] = min(rim_turn[b], ang) if rim_turn[b] < np.pi else ang
+    limit = np.radians(FACET_MAX_TURN_DEG)
+    across = on_outline & (turn < limit) & (L > 0)
+    along = on_outline & (rim_turn < limit) & (L > 0)
+    facet = across | along
+    if not facet.any():
+        return np.zeros(3), 0.0
+    w = area2 / np.maximum(L, 1e-300)[:, None]  # the faces' widths across the edge, metres
+    sag = np.where(across, w.mean(axis=1) * turn / 8.0, 0.0) + np.where(along, L * rim_turn / 8.0, 0.0)
+    sag = sag[facet]
+    z = 0.5 * (V_T[edges[facet, 0], 2] + V_T[edges[facet, 1], 2])
+    s_n = sag * th.f / z / scale  # the sagitta on the normalised plane
+    L_n = np.linalg.norm(xy[edges[facet, 1]] - xy[edges[facet, 0]], axis=1) / scale
+    dF = np.abs(boundary_pressure(th, mid_f[facet] / scale, cut)).T @ (L_n * s_n)
+    turns = np.r_[turn[across], rim_turn[along]]
+    return dF, float(np.degrees(turns.max()))
 
 
 def projected_union(xy: np.ndarray, faces: np.ndarray):
