@@ -288,6 +288,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     t5 = time.perf_counter()
     if cam.intrinsics_cov is not None and n:
         _diagnose_calibration(cam, sil, xy_P, xy_Q, outline, F, q, warnings, th, cut)
+    t6 = time.perf_counter()
     dist_warn = _distortion_warning(cam)
     if dist_warn:
         q.flags.append("distortion")
@@ -298,7 +299,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         warnings.append("the beam's cut cone leaves the camera's field of view: the force is a lower bound")
     T = None if com_T is None else torque_from_force(com_T, F)
     timings = {"segmentation": 1e3 * (t1 - t0), "contour": 1e3 * (t2 - t1), "projection": 1e3 * (t3 - t2),
-               "integration": 1e3 * (t4 - t3), "calibration": 1e3 * (time.perf_counter() - t5)}
+               "integration": 1e3 * (t4 - t3), "calibration": 1e3 * (t6 - t5)}
     return Estimate(F, T, sil.n_contours, warnings, q, timings, sil, None if outline is None else z_T)
 
 
