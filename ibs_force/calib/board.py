@@ -1,4 +1,5 @@
-"""Chessboards: geometry, and synthetic views through a camera file (with its distortion)."""
+"""Calibration boards (chessboard, asymmetric circle grid, ChArUco): geometry, and synthetic views
+through a camera file (with its distortion)."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
-"""Chessboard images -> intrinsics, distortion and their covariance (OpenCV) -> the camera file.
+"""Board images (chessboard, circle grid, ChArUco) -> intrinsics, distortion and their covariance
+(OpenCV) -> the camera file.
 
 The choices a calibration needs are made by evidence, on the user's own views:
 
@@ -322,18 +323,19 @@ def _rms(d: np.ndarray) -> float:
 
 def calibrate_images(images: dict, board: Board, model: str = "auto", refinement: str = "auto",
                      progress=None) -> Calibration:
-    """Calibrate one camera from views of a chessboard.
+    """Calibrate one camera from views of a board.
 
     Parameters
     ----------
     images : dict
         View name -> grey image (h, w), all of one size.
     board : Board
-        The board's inner corners and square.
+        The board: pattern, corners or circles, square (metres).
     model : str
         "auto" (chosen by held-out error), or one of MODELS.
     refinement : str
-        "auto" (chosen by held-out error), or one of REFINEMENTS.
+        "auto" (chosen by held-out error), or one of REFINEMENTS (chessboards; circle
+        centres and ChArUco corners are taken as their detectors give them).
     progress : callable or None
         Called once per view searched.
 
