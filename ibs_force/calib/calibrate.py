@@ -100,7 +100,7 @@ class Calibration:
 
     def std(self) -> dict:
         """Parameter name -> 1-sigma, for the parameters the model fits."""
-        s = np.sqrt(np.diag(self.camera.intrinsics_cov))
+        s = self.camera.intrinsics_std
         return {n: float(v) for n, v in zip(INTRINSIC_NAMES, s) if n in MODEL_PARAMS[self.model]}
 
     def to_json(self) -> dict:

@@ -47,8 +47,9 @@ def truth(th, target, pose, cut: bool = True) -> dict:
     F3 = force_exact(th, sil, cut=cut)
     facet_N, turn_deg = facet_error_N(th, target, pose, sil, cut=cut)
     com = np.asarray(pose.com_T, float)
-    return {"facet_err_N": float(np.max(facet_N)), "facet_max_turn_deg": turn_deg,"target": target.name, "com_m": list(map(float, pose.com_T)),
+    return {"target": target.name, "com_m": list(map(float, pose.com_T)),
             "angles_deg": list(map(float, pose.angles_deg)), "cut": cut, "model": th.model,
             "force_N": {"method1": r1.force_N.tolist(), "method3_exact": F3.tolist()},
             "torque_Nm": {"method1": r1.torque_Nm.tolist(), "method3_exact": torque_from_force(com, F3).tolist()},
-            "contours": len(sil), "front_faces": r1.n_front_faces}
+            "contours": len(sil), "front_faces": r1.n_front_faces,
+            "facet_err_N": float(np.max(facet_N)), "facet_max_turn_deg": turn_deg}

@@ -75,19 +75,24 @@ class Camera:
         return bool(np.any(self.dist != 0))
 
     @property
-    def K_std(self) -> np.ndarray | None:
-        """(3, 3) standard deviations of K's entries (px), or None without a covariance."""
+    def intrinsics_std(self) -> np.ndarray | None:
+        """(4 + len(dist),) standard deviations of fx, fy, cx, cy, *dist, or None without a
+        covariance."""
         if self.intrinsics_cov is None:
             return None
-        s = np.sqrt(np.clip(np.diag(self.intrinsics_cov), 0.0, None))
-        return np.array([[s[0], 0.0, s[2]], [0.0, s[1], s[3]], [0.0, 0.0, 0.0]])
+        return np.sqrt(np.clip(np.diag(self.intrinsics_cov), 0.0, None))
+
+    @property
+    def K_std(self) -> np.ndarray | None:
+        """(3, 3) standard deviations of K's entries (px), or None without a covariance."""
+        s = self.intrinsics_std
+        return None if s is None else np.array([[s[0], 0.0, s[2]], [0.0, s[1], s[3]], [0.0, 0.0, 0.0]])
 
     @property
     def dist_std(self) -> np.ndarray | None:
         """Standard deviations of the distortion coefficients (like dist), or None."""
-        if self.intrinsics_cov is None:
-            return None
-        return np.sqrt(np.clip(np.diag(self.intrinsics_cov)[4:], 0.0, None))
+        s = self.intrinsics_std
+        return None if s is None else s[4:]
 
     def with_intrinsics(self, p: np.ndarray) -> "Camera":
         """The same camera with intrinsics p = (fx, fy, cx, cy, *dist) (its pose kept)."""

@@ -303,6 +303,12 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     return Estimate(F, T, sil.n_contours, warnings, q, timings, sil, None if outline is None else z_T)
 
 
+def _force_scale(F: np.ndarray, th: Thruster, cut: bool) -> float:
+    """|F|, N, or ERR_FLOOR_THRUST of the thrust if that is larger: what shares of the
+    force are taken of (a target the beam hardly reaches has a tiny |F|)."""
+    return max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+
+
 def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m):
     """Segments P_px -> Q_px (n, 2) pixels onto the f-plane as the apex sees them: through
     the camera at the apex, or lifted with the depth image or the range (``offset``).
@@ -359,7 +365,7 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
     to ``force_err_N``; warnings where they matter."""
     from ibs_force.estimator import offset
 
-    normF = max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    normF = _force_scale(F, th, cut)
     scale = th.f * th.tan_a0
     P_n, Q_n = outline.xy_P / scale, outline.xy_Q / scale
     L_n = np.linalg.norm(Q_n - P_n, axis=1)
@@ -447,7 +453,7 @@ def _diagnose_calibration(cam: Camera, sil: Silhouette, xy_P: np.ndarray, xy_Q: 
     err = float(np.sqrt(np.max(np.sum(dF**2, axis=1))))
     q.force_err_calib_N = err
     q.force_err_N = float(np.hypot(q.force_err_N, err))
-    normF = max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    normF = _force_scale(F, th, cut)
     if err > CALIB_SHARE_WARN * normF:
         warnings.append(f"the camera's calibration is uncertain enough to move the force by {100 * err / normF:.2f} % "
                         "of |F| (1 sigma): calibrate with more or wider views of the board")
@@ -508,7 +514,7 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
     fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * sum_fb
     if q.thin_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
         fb_N = np.maximum(fb_N, 0.5 * q.thin_share * np.abs(F))
-    floor = ERR_FLOOR_REL * max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
+    floor = ERR_FLOOR_REL * _force_scale(F, th, cut)
     q.force_err_N = float(max(np.max(np.sqrt(sys_N**2 + rand_N**2) + fb_N), floor))
     # warnings
     if q.contrast_sigma < CONTRAST_WARN:

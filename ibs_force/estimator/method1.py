@@ -182,8 +182,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
         idx = idx_all[start:start + FACES_PER_CHUNK]
         dF_sum, dT_sum, n = _force_faces(th, tri3, nu, idx, com, cut, first_hit, quad, seen_lit)
         F, T, n_nodes = F + dF_sum, T + dT_sum, n_nodes + n
-    idx = idx_all
-    n_front = len(idx) if first_hit is None else int(seen_lit.sum())
+    n_front = len(idx_all) if first_hit is None else int(seen_lit.sum())
     return Method1Result(F, None if com is None else T, n_front, n_nodes)
 
 

@@ -244,18 +244,18 @@ def facet_error_N(th: Thruster, target: Target, pose: Pose, contours: list, cut:
     on = np.flatnonzero(on_outline & (L > 0))
     d = V_T[edges[on, 1]] - V_T[edges[on, 0]]
     d /= np.linalg.norm(d, axis=1)[:, None]
-    rim_turn = np.full(len(edges), np.pi)
     ends = np.r_[edges[on, 0], edges[on, 1]]
-    which = np.r_[on, on]
+    which = np.r_[np.arange(len(on)), np.arange(len(on))]  # the outline edge (of ``on``) at each end
     by_end = np.argsort(ends, kind="stable")
     e_sorted, w_sorted = ends[by_end], which[by_end]
     same = np.flatnonzero(e_sorted[1:] == e_sorted[:-1])  # two outline edges meeting at a vertex
-    pos = {int(v): i for i, v in enumerate(on)}
-    for i in same:
-        a, b = w_sorted[i], w_sorted[i + 1]
-        ang = float(np.arccos(np.clip(abs(d[pos[int(a)]] @ d[pos[int(b)]]), 0.0, 1.0)))
-        rim_turn[a] = min(rim_turn[a], ang) if rim_turn[a] < np.pi else ang
-        rim_turn[b] = min(rim_turn[b], ang) if rim_turn[b] < np.pi else ang
+    a, b = w_sorted[same], w_sorted[same + 1]
+    ang = np.arccos(np.clip(np.abs(np.einsum("ki,ki->k", d[a], d[b])), 0.0, 1.0))
+    turn_on = np.full(len(on), np.pi)
+    np.minimum.at(turn_on, a, ang)
+    np.minimum.at(turn_on, b, ang)
+    rim_turn = np.full(len(edges), np.pi)
+    rim_turn[on] = turn_on
     limit = np.radians(FACET_MAX_TURN_DEG)
     across = on_outline & (turn < limit) & (L > 0)
     along = on_outline & (rim_turn < limit) & (L > 0)
