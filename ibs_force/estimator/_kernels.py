@@ -229,6 +229,87 @@ def edge_sums(P_n, Q_n, L_px, fallback, C, tan_a0, cut):
 
 
 @njit(cache=True, error_model="numpy")
+def block_samples(gray, step, nb):
+    """``contour.estimate_levels``' samples: every step-th pixel of gray (h, w) in both
+    directions, z (k,) float32 in raster order; their 0.1th and 99.9th percentiles; and on
+    an nb x nb grid of blocks of them (block i nb + j: rows i, columns j), each block's
+    centre (u, v) in pixels and 10th and 1st percentiles, pts (nb^2, 4), and 50th, (nb^2,)."""
+    h, w = gray.shape
+    hs, ws = (h + step - 1) // step, (w + step - 1) // step
+    z = np.empty(hs * ws, np.float32)
+    for i in range(hs):
+        for j in range(ws):
+            z[i * ws + j] = gray[i * step, j * step]
+    ends = np.percentile(z, np.array([0.1, 99.9]))
+    bh, bw = max(1, hs // nb), max(1, ws // nb)
+    pts = np.empty((nb * nb, 4))
+    q50 = np.empty(nb * nb)
+    buf = np.empty(bh * bw, np.float32)
+    qs = np.array([1.0, 10.0, 50.0])
+    for bi in range(nb):
+        for bj in range(nb):
+            k = 0
+            for i in range(bi * bh, min((bi + 1) * bh, hs)):
+                for j in range(bj * bw, min((bj + 1) * bw, ws)):
+                    buf[k] = z[i * ws + j]
+                    k += 1
+            b = bi * nb + bj
+            pts[b, 0] = (bj + 0.5) * bw * step
+            pts[b, 1] = (bi + 0.5) * bh * step
+            if k == 0:  # fewer sample rows or columns than blocks
+                pts[b, 2] = pts[b, 3] = q50[b] = ends[0]
+                continue
+            q = np.percentile(buf[:k], qs)
+            pts[b, 2] = q[1]
+            pts[b, 3] = q[0]
+            q50[b] = q[2]
+    return z, ends[0], ends[1], pts, q50
+
+
+@njit(cache=True, error_model="numpy")
+def undistort_points(uv, fx, fy, cx, cy, dist, iterations, tol):
+    """OpenCV's lens model inverted, point by point: pixels uv (n, 2) -> undistorted
+    normalised coordinates (n, 2) (``camera.pixels_to_normalised``). dist: k1, k2, p1, p2,
+    k3[, k4, k5, k6]. Newton's method on the forward model from the distorted point, with
+    its exact Jacobian, until the step is below tol (normalised units) or after
+    ``iterations``: 3-5 steps where OpenCV's fixed-point iteration takes tens."""
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    k4 = k5 = k6 = 0.0
+    if dist.shape[0] >= 8:
+        k4, k5, k6 = dist[5], dist[6], dist[7]
+    out = np.empty((uv.shape[0], 2))
+    for i in range(uv.shape[0]):
+        xd = (uv[i, 0] - cx) / fx
+        yd = (uv[i, 1] - cy) / fy
+        x, y = xd, yd
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+            ib = 1.0 / b
+            c = a * ib
+            dc = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) - c * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) * ib
+            fx_ = x * c + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+            fy_ = y * c + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
+            j11 = c + 2 * x * x * dc + 2 * p1 * y + 6 * p2 * x
+            j12 = 2 * x * y * dc + 2 * p1 * x + 2 * p2 * y
+            j22 = c + 2 * y * y * dc + 6 * p1 * y + 2 * p2 * x  # (j21 = j12)
+            det = j11 * j22 - j12 * j12
+            if det == 0.0 or not math.isfinite(det):
+                break
+            idet = 1.0 / det
+            sx = (j22 * fx_ - j12 * fy_) * idet
+            sy = (j11 * fy_ - j12 * fx_) * idet
+            x -= sx
+            y -= sy
+            if abs(sx) + abs(sy) <= tol:
+                break
+        out[i, 0] = x
+        out[i, 1] = y
+    return out
+
+
+@njit(cache=True, error_model="numpy")
 def fit_plane(u, v, z, sel):
     """Least-squares plane z = a + b u + c v over the samples where sel (k,) bool:
     (3,) (normal equations about the samples' mean); the median, flat, where they do not
@@ -303,6 +384,63 @@ def refine_space(u, v, z, plane, noise, quantum, tilt_max, w, h, mad_quanta):
 
 
 @njit(cache=True, error_model="numpy")
+def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
+    """``contour.edge_psf_sigma``, compiled: over up to n boundary pixels bpix (k, 2) (x, y)
+    evenly spaced, at least window_max + 1 pixels from the image's border: (median sigma,
+    the largest of the medians over four direction ranges holding at least dir_min and
+    an eighth of the edges), pixels; (0, 0) without edges."""
+    h, w = img.shape
+    mg = window_max + 1
+    inside = np.empty(bpix.shape[0], np.int64)
+    k_in = 0
+    for k in range(bpix.shape[0]):
+        x, y = bpix[k, 0], bpix[k, 1]
+        if x >= mg and x < w - mg and y >= mg and y < h - mg:
+            inside[k_in] = k
+            k_in += 1
+    if k_in == 0:
+        return 0.0, 0.0
+    m = min(n, k_in)
+    r = np.empty(m, np.int64)
+    c = np.empty(m, np.int64)
+    along_u = np.empty(m, np.bool_)
+    cos2 = np.empty(m)
+    gx = np.empty(m)
+    gy = np.empty(m)
+    step = (k_in - 1) / (m - 1) if m > 1 else 0.0
+    for q in range(m):  # evenly spaced: np.linspace(0, k_in - 1, m), floored
+        k = inside[k_in - 1 if q == m - 1 else int(q * step)]
+        r[q], c[q] = bpix[k, 1], bpix[k, 0]
+        gx[q] = float(img[r[q], c[q] + 1]) - float(img[r[q], c[q] - 1])
+        gy[q] = float(img[r[q] + 1, c[q]]) - float(img[r[q] - 1, c[q]])
+        g2 = gx[q] * gx[q] + gy[q] * gy[q]
+        along_u[q] = abs(gx[q]) >= abs(gy[q])
+        cos2[q] = (gx[q] * gx[q] if along_u[q] else gy[q] * gy[q]) / (g2 if g2 > 0 else 1.0)
+    sig2, good = edge_spreads(img, r, c, along_u, cos2, 6, pixel_var)  # a first look, then a window to fit
+    if good.any():
+        W = int(min(max(math.ceil(4 * math.sqrt(max(np.median(sig2[good]), 0.0))) + 2, 3), window_max))
+        if W != 6:
+            sig2, good = edge_spreads(img, r, c, along_u, cos2, W, pixel_var)
+    if not good.any():
+        return 0.0, 0.0
+    sg = np.sqrt(np.maximum(sig2[good], 0.0))
+    ang = np.empty(sg.shape[0], np.int64)
+    g = 0
+    for q in range(m):
+        if good[q]:
+            a = math.atan2(gy[q], gx[q]) % math.pi
+            ang[g] = int(math.floor(a / (math.pi / 4) + 0.5)) % 4
+            g += 1
+    med = np.median(sg)
+    hi = -1.0
+    for a in range(4):
+        sel = sg[ang == a]
+        if sel.shape[0] >= max(dir_min, sg.shape[0] // 8):
+            hi = max(hi, np.median(sel))
+    return med, (hi if hi >= 0 else med)
+
+
+@njit(cache=True, error_model="numpy")
 def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
     """Per boundary pixel (r[k], c[k]): the variance across the edge (``contour.edge_psf_sigma``)
     from the profile of 2 W + 1 pixels along the row (along_u) or the column: the spread of
@@ -351,52 +489,51 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
     return sig2, good
 
 
-#: entries of the crossings' cache (a power of 2): direct-mapped, small enough to stay in cache
-MEMO_SIZE = 1 << 13
+#: the sub-pixel crossings are needed in blocks of 2**FINE_SHIFT pixels (``boundary_segments``' fine)
+FINE_SHIFT = 3
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _memo_crossing(keys, store, kind, img, r, c, dr, dc, half, j0, bgp, thr):
-    """``_crossing`` of the line of pixel centres from (r, c) along +u (kind 0) or +v
-    (kind 1), kept in a small direct-mapped cache (keys (MEMO_SIZE,), store (MEMO_SIZE, 3)):
-    the two cells that share a crossing are met one after the other along the contour, so
-    the second reads it; a collision only costs a recomputation."""
-    key = ((r + 2) * (img.shape[1] + 4) + (c + 2)) * 2 + kind
-    slot = (key * 2654435761) & (MEMO_SIZE - 1)
-    if keys[slot] == key:
-        return store[slot, 0], store[slot, 1], store[slot, 2] > 0.0
-    a, x, ok = _crossing(img, r, c, dr, dc, half, j0, bgp, thr)
-    keys[slot] = key
-    store[slot, 0] = a
-    store[slot, 1] = x
-    store[slot, 2] = 1.0 if ok else 0.0
-    return a, x, ok
+def _crossing_id(xid, xs, n_x, r, c, kind):
+    """The index of the crossing on the line of pixel centres from (r, c) along +u (kind
+    0) or +v (kind 1), r, c >= -1: from ``xid`` ((H + 2, W + 2, 2) int32, -1 where none
+    yet), or the next index n_x, its line written to ``xs`` (k, 3) (r, c, kind).
+    Returns (index, the next free index)."""
+    q = xid[r + 1, c + 1, kind]
+    if q >= 0:
+        return q, n_x
+    xid[r + 1, c + 1, kind] = n_x
+    xs[n_x, 0] = r
+    xs[n_x, 1] = c
+    xs[n_x, 2] = kind
+    return n_x, n_x + 1
 
 
 @njit(cache=True, error_model="numpy")
-def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visited):
+def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, fine, visited, xid):
     """Oriented boundary segments (target on the left) of marching squares over the cells
-    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once, a crossing two
-    cells share mostly once (``_memo_crossing``).
+    around the boundary pixels ``bpix`` (n, 2) int (x, y), each cell once, each crossing
+    once: the cells are walked first, naming the crossings each segment joins; then the
+    crossings are placed (``_crossing``), in one loop of their own.
 
     img, mask : (H, W) image and its 0/1 mask (outside: space). table : (16, 2, 2) edge
     pairs per code (-1: none); saddle : the same with a lit centre. half, j0 : the area
     sums' half-window and the plateau's start (``_area_sum``). bgp : (3,) space's level
     as a plane b0 + b_u u + b_v v; thr : the mask's threshold above it.
-    visited : (H + 1, W + 1) uint8 scratch, all zero, left all zero.
+    fine : (ceil(H / 2**FINE_SHIFT), ceil(W / 2**FINE_SHIFT)) uint8, 1 for the blocks whose
+    crossings are placed to sub-pixel accuracy; elsewhere the pixels' midpoint serves.
+    visited : (H + 1, W + 1) uint8 and xid : (H + 2, W + 2, 2) int32 scratch, all zero and
+    all -1, left so.
     Returns P, Q (m, 2) in (u, v) pixels, and fallback (m,) uint8: how many of the
     segment's two ends came from the fallback (thin parts, corners).
     """
     n = bpix.shape[0]
-    P = np.empty((8 * n, 2))
-    Q = np.empty((8 * n, 2))
-    fb = np.empty(8 * n, np.uint8)
+    ends = np.empty((8 * n, 2), np.int64)
     seen = np.empty(4 * n, np.int64)
-    keys = np.full(MEMO_SIZE, -1, np.int64)
-    store = np.empty((MEMO_SIZE, 3))
+    xs = np.empty((16 * n, 3), np.int64)  # at most 4 cells per pixel, 4 crossings per cell
     n_seen = 0
-    pts = np.empty((4, 2))
-    bad = np.zeros(4, np.uint8)
+    n_x = 0
+    ids = np.empty(4, np.int64)
     m = 0
     for k in range(n):
         for di in range(-1, 1):
@@ -416,25 +553,13 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
                 if code == 0 or code == 15:
                     continue
                 if b0 != b1:  # row i, from (i, j) along +u
-                    a, x, ok = _memo_crossing(keys, store, 0, img, i, j, 0, 1, half, j0, bgp, thr)
-                    pts[0, 0] = j + a
-                    pts[0, 1] = i + x
-                    bad[0] = 0 if ok else 1
+                    ids[0], n_x = _crossing_id(xid, xs, n_x, i, j, 0)
                 if b1 != b2:  # column j + 1, from (i, j + 1) along +v
-                    a, x, ok = _memo_crossing(keys, store, 1, img, i, j + 1, 1, 0, half, j0, bgp, thr)
-                    pts[1, 0] = j + 1 + x
-                    pts[1, 1] = i + a
-                    bad[1] = 0 if ok else 1
+                    ids[1], n_x = _crossing_id(xid, xs, n_x, i, j + 1, 1)
                 if b3 != b2:  # row i + 1
-                    a, x, ok = _memo_crossing(keys, store, 0, img, i + 1, j, 0, 1, half, j0, bgp, thr)
-                    pts[2, 0] = j + a
-                    pts[2, 1] = i + 1 + x
-                    bad[2] = 0 if ok else 1
+                    ids[2], n_x = _crossing_id(xid, xs, n_x, i + 1, j, 0)
                 if b0 != b3:  # column j
-                    a, x, ok = _memo_crossing(keys, store, 1, img, i, j, 1, 0, half, j0, bgp, thr)
-                    pts[3, 0] = j + x
-                    pts[3, 1] = i + a
-                    bad[3] = 0 if ok else 1
+                    ids[3], n_x = _crossing_id(xid, xs, n_x, i, j, 1)
                 tab = table
                 if code == 5 or code == 10:
                     centre = 0.25 * (_px(img, i, j, bgp) + _px(img, i, j + 1, bgp) + _px(img, i + 1, j, bgp)
@@ -445,17 +570,37 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, visite
                     e_from = tab[code, s, 0]
                     if e_from < 0:
                         continue
-                    e_to = tab[code, s, 1]
-                    P[m, 0] = pts[e_from, 0]
-                    P[m, 1] = pts[e_from, 1]
-                    Q[m, 0] = pts[e_to, 0]
-                    Q[m, 1] = pts[e_to, 1]
-                    fb[m] = bad[e_from] + bad[e_to]
+                    ends[m, 0] = ids[e_from]
+                    ends[m, 1] = ids[tab[code, s, 1]]
                     m += 1
+    # the crossings, each once
+    X = np.empty((n_x, 2))
+    bad = np.empty(n_x, np.uint8)
+    h, w = img.shape
+    for q in range(n_x):
+        r, c, kind = xs[q, 0], xs[q, 1], xs[q, 2]
+        dr, dc = kind, 1 - kind
+        if fine[min(max(r, 0), h - 1) >> FINE_SHIFT, min(max(c, 0), w - 1) >> FINE_SHIFT]:
+            a, x, ok = _crossing(img, r, c, dr, dc, half, j0, bgp, thr)
+        else:
+            a, x, ok = 0.5, 0.0, True
+        X[q, 0] = c + a * dc + x * dr
+        X[q, 1] = r + a * dr + x * dc
+        bad[q] = 0 if ok else 1
+        xid[r + 1, c + 1, kind] = -1
+    P = np.empty((m, 2))
+    Q = np.empty((m, 2))
+    fb = np.empty(m, np.uint8)
+    for k in range(m):
+        P[k, 0] = X[ends[k, 0], 0]
+        P[k, 1] = X[ends[k, 0], 1]
+        Q[k, 0] = X[ends[k, 1], 0]
+        Q[k, 1] = X[ends[k, 1], 1]
+        fb[k] = bad[ends[k, 0]] + bad[ends[k, 1]]
     flat = visited.ravel()
     for k in range(n_seen):
         flat[seen[k]] = 0
-    return P[:m], Q[:m], fb[:m]
+    return P, Q, fb
 
 
 @njit(cache=True, error_model="numpy")

@@ -19,7 +19,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator._kernels import ACROSS_BLURRED, boundary_segments, fit_plane, refine_space
+from ibs_force.estimator._kernels import (ACROSS_BLURRED, FINE_SHIFT, block_samples, boundary_segments, fit_plane,
+                                         refine_space)
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
 SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
@@ -31,6 +32,7 @@ SPACE_BLOCKS = 4  # space's level is fitted as a plane to blocks of a 4 x 4 grid
 GLOW_MAX = 0.5  # a glow changes space's level by at most this share of the data's range
 SAMPLES = 64  # the statistics use about this many samples per image side
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
+EDGE_DIR_MIN = 30  # edges a direction's median needs (and an eighth of all)
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
 PIXEL_VAR = 0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
 
@@ -166,10 +168,10 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     """
     h, w = gray.shape
     step = max(1, min(h, w) // SAMPLES)
-    sub = gray[::step, ::step].astype(np.float32)
-    vv, uu = np.mgrid[0:h:step, 0:w:step].astype(np.float32)
-    z = sub.ravel()
-    lo, top = (float(x) for x in np.percentile(z, (0.1, 99.9)))
+    nb = SPACE_BLOCKS
+    z, lo, top, pts, q50 = block_samples(gray, step, nb)  # every step-th pixel, percentiles
+    lo, top = float(lo), float(top)
+    uu, vv = _sample_grid(h, w, step)
     quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
     centre = ((w - 1) / 2.0, (h - 1) / 2.0)
     if threshold is not None:
@@ -178,20 +180,14 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
         below = z[z < threshold]
         bg = float(np.median(below)) if below.size else float(lo)
         return Levels(bg, float(threshold), 0.0, 0.0, 0.0, centre, top, quantum)
-    # 1. the lower envelope of the blocks
-    nb = SPACE_BLOCKS
-    bh, bw = max(1, sub.shape[0] // nb), max(1, sub.shape[1] // nb)
-    blocks = sub[:bh * nb, :bw * nb].reshape(nb, bh, nb, bw).transpose(0, 2, 1, 3).reshape(nb * nb, bh * bw)
-    q01, q10, q50 = np.percentile(blocks, (1, 10, 50), axis=1)
-    jj, ii = np.meshgrid(np.arange(nb), np.arange(nb))
-    pts = np.c_[(jj.ravel() + 0.5) * bw * step, (ii.ravel() + 0.5) * bh * step, q10, q01]
-    spread = (q50 - q10) / 1.2816  # a Gaussian's sigma if the block is space
+    # 1. the lower envelope of the blocks (pts: u, v, 10th and 1st percentiles)
+    spread = (q50 - pts[:, 2]) / 1.2816  # a Gaussian's sigma if the block is space
     tol = max(THRESHOLD_RANGE * (top - lo), 4 * quantum)
     tilt_max = GLOW_MAX * (top - lo)
     plane = _lower_envelope_plane(pts, tol, tilt_max, (w, h))
     noise0 = max(float(spread.min()), quantum)
     # 2. the pixels near the plane are space: refit, noise from their spread
-    plane, noise = _refine_space(uu.ravel(), vv.ravel(), z, plane, noise0, quantum, tilt_max, (w, h))
+    plane, noise = _refine_space(uu, vv, z, plane, noise0, quantum, tilt_max, (w, h))
     # 3. space is the darkest thing in view: where pixels lie far below that plane, space
     #    is a small part of the frame that the samples missed; it is found again among them
     import cv2
@@ -209,6 +205,14 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
     offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
     return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
+
+
+@lru_cache(maxsize=4)
+def _sample_grid(h: int, w: int, step: int) -> tuple:
+    """(u, v) (k,) float64 of ``estimate_levels``' samples, every step-th pixel of an h x w
+    image in raster order."""
+    vv, uu = np.mgrid[0:h:step, 0:w:step].astype(np.float64)
+    return uu.ravel(), vv.ravel()
 
 
 @lru_cache(maxsize=1)
@@ -268,34 +272,9 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[fl
     (a symmetric PSF's half is enough, and the target's shading lies on the other side),
     times cos^2 of the angle between the line and the normal, is the edge's variance
     across it, less the pixel's own (``PIXEL_VAR``)."""
-    h, w = gray.shape
-    m = EDGE_WINDOW_MAX + 1  # the image's border is no edge of the target
-    bpix = bpix[(bpix[:, 0] >= m) & (bpix[:, 0] < w - m) & (bpix[:, 1] >= m) & (bpix[:, 1] < h - m)]
-    if len(bpix) == 0:
-        return 0.0, 0.0
-    idx = np.linspace(0, len(bpix) - 1, min(n, len(bpix))).astype(np.int64)
-    c, r = bpix[idx, 0], bpix[idx, 1]
-    img = gray  # indexed as it is, the samples converted (a whole-image copy costs more than the rest)
-    cl = lambda a, m: np.clip(a, 0, m - 1)  # noqa: E731
-    f32 = np.float32  # the per-sample profiles: estimator._kernels.edge_spreads
-    gx = img[r, cl(c + 1, w)].astype(f32) - img[r, cl(c - 1, w)]
-    gy = img[cl(r + 1, h), c].astype(f32) - img[cl(r - 1, h), c]
-    g2 = gx * gx + gy * gy
-    along_u = np.abs(gx) >= np.abs(gy)
-    cos2 = np.where(along_u, gx * gx, gy * gy) / np.where(g2 > 0, g2, 1.0)
-    from ibs_force.estimator._kernels import edge_spreads
+    from ibs_force.estimator._kernels import edge_psf
 
-    sig2, good = edge_spreads(img, r, c, along_u, cos2, 6, PIXEL_VAR)  # a first look, then a window to fit
-    W = int(np.clip(np.ceil(4 * np.sqrt(max(np.median(sig2[good]) if good.any() else 0.0, 0.0))) + 2, 3,
-                    EDGE_WINDOW_MAX))
-    if W != 6:
-        sig2, good = edge_spreads(img, r, c, along_u, cos2, W, PIXEL_VAR)
-    if not good.any():
-        return 0.0, 0.0
-    s = np.sqrt(np.clip(sig2[good], 0.0, None))
-    ang = np.floor((np.arctan2(gy[good], gx[good]) % np.pi) / (np.pi / 4) + 0.5).astype(int) % 4
-    by_dir = [np.median(s[ang == a]) for a in range(4) if (ang == a).sum() >= max(30, len(s) // 8)]
-    return float(np.median(s)), float(max(by_dir, default=np.median(s)))
+    return edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN)
 
 
 def half_window(psf_sigma_px: float) -> int:
@@ -312,12 +291,28 @@ def half_window(psf_sigma_px: float) -> int:
 _SCRATCH: dict = {}
 
 
-def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None) -> Silhouette:
+def fine_blocks_shape(width: int, height: int) -> tuple:
+    """(rows, columns) of the blocks of ``silhouette``'s ``fine`` for an image of width x height."""
+    b = 1 << FINE_SHIFT
+    return (height + b - 1) // b, (width + b - 1) // b
+
+
+@lru_cache(maxsize=8)
+def _all_fine(shape: tuple) -> np.ndarray:
+    return np.ones(shape, np.uint8)
+
+
+def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None,
+               fine: np.ndarray | None = None) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
     Outside the image counts as space, so a target cut by the border is closed along the
     border (``on_border`` says where). ``psf_sigma_px``: the optics'
     blur if known; by default measured on the image's own edges (``edge_psf_sigma``).
+    ``fine``: (``fine_blocks_shape``) uint8, 1 for the blocks of 2**FINE_SHIFT pixels
+    whose edges are placed to sub-pixel accuracy; in the others each crossing is the
+    midpoint of its two pixels (to half a pixel: where the force does not depend on the
+    outline's position). None: everywhere.
     """
     import cv2
 
@@ -342,9 +337,13 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
     scratch = _SCRATCH.get((h, w))
     if scratch is None:  # reused from call to call: the kernel leaves it as it found it
         _SCRATCH.clear()
-        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8),)
+        scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8), np.full((h + 2, w + 2, 2), -1, np.int32))
     table, saddle = _case_table()
     j0 = -1 if half == HALF_MIN else 0  # sharp: the plateau starts at the window's last pixel
+    if fine is None:
+        fine = _all_fine(fine_blocks_shape(w, h))
+    elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
+        raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
     P, Q, fb = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset),
-                                 *scratch)
+                                 fine, *scratch)
     return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half)

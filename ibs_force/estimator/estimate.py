@@ -193,6 +193,38 @@ def _cut_cone_in_view(cam: Camera, th: Thruster, z_T: float) -> bool:
     return bool(np.all((uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)))
 
 
+#: px: the outline is placed to sub-pixel accuracy within this distance of the cut cone.
+#: Beyond it, the midpoint of a crossing's two pixels moves no segment across the cone
+#: (it lies within HALF_MAX + 1 px of the sub-pixel crossing), and the force does not
+#: depend on the position of the outline outside the cone: exact method 3's pieces
+#: there telescope to their ends on the cone's circle (physics notes §4).
+FINE_MARGIN_PX = 24
+
+
+@lru_cache(maxsize=64)
+def _fine_blocks(cam: Camera, th: Thruster):
+    """The blocks of ``contour.silhouette``'s ``fine`` that lie within FINE_MARGIN_PX of
+    the cut cone in the view of a camera at the apex ((rows, columns) uint8, cached per
+    camera object and thruster); None (everywhere) for a lens whose distortion does not
+    invert cleanly."""
+    import cv2
+
+    from ibs_force.estimator._kernels import FINE_SHIFT
+    from ibs_force.estimator.contour import fine_blocks_shape
+
+    uv = cut_circle_px(cam, th)
+    if _distortion_warning(cam) or not np.all(np.isfinite(uv)):
+        return None
+    w, h = cam.image_size
+    b = 1 << FINE_SHIFT
+    fine = np.zeros(fine_blocks_shape(w, h), np.uint8)
+    sub = 16  # fillPoly's fixed point: 4 fractional bits
+    pts = np.rint((uv + 0.5) / b * sub - 0.5 * sub).astype(np.int32)  # block (i, j) spans pixels b i - 0.5 ...
+    cv2.fillPoly(fine, [pts], 1, lineType=cv2.LINE_8, shift=4)
+    reach = int(np.ceil(FINE_MARGIN_PX / b)) + 1  # a block's centre may lie outside the circle by a block
+    return cv2.dilate(fine, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
+
+
 @lru_cache(maxsize=64)
 def _distortion_warning(cam: Camera):
     """camera.distortion_warning, cached per camera object."""
@@ -227,6 +259,54 @@ def _no_space(q: Quality, warnings: list, level_share: float, F: np.ndarray) -> 
     q.force_err_N = float(np.max(np.abs(F)))
 
 
+#: glibc's allocator: blocks below this many bytes come from the heap, and up to
+#: KEEP_FREED_BYTES of freed heap stay with the process (``keep_freed_memory``)
+HEAP_BLOCK_BYTES = 32 << 20
+KEEP_FREED_BYTES = 64 << 20
+
+
+@lru_cache(maxsize=1)
+def keep_freed_memory() -> bool:
+    """Keep a frame's buffers for the next frame (glibc on Linux; elsewhere nothing).
+
+    By default glibc hands every buffer over 128 KiB back to the system when it is freed
+    and maps fresh pages for the next, so each frame's masks and OpenCV's work buffers
+    (about 2 MB at 1024 x 1024) page-fault again: about 480 faults and 0.5-1 ms per
+    frame on this project's machine. Called on the first ``estimate_force``; it raises
+    glibc's mmap threshold to HEAP_BLOCK_BYTES and its trim threshold to
+    KEEP_FREED_BYTES for the whole process, which then keeps up to that much freed
+    memory. Returns True if the allocator was tuned."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+    return bool(mallopt(M_MMAP_THRESHOLD, HEAP_BLOCK_BYTES)) and bool(mallopt(M_TRIM_THRESHOLD, KEEP_FREED_BYTES))
+
+
+class _SerialOpenCV:
+    """OpenCV on one thread for the duration (then as it was): on a frame's small
+    operations its thread pool's hand-offs cost more than they gain (0.3 ms of system
+    time per 1024 px frame on 2 cores)."""
+
+    def __enter__(self):
+        import cv2
+
+        self._n = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+
+    def __exit__(self, *exc):
+        import cv2
+
+        cv2.setNumThreads(self._n)
+
+
 def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), com_T=None,
                    threshold: float | None = None, cut: bool = True, depth_m=None,
                    range_m: float | None = None) -> Estimate:
@@ -238,7 +318,16 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
     depth_m : (h, w) z-depth registered to the image, metres (NaN or 0: no return), or
     range_m : one range along the optical axis, metres: for a camera away from the apex
     (``estimator.offset``); either is needed there.
+    OpenCV runs on one thread meanwhile; the first call tunes the allocator
+    (``keep_freed_memory``).
     """
+    keep_freed_memory()
+    with _SerialOpenCV():
+        return _estimate_force(image, cam, th, com_T, threshold, cut, depth_m, range_m)
+
+
+def _estimate_force(image, cam: Camera, th: Thruster, com_T, threshold, cut: bool, depth_m, range_m) -> Estimate:
+    """``estimate_force``'s work."""
     t0 = time.perf_counter()
     check_conical(th)
     gray = as_gray(image)
@@ -255,7 +344,7 @@ def estimate_force(image: np.ndarray, cam: Camera, th: Thruster = Thruster(), co
         pixels_to_f_plane(cam, np.zeros((1, 2)), th.f)  # raises the clear error
     levels = estimate_levels(gray, threshold)
     t1 = time.perf_counter()
-    sil = silhouette(gray, levels)
+    sil = silhouette(gray, levels, fine=_fine_blocks(cam, th) if cut and depth_m is None and range_m is None else None)
     t2 = time.perf_counter()
     full = data_full_scale(gray)
     q = Quality(psf_sigma_px=sil.psf_sigma_px, background=levels.background / full,
