@@ -101,6 +101,10 @@ def test_bench_json_quick(capsys):
     assert d["stream_frames"] == 100 and np.isfinite(d["stream_ms_per_frame"])
     assert d["startup_s"] > d["python_numpy_startup_s"]
     assert d["silhouette_90k_over_all_faces"] < 1  # the silhouette builder beats the union of every face
+    import platform
+
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":  # buffers kept: about 480 before
+        assert d["estimate_page_faults_per_frame"] < 50
 
 
 def test_every_subcommand_and_option_explains_itself():

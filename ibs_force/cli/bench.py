@@ -25,6 +25,10 @@ def resample_closed(xy: np.ndarray, n: int) -> np.ndarray:
     return np.c_[np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])]
 
 
+#: the bench's distorted lens: k1, k2, p1, p2, k3
+LENS_DIST = (-0.2, 0.05, 4e-4, -3e-4, 0.0)
+
+
 def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     from ibs_force.estimator.method3 import force_exact, force_grid
     from ibs_force.study import get_case, study_silhouette_f
@@ -63,6 +67,8 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("estimate_1024_integration_ms", "  integration (method 3 on the segments)", "ms", ""),
         ("estimate_1024_real_ms", "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)", "ms",
          "must be <= 2 ms"),
+        ("estimate_1024_lens_ms", "  and through a distorted lens (k1 -0.2, tangential 4e-4)", "ms", ""),
+        ("estimate_page_faults_per_frame", "  page faults per frame (glibc keeps the buffers)", "", ""),
         ("estimate_offset_depth_ms", "a camera 0.5 m beside the apex with its depth image (sphere case 11)", "ms", ""),
         ("estimate_offset_range_ms", "  the same with one range", "ms", ""),
         ("offset_over_apex", "  depth image / image at the apex", "", ""),
@@ -126,16 +132,20 @@ def bench_estimate(th, repeat: int) -> dict:
     cam = validation_camera(1024)
     case = get_case("cylinder", 9)
     img = render_target(study_target("cylinder"), case.pose, cam)
+    import resource
+
     estimate_force(img, cam, th)  # compile / load the kernels
     stages: dict = {}
     totals = []
+    faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(repeat):
         t0 = time.perf_counter()
         est = estimate_force(img, cam, th)
         totals.append(time.perf_counter() - t0)
         for k, v in est.timings_ms.items():
             stages.setdefault(k, []).append(v)
-    out = {"estimate_1024_ms": 1e3 * float(np.median(totals))}
+    out = {"estimate_1024_ms": 1e3 * float(np.median(totals)),
+           "estimate_page_faults_per_frame": (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / repeat}
     for k, v in stages.items():
         out[f"estimate_1024_{k}_ms"] = float(np.median(v))
     thr = est.sil.levels.threshold
@@ -150,6 +160,11 @@ def bench_estimate(th, repeat: int) -> dict:
 
     real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
     out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
+    from dataclasses import replace
+
+    lens = replace(cam, dist=np.array(LENS_DIST))
+    seen = render_target(study_target("cylinder"), case.pose, lens, sensor=Sensor.real_camera())
+    out["estimate_1024_lens_ms"] = 1e3 * _median_time(lambda: estimate_force(seen, lens, th), repeat)
     out.update(bench_offset(th, max(5, repeat // 10)))
     out["offset_over_apex"] = out["estimate_offset_depth_ms"] / out["estimate_1024_ms"]
     out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000, quick=repeat < 100))

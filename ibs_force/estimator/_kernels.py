@@ -228,19 +228,51 @@ def edge_sums(P_n, Q_n, L_px, fallback, C, tan_a0, cut):
     return sg, sg2, sfb
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _percentiles(vals, qs, counts):
+    """np.percentile(vals, qs) (linear, qs in % ascending) of vals (k,) float32; counts:
+    (0,), or a (256,) int64 scratch for 8-bit data (whole values 0-255): then by counting,
+    with the same order statistics as a sort."""
+    k = vals.shape[0]
+    if counts.shape[0] != 256:
+        return np.percentile(vals, qs)
+    counts[:] = 0
+    for i in range(k):
+        counts[int(vals[i])] += 1
+    out = np.empty(qs.shape[0])
+    for m in range(qs.shape[0]):
+        pos = qs[m] / 100.0 * (k - 1)
+        lo = int(math.floor(pos))
+        hi = min(lo + 1, k - 1)
+        v_lo = v_hi = -1.0
+        seen = 0
+        for v in range(256):  # the lo-th and hi-th order statistics
+            seen += counts[v]
+            if v_lo < 0 and seen > lo:
+                v_lo = v
+            if seen > hi:
+                v_hi = v
+                break
+        t = pos - lo
+        out[m] = v_lo + (v_hi - v_lo) * t if t < 0.5 else v_hi - (v_hi - v_lo) * (1.0 - t)
+    return out
+
+
 @njit(cache=True, error_model="numpy")
-def block_samples(gray, step, nb):
+def block_samples(gray, step, nb, counting):
     """``contour.estimate_levels``' samples: every step-th pixel of gray (h, w) in both
     directions, z (k,) float32 in raster order; their 0.1th and 99.9th percentiles; and on
     an nb x nb grid of blocks of them (block i nb + j: rows i, columns j), each block's
-    centre (u, v) in pixels and 10th and 1st percentiles, pts (nb^2, 4), and 50th, (nb^2,)."""
+    centre (u, v) in pixels and 10th and 1st percentiles, pts (nb^2, 4), and 50th, (nb^2,).
+    The percentiles are numpy's (linear); counting (8-bit data) counts the values, else they are sorted."""
     h, w = gray.shape
     hs, ws = (h + step - 1) // step, (w + step - 1) // step
     z = np.empty(hs * ws, np.float32)
     for i in range(hs):
         for j in range(ws):
             z[i * ws + j] = gray[i * step, j * step]
-    ends = np.percentile(z, np.array([0.1, 99.9]))
+    counts = np.empty(256 if counting else 0, np.int64)
+    ends = _percentiles(z, np.array([0.1, 99.9]), counts)
     bh, bw = max(1, hs // nb), max(1, ws // nb)
     pts = np.empty((nb * nb, 4))
     q50 = np.empty(nb * nb)
@@ -259,7 +291,7 @@ def block_samples(gray, step, nb):
             if k == 0:  # fewer sample rows or columns than blocks
                 pts[b, 2] = pts[b, 3] = q50[b] = ends[0]
                 continue
-            q = np.percentile(buf[:k], qs)
+            q = _percentiles(buf[:k], qs, counts)
             pts[b, 2] = q[1]
             pts[b, 3] = q[0]
             q50[b] = q[2]
@@ -524,8 +556,9 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, fine, 
     crossings are placed to sub-pixel accuracy; elsewhere the pixels' midpoint serves.
     visited : (H + 1, W + 1) uint8 and xid : (H + 2, W + 2, 2) int32 scratch, all zero and
     all -1, left so.
-    Returns P, Q (m, 2) in (u, v) pixels, and fallback (m,) uint8: how many of the
-    segment's two ends came from the fallback (thin parts, corners).
+    Returns P, Q (m, 2) in (u, v) pixels; fallback (m,) uint8: how many of the segment's
+    two ends came from the fallback (thin parts, corners); the crossings X (k, 2) (u, v)
+    pixels and ends (m, 2), the crossings each segment joins (P = X[ends[:, 0]]).
     """
     n = bpix.shape[0]
     ends = np.empty((8 * n, 2), np.int64)
@@ -600,7 +633,7 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, fine, 
     flat = visited.ravel()
     for k in range(n_seen):
         flat[seen[k]] = 0
-    return P, Q, fb
+    return P, Q, fb, X, ends[:m]
 
 
 @njit(cache=True, error_model="numpy")

@@ -169,7 +169,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     h, w = gray.shape
     step = max(1, min(h, w) // SAMPLES)
     nb = SPACE_BLOCKS
-    z, lo, top, pts, q50 = block_samples(gray, step, nb)  # every step-th pixel, percentiles
+    z, lo, top, pts, q50 = block_samples(gray, step, nb, gray.dtype == np.uint8)  # every step-th pixel
     lo, top = float(lo), float(top)
     uu, vv = _sample_grid(h, w, step)
     quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
@@ -242,7 +242,9 @@ class Silhouette:
     """Oriented boundary segments P_px -> Q_px (n, 2), (u, v) pixels, the target on their
     left; ``fallback`` (n,) how many of each segment's ends came from the fallback (thin
     parts, corners); the mask (h, w) uint8; the number of contours (outlines and holes);
-    the levels; the edges' PSF sigma (pixels) and the area sums' half-window."""
+    the levels; the edges' PSF sigma (pixels) and the area sums' half-window; the
+    segments' ends once each, ``vertices_px`` (k, 2), and the indices of each segment's
+    two in them, ``ends`` (n, 2) int (P_px = vertices_px[ends[:, 0]])."""
 
     P_px: np.ndarray
     Q_px: np.ndarray
@@ -252,6 +254,8 @@ class Silhouette:
     fallback: np.ndarray = None
     psf_sigma_px: float = 0.0
     half: int = HALF_MIN
+    vertices_px: np.ndarray = None
+    ends: np.ndarray = None
 
 
 def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
@@ -344,6 +348,6 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
         fine = _all_fine(fine_blocks_shape(w, h))
     elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
         raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
-    P, Q, fb = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset),
-                                 fine, *scratch)
-    return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half)
+    P, Q, fb, X, ends = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane,
+                                          float(levels.offset), fine, *scratch)
+    return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half, X, ends)

@@ -360,11 +360,12 @@ def _estimate_force(image, cam: Camera, th: Thruster, com_T, threshold, cut: boo
         F, outline = _no_edges(gray, levels, full, q, warnings, cam, th, cut, depth_m, range_m)
         t3 = t4 = time.perf_counter()
     else:
-        xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
+        xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m,
+                                                   (sil.vertices_px, sil.ends))
         t3 = time.perf_counter()
         F = force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True)
         t4 = time.perf_counter()
-        if int(sil.mask.min()) == 1:  # every pixel is target: the levels found are not space's
+        if sil.mask[0].all() and int(sil.mask.min()) == 1:  # every pixel is target: the levels are not space's
             _no_space(q, warnings, float(np.median(gray[::8, ::8])) / full, F)
         else:
             _diagnose(gray, sil, xy_P, xy_Q, F, q, warnings, th, cut)
@@ -398,11 +399,17 @@ def _force_scale(F: np.ndarray, th: Thruster, cut: bool) -> float:
     return max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
 
 
-def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m):
+def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m,
+                         shared=None):
     """Segments P_px -> Q_px (n, 2) pixels onto the f-plane as the apex sees them: through
     the camera at the apex, or lifted with the depth image or the range (``offset``).
-    Returns (xy_P, xy_Q) (n, 2) metres and the ``offset.Outline`` (None at the apex)."""
+    shared: None, or (vertices_px (k, 2), ends (n, 2)) of ``Silhouette``: at the apex each
+    vertex is then projected once. Returns (xy_P, xy_Q) (n, 2) metres and the
+    ``offset.Outline`` (None at the apex)."""
     if depth_m is None and range_m is None:
+        if shared is not None:
+            xy = pixels_to_f_plane(cam, shared[0], th.f)
+            return xy[shared[1][:, 0]], xy[shared[1][:, 1]], None
         xy = pixels_to_f_plane(cam, np.concatenate([P_px, Q_px]), th.f)
         return xy[: len(P_px)], xy[len(P_px):], None
     from ibs_force.estimator.offset import outline_to_f_plane
