@@ -521,6 +521,17 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
     return sig2, good
 
 
+@njit(cache=True, error_model="numpy")
+def threshold_plane(gray, b0, bu, bv, mask):
+    """mask[r, c] = 1 where gray[r, c] > b0 + bu c + bv r (space's plane plus the
+    threshold's offset), else 0; mask (h, w) uint8, any strides."""
+    h, w = gray.shape
+    for r in range(h):
+        t = b0 + bv * r
+        for c in range(w):
+            mask[r, c] = gray[r, c] > t + bu * c
+
+
 #: the sub-pixel crossings are needed in blocks of 2**FINE_SHIFT pixels (``boundary_segments``' fine)
 FINE_SHIFT = 3
 

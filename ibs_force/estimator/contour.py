@@ -20,7 +20,7 @@ from functools import lru_cache
 import numpy as np
 
 from ibs_force.estimator._kernels import (ACROSS_BLURRED, FINE_SHIFT, block_samples, boundary_segments, fit_plane,
-                                         refine_space)
+                                         refine_space, threshold_plane)
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
 SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
@@ -321,17 +321,14 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
     import cv2
 
     h, w = gray.shape
-    if levels.flat(w, h):
-        if gray.dtype == np.uint8 or gray.dtype == np.float32:
-            _, mask = cv2.threshold(gray, levels.threshold, 1, cv2.THRESH_BINARY)
-            mask = mask.astype(np.uint8, copy=False)
-        else:
-            mask = (gray > levels.threshold).astype(np.uint8)
-    else:  # space glows across the frame: the threshold follows its plane
+    flat = levels.flat(w, h)  # one threshold serves
+    if flat and gray.dtype in (np.uint8, np.float32):
+        mask = cv2.threshold(gray, levels.threshold, 1, cv2.THRESH_BINARY)[1].astype(np.uint8, copy=False)
+    else:  # other types, or space glowing across the frame: the threshold follows its plane
         b0, bu, bv = levels.plane
-        thr = (b0 + levels.offset + bu * np.arange(w, dtype=np.float32))[None, :] \
-            + (bv * np.arange(h, dtype=np.float32))[:, None]
-        mask = (gray > thr).astype(np.uint8)
+        t0, tu, tv = (levels.threshold, 0.0, 0.0) if flat else (b0 + levels.offset, bu, bv)
+        mask = np.empty((h, w), np.uint8)
+        threshold_plane(gray, float(t0), float(tu), float(tv), mask)
     contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels, np.zeros(0, np.uint8))
