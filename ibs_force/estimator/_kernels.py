@@ -206,26 +206,33 @@ def edge_sums(P_n, Q_n, L_px, fallback, C, tan_a0, cut):
     sg2 = np.zeros(3)
     sfb = np.zeros(3)
     for k in range(P_n.shape[0]):
-        mx = 0.5 * (P_n[k, 0] + Q_n[k, 0])
-        my = 0.5 * (P_n[k, 1] + Q_n[k, 1])
-        r2 = mx * mx + my * my
-        if (cut and r2 > 1.0) or L_px[k] <= 0.0:
-            continue
-        dx = Q_n[k, 0] - P_n[k, 0]
-        dy = Q_n[k, 1] - P_n[k, 1]
-        e = math.exp(-0.5 * C * r2) * (dx * dx + dy * dy) / L_px[k]
-        g0, g1, g2 = tan_a0 * mx * e, tan_a0 * my * e, e
-        sg[0] += g0
-        sg[1] += g1
-        sg[2] += g2
-        sg2[0] += g0 * g0
-        sg2[1] += g1 * g1
-        sg2[2] += g2 * g2
-        if fallback[k]:
-            sfb[0] += abs(g0)
-            sfb[1] += abs(g1)
-            sfb[2] += abs(g2)
+        _add_edge_sums(sg, sg2, sfb, P_n[k, 0], P_n[k, 1], Q_n[k, 0], Q_n[k, 1], L_px[k], fallback[k], C, tan_a0,
+                       cut)
     return sg, sg2, sfb
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_edge_sums(sg, sg2, sfb, px, py, qx, qy, L_px, fallback, C, tan_a0, cut):
+    """``edge_sums``' work on one segment, added to sg, sg2, sfb (3,)."""
+    mx = 0.5 * (px + qx)
+    my = 0.5 * (py + qy)
+    r2 = mx * mx + my * my
+    if (cut and r2 > 1.0) or L_px <= 0.0:
+        return
+    dx = qx - px
+    dy = qy - py
+    e = math.exp(-0.5 * C * r2) * (dx * dx + dy * dy) / L_px
+    g0, g1, g2 = tan_a0 * mx * e, tan_a0 * my * e, e
+    sg[0] += g0
+    sg[1] += g1
+    sg[2] += g2
+    sg2[0] += g0 * g0
+    sg2[1] += g1 * g1
+    sg2[2] += g2 * g2
+    if fallback:
+        sfb[0] += abs(g0)
+        sfb[1] += abs(g1)
+        sfb[2] += abs(g2)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -305,40 +312,101 @@ def undistort_points(uv, fx, fy, cx, cy, dist, iterations, tol):
     k3[, k4, k5, k6]. Newton's method on the forward model from the distorted point, with
     its exact Jacobian, until the step is below tol (normalised units) or after
     ``iterations``: 3-5 steps where OpenCV's fixed-point iteration takes tens."""
+    out = np.empty((uv.shape[0], 2))
+    for i in range(uv.shape[0]):
+        out[i, 0], out[i, 1] = _undistort_one((uv[i, 0] - cx) / fx, (uv[i, 1] - cy) / fy, dist, iterations, tol)
+    return out
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _undistort_one(xd, yd, dist, iterations, tol):
+    """``undistort_points`` for one distorted normalised point (xd, yd): (x, y)."""
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     k4 = k5 = k6 = 0.0
     if dist.shape[0] >= 8:
         k4, k5, k6 = dist[5], dist[6], dist[7]
-    out = np.empty((uv.shape[0], 2))
-    for i in range(uv.shape[0]):
-        xd = (uv[i, 0] - cx) / fx
-        yd = (uv[i, 1] - cy) / fy
-        x, y = xd, yd
-        for _ in range(iterations):
-            r2 = x * x + y * y
-            a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-            ib = 1.0 / b
-            c = a * ib
-            dc = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) - c * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) * ib
-            fx_ = x * c + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
-            fy_ = y * c + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
-            j11 = c + 2 * x * x * dc + 2 * p1 * y + 6 * p2 * x
-            j12 = 2 * x * y * dc + 2 * p1 * x + 2 * p2 * y
-            j22 = c + 2 * y * y * dc + 6 * p1 * y + 2 * p2 * x  # (j21 = j12)
-            det = j11 * j22 - j12 * j12
-            if det == 0.0 or not math.isfinite(det):
-                break
-            idet = 1.0 / det
-            sx = (j22 * fx_ - j12 * fy_) * idet
-            sy = (j11 * fy_ - j12 * fx_) * idet
-            x -= sx
-            y -= sy
-            if abs(sx) + abs(sy) <= tol:
-                break
-        out[i, 0] = x
-        out[i, 1] = y
-    return out
+    x, y = xd, yd
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        a = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        b = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        ib = 1.0 / b
+        c = a * ib
+        dc = ((k1 + r2 * (2 * k2 + 3 * k3 * r2)) - c * (k4 + r2 * (2 * k5 + 3 * k6 * r2))) * ib
+        fx_ = x * c + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+        fy_ = y * c + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y - yd
+        j11 = c + 2 * x * x * dc + 2 * p1 * y + 6 * p2 * x
+        j12 = 2 * x * y * dc + 2 * p1 * x + 2 * p2 * y
+        j22 = c + 2 * y * y * dc + 6 * p1 * y + 2 * p2 * x  # (j21 = j12)
+        det = j11 * j22 - j12 * j12
+        if det == 0.0 or not math.isfinite(det):
+            break
+        idet = 1.0 / det
+        sx = (j22 * fx_ - j12 * fy_) * idet
+        sy = (j11 * fy_ - j12 * fx_) * idet
+        x -= sx
+        y -= sy
+        if abs(sx) + abs(sy) <= tol:
+            break
+    return x, y
+
+
+@njit(cache=True, error_model="numpy")
+def apex_outline(X, ends, fallback, fx, fy, cx, cy, dist, R, f, tan_a0, C, cut, ratio, iterations, tol, w, h):
+    """From the silhouette's vertices X (k, 2) pixels and its segments ``ends`` (n, 2) to
+    what a camera at the apex tells of the force, in one pass (``estimate_force``):
+
+    * each vertex through the camera (K's fx, fy, cx, cy; dist (0,) or OpenCV's 5 or 8
+      coefficients, ``_undistort_one``; R (3, 3) R_T_from_cam) onto the normalised beam
+      plane: V_n (k, 2) = f-plane point / (f tan a0);
+    * the segments' moments of exp(-C/2 r^2) (``_add_segment_moments``: the sum (3,) and
+      the indices of those left to the exact path);
+    * their edge sensitivity sums (``_add_edge_sums``, L_px each segment's length in
+      pixels, fallback (n,) uint8);
+    * whether a segment on the image's border (w x h, ``contour.on_border``) starts
+      inside the cut circle; and whether any vertex's ray lies behind the apex (then
+      V_n is not meaningful).
+
+    Returns (V_n, moments, near, sg, sg2, sfb, border_in_cut, behind)."""
+    k = X.shape[0]
+    V = np.empty((k, 2))
+    behind = False
+    scale = f * tan_a0
+    for i in range(k):
+        x = (X[i, 0] - cx) / fx
+        y = (X[i, 1] - cy) / fy
+        if dist.shape[0] > 0:
+            x, y = _undistort_one(x, y, dist, iterations, tol)
+        rx = R[0, 0] * x + R[0, 1] * y + R[0, 2]
+        ry = R[1, 0] * x + R[1, 1] * y + R[1, 2]
+        rz = R[2, 0] * x + R[2, 1] * y + R[2, 2]
+        if not rz > 0.0:
+            behind = True
+            rz = 1.0
+        V[i, 0] = f * rx / rz / scale
+        V[i, 1] = f * ry / rz / scale
+    n = ends.shape[0]
+    mom = np.zeros(3)
+    near = np.empty(n, np.int64)
+    n_near = 0
+    sg = np.zeros(3)
+    sg2 = np.zeros(3)
+    sfb = np.zeros(3)
+    a = 0.5 * C
+    ea = math.exp(-a)
+    border_in_cut = False
+    for s in range(n):
+        i, j = ends[s, 0], ends[s, 1]
+        px, py, qx, qy = V[i, 0], V[i, 1], V[j, 0], V[j, 1]
+        if not _add_segment_moments(mom, px, py, qx, qy, a, ea, cut, ratio):
+            near[n_near] = s
+            n_near += 1
+        L_px = math.hypot(X[j, 0] - X[i, 0], X[j, 1] - X[i, 1])
+        _add_edge_sums(sg, sg2, sfb, px, py, qx, qy, L_px, fallback[s] > 0, C, tan_a0, cut)
+        if not border_in_cut and (X[i, 0] <= 0 or X[i, 1] <= 0 or X[i, 0] >= w - 1 or X[i, 1] >= h - 1) \
+                and px * px + py * py <= 1.0:
+            border_in_cut = True
+    return V, mom, near[:n_near], sg, sg2, sfb, border_in_cut, behind
 
 
 @njit(cache=True, error_model="numpy")
@@ -647,6 +715,59 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, fine, 
     return P, Q, fb, X, ends[:m]
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_segment_moments(out, px, py, qx, qy, a, ea, cut, ratio):
+    """``segment_moments_fast``' work on one segment (px, py) -> (qx, qy): its moments
+    added to out (3,); False (nothing added) where it is left to the exact path."""
+    dx, dy = qx - px, qy - py
+    A = dx * dx + dy * dy
+    if A == 0.0:
+        return True
+    t = min(max(-(px * dx + py * dy) / A, 0.0), 1.0)  # nearest point to the origin
+    cx, cy = px + t * dx, py + t * dy
+    if A >= ratio * ratio * (cx * cx + cy * cy):
+        return False  # the whole segment goes to the exact path
+    # pieces [s0, s1] of the edge inside / outside the unit circle
+    s_split0, s_split1 = 1.0, 1.0
+    if cut:
+        B = px * dx + py * dy
+        Cc = px * px + py * py - 1.0
+        disc = B * B - A * Cc
+        if disc > 0.0:
+            sq = math.sqrt(disc)
+            s_split0 = min(max((-B - sq) / A, 0.0), 1.0)
+            s_split1 = min(max((-B + sq) / A, 0.0), 1.0)
+    bounds = (0.0, s_split0, s_split1, 1.0)
+    for piece in range(3):
+        s0, s1 = bounds[piece], bounds[piece + 1]
+        if s1 <= s0:
+            continue
+        x0, y0 = px + s0 * dx, py + s0 * dy
+        x1, y1 = px + s1 * dx, py + s1 * dy
+        ex, ey = x1 - x0, y1 - y0
+        dtheta = math.atan2(x0 * y1 - y0 * x1, x0 * x1 + y0 * y1)
+        mx, my = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        if cut and mx * mx + my * my > 1.0:
+            out[0] += -ea / (2 * a) * ey
+            out[1] += ea / (2 * a) * ex
+            out[2] += (1.0 - ea) / (2 * a) * dtheta
+            continue
+        cr = x0 * ey - y0 * ex
+        Ie = 0.0
+        Iez = 0.0
+        for q in range(3):
+            xs = x0 + _GL_S[q] * ex
+            ys = y0 + _GL_S[q] * ey
+            r2 = xs * xs + ys * ys
+            g = math.exp(-a * r2)
+            Ie += _GL_W[q] * g
+            Iez += _GL_W[q] * g / r2
+        out[0] += -ey * Ie / (2 * a)
+        out[1] += ex * Ie / (2 * a)
+        out[2] += (dtheta - cr * Iez) / (2 * a)
+    return True
+
+
 @njit(cache=True, error_model="numpy")
 def segment_moments_fast(P, Q, a, cut, ratio):
     """[Int xi g, Int eta g, Int g] (g = exp(-a r^2)) of oriented segments P->Q (n, 2),
@@ -662,55 +783,9 @@ def segment_moments_fast(P, Q, a, cut, ratio):
     n_near = 0
     ea = math.exp(-a)
     for k in range(P.shape[0]):
-        px, py = P[k, 0], P[k, 1]
-        dx, dy = Q[k, 0] - px, Q[k, 1] - py
-        A = dx * dx + dy * dy
-        if A == 0.0:
-            continue
-        t = min(max(-(px * dx + py * dy) / A, 0.0), 1.0)  # nearest point to the origin
-        cx, cy = px + t * dx, py + t * dy
-        if A >= ratio * ratio * (cx * cx + cy * cy):
-            near[n_near] = k  # the whole segment goes to the exact path
+        if not _add_segment_moments(out, P[k, 0], P[k, 1], Q[k, 0], Q[k, 1], a, ea, cut, ratio):
+            near[n_near] = k
             n_near += 1
-            continue
-        # pieces [s0, s1] of the edge inside / outside the unit circle
-        s_split0, s_split1 = 1.0, 1.0
-        if cut:
-            B = px * dx + py * dy
-            Cc = px * px + py * py - 1.0
-            disc = B * B - A * Cc
-            if disc > 0.0:
-                sq = math.sqrt(disc)
-                s_split0 = min(max((-B - sq) / A, 0.0), 1.0)
-                s_split1 = min(max((-B + sq) / A, 0.0), 1.0)
-        bounds = (0.0, s_split0, s_split1, 1.0)
-        for piece in range(3):
-            s0, s1 = bounds[piece], bounds[piece + 1]
-            if s1 <= s0:
-                continue
-            x0, y0 = px + s0 * dx, py + s0 * dy
-            x1, y1 = px + s1 * dx, py + s1 * dy
-            ex, ey = x1 - x0, y1 - y0
-            dtheta = math.atan2(x0 * y1 - y0 * x1, x0 * x1 + y0 * y1)
-            mx, my = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
-            if cut and mx * mx + my * my > 1.0:
-                out[0] += -ea / (2 * a) * ey
-                out[1] += ea / (2 * a) * ex
-                out[2] += (1.0 - ea) / (2 * a) * dtheta
-                continue
-            cr = x0 * ey - y0 * ex
-            Ie = 0.0
-            Iez = 0.0
-            for q in range(3):
-                xs = x0 + _GL_S[q] * ex
-                ys = y0 + _GL_S[q] * ey
-                r2 = xs * xs + ys * ys
-                g = math.exp(-a * r2)
-                Ie += _GL_W[q] * g
-                Iez += _GL_W[q] * g / r2
-            out[0] += -ey * Ie / (2 * a)
-            out[1] += ex * Ie / (2 * a)
-            out[2] += (dtheta - cr * Iez) / (2 * a)
     return out, near[:n_near]
 
 

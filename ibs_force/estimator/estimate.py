@@ -359,17 +359,25 @@ def _estimate_force(image, cam: Camera, th: Thruster, com_T, threshold, cut: boo
     if n == 0:
         F, outline = _no_edges(gray, levels, full, q, warnings, cam, th, cut, depth_m, range_m)
         t3 = t4 = time.perf_counter()
+    elif depth_m is None and range_m is None:  # at the apex: one compiled pass from the vertices
+        F, sums, border, V_f, t3 = _apex_outline(cam, th, sil, cut)
+        xy_P, xy_Q = (V_f[sil.ends[:, 0]], V_f[sil.ends[:, 1]]) if cam.intrinsics_cov is not None else (None, None)
+        t4 = time.perf_counter()
     else:
-        xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m,
-                                                   (sil.vertices_px, sil.ends))
+        xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
         t3 = time.perf_counter()
         F = force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True)
         t4 = time.perf_counter()
+        d_px = sil.Q_px - sil.P_px
+        sums = edge_sensitivity_sums(th, xy_P / (th.f * th.tan_a0), xy_Q / (th.f * th.tan_a0),
+                                     np.hypot(d_px[:, 0], d_px[:, 1]), sil.fallback > 0, cut)
+        border = _border_inside_cut(sil, xy_P, th)
+    if n:
         if sil.mask[0].all() and int(sil.mask.min()) == 1:  # every pixel is target: the levels are not space's
             _no_space(q, warnings, float(np.median(gray[::8, ::8])) / full, F)
         else:
-            _diagnose(gray, sil, xy_P, xy_Q, F, q, warnings, th, cut)
-        if _border_inside_cut(sil, xy_P, th):
+            _diagnose(gray, sil, sums, F, q, warnings, th, cut)
+        if border:
             q.flags.append("border")
             warnings.append("the silhouette touches the image border inside the beam's cut cone: "
                             "the force is a lower bound")
@@ -399,17 +407,41 @@ def _force_scale(F: np.ndarray, th: Thruster, cut: bool) -> float:
     return max(float(np.linalg.norm(F)), ERR_FLOOR_THRUST * th.total_thrust(cut))
 
 
-def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m,
-                         shared=None):
+_NO_DISTORTION = np.zeros(0)
+
+
+def _apex_outline(cam: Camera, th: Thruster, sil: Silhouette, cut: bool):
+    """A camera at the apex: the silhouette's vertices onto the f-plane, exact method 3 on
+    its segments and their edge sensitivities, in one compiled pass (``_kernels.apex_outline``;
+    the same steps as ``_segments_to_f_plane``, ``force_from_segments(fast=True)`` and
+    ``method3.edge_sensitivity_sums``). Returns the force (3,) N, the sensitivity sums
+    (sum g, sum g^2, sum |g| of the fallback's, each (3,), N per px), whether the
+    border's closure enters the cut cone, the vertices on the f-plane (k, 2) metres, and
+    the time the projection ended (perf_counter)."""
+    from ibs_force.estimator._kernels import apex_outline
+    from ibs_force.estimator.camera import UNDISTORT_ITERATIONS, UNDISTORT_TOL
+    from ibs_force.estimator.method3 import FAST_RATIO, force_from_moments, segment_moments
+
+    K = cam.K
+    h, w = sil.mask.shape
+    V_n, mom, near, sg, sg2, sfb, border, behind = apex_outline(
+        sil.vertices_px, sil.ends, sil.fallback, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+        cam.dist if cam.distorted else _NO_DISTORTION, np.ascontiguousarray(cam.R_T_from_cam, float), float(th.f),
+        float(th.tan_a0), float(th.C), bool(cut), FAST_RATIO, UNDISTORT_ITERATIONS, UNDISTORT_TOL, w, h)
+    if behind:
+        pixels_to_f_plane(cam, sil.vertices_px, th.f)  # raises the clear error
+    t_proj = time.perf_counter()
+    if len(near):
+        mom = mom + segment_moments(V_n[sil.ends[near, 0]], V_n[sil.ends[near, 1]], th.C / 2.0, cut)
+    return force_from_moments(th, mom), (th.K * sg, th.K**2 * sg2, th.K * sfb), border, \
+        V_n * (th.f * th.tan_a0), t_proj
+
+
+def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m):
     """Segments P_px -> Q_px (n, 2) pixels onto the f-plane as the apex sees them: through
     the camera at the apex, or lifted with the depth image or the range (``offset``).
-    shared: None, or (vertices_px (k, 2), ends (n, 2)) of ``Silhouette``: at the apex each
-    vertex is then projected once. Returns (xy_P, xy_Q) (n, 2) metres and the
-    ``offset.Outline`` (None at the apex)."""
+    Returns (xy_P, xy_Q) (n, 2) metres and the ``offset.Outline`` (None at the apex)."""
     if depth_m is None and range_m is None:
-        if shared is not None:
-            xy = pixels_to_f_plane(cam, shared[0], th.f)
-            return xy[shared[1][:, 0]], xy[shared[1][:, 1]], None
         xy = pixels_to_f_plane(cam, np.concatenate([P_px, Q_px]), th.f)
         return xy[: len(P_px)], xy[len(P_px):], None
     from ibs_force.estimator.offset import outline_to_f_plane
@@ -581,9 +613,10 @@ def _crossing_noise_factor(half: int) -> float:
     return float(np.sqrt(2 * half + 1 + lvl_var))
 
 
-def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th: Thruster, cut: bool) -> None:
+def _diagnose(gray, sil: Silhouette, sums, F, q: Quality, warnings: list, th: Thruster, cut: bool) -> None:
     """Fill in the quality of an estimate: contrast, saturation, inversion, thin parts,
-    and the error model (per-segment sensitivities to an edge shift)."""
+    and the error model from the segments' sensitivities to an edge shift, ``sums``
+    (``method3.edge_sensitivity_sums``: sum g, sum g^2, sum |g| of the fallback's)."""
     lv = sil.levels
     full = q.full_scale
     # the target's level: the mask's pixels, every 8th
@@ -593,10 +626,7 @@ def _diagnose(gray, sil: Silhouette, P_f, Q_f, F, q: Quality, warnings: list, th
     if tgt.size:
         q.saturated = float(np.mean(tgt >= full - 0.5 * lv.quantum))
     # sensitivities: the force's change per pixel of outward shift, summed over the segments
-    P_n, Q_n = P_f / (th.f * th.tan_a0), Q_f / (th.f * th.tan_a0)
-    d_px = sil.Q_px - sil.P_px
-    fb = sil.fallback > 0
-    sum_g, sum_g2, sum_fb = edge_sensitivity_sums(th, P_n, Q_n, np.hypot(d_px[:, 0], d_px[:, 1]), fb, cut)
+    sum_g, sum_g2, sum_fb = sums
     q.dilation_N = 0.01 * sum_g
     normF = float(np.linalg.norm(F)) or 1.0
     q.thin_share = float(np.linalg.norm(sum_fb) * sil.half / normF)

@@ -180,10 +180,10 @@ def force_exact(th: Thruster, contours_xy_f: Contours, cut: bool = True) -> np.n
     Conical beam (physics notes §4, boundary-integral variant): O(number of vertices),
     no grid. ``cut`` counts only ions inside the cone of half-angle alpha0.
     """
-    return _force(th, gaussian_moments([normalise(th, c) for c in contours_xy_f], th.C / 2.0, cut))
+    return force_from_moments(th, gaussian_moments([normalise(th, c) for c in contours_xy_f], th.C / 2.0, cut))
 
 
-def _force(th: Thruster, moments: np.ndarray) -> np.ndarray:
+def force_from_moments(th: Thruster, moments: np.ndarray) -> np.ndarray:
     """Force (3,), N, from [Int xi g, Int eta g, Int g] on the normalised plane."""
     Mx, My, M0 = moments
     return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
@@ -193,7 +193,7 @@ def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: boo
                         fast: bool = False) -> np.ndarray:
     """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N.
     ``fast``: see segment_moments."""
-    return _force(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
+    return force_from_moments(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
 
 
 def edge_sensitivity_sums(th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, L_px: np.ndarray,
