@@ -266,6 +266,38 @@ def _percentiles(vals, qs, counts):
 
 
 @njit(cache=True, error_model="numpy")
+def target_samples(gray, mask, step, saturation, counting):
+    """``estimate._diagnose``'s look at the target: over every step-th pixel of gray (h,
+    w) in both directions where mask (h, w) is lit, (their median, how many, the share at
+    or above ``saturation``); and the share of the mask's border entries lit (its first
+    and last rows, then columns: 2 w + 2 h entries). counting: 8-bit data (the median by
+    counting values, else by sorting). The median of none is NaN."""
+    h, w = gray.shape
+    vals = np.empty(((h + step - 1) // step) * ((w + step - 1) // step), np.float32)
+    k = 0
+    sat = 0
+    for i in range(0, h, step):
+        for j in range(0, w, step):
+            if mask[i, j]:
+                v = gray[i, j]
+                vals[k] = v
+                sat += v >= saturation
+                k += 1
+    med = np.nan
+    if k > 0:
+        if counting:
+            med = _percentiles(vals[:k], np.array([50.0]), np.empty(256, np.int64))[0]
+        else:
+            med = np.median(vals[:k])
+    lit = 0
+    for j in range(w):
+        lit += (mask[0, j] > 0) + (mask[h - 1, j] > 0)
+    for i in range(h):
+        lit += (mask[i, 0] > 0) + (mask[i, w - 1] > 0)
+    return med, k, sat / max(k, 1), lit / (2 * (w + h))
+
+
+@njit(cache=True, error_model="numpy")
 def block_samples(gray, step, nb, counting):
     """``contour.estimate_levels``' samples: every step-th pixel of gray (h, w) in both
     directions, z (k,) float32 in raster order; their 0.1th and 99.9th percentiles; and on

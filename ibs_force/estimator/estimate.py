@@ -32,6 +32,8 @@ ERR_FLOOR_THRUST = 1e-3
 NOISE_CORRELATION = 1.5
 #: edges placed by the fallback (thin parts, corners): their shift, px, at least
 FALLBACK_SHIFT_PX = 0.3
+#: the target's level and saturation are read on every TARGET_STEP-th pixel of its mask
+TARGET_STEP = 8
 #: thresholds of the warnings
 THIN_SHARE_WARN = 1e-3  # share of |F|
 CONTRAST_WARN = 10.0  # noise deviations
@@ -617,14 +619,17 @@ def _diagnose(gray, sil: Silhouette, sums, F, q: Quality, warnings: list, th: Th
     """Fill in the quality of an estimate: contrast, saturation, inversion, thin parts,
     and the error model from the segments' sensitivities to an edge shift, ``sums``
     (``method3.edge_sensitivity_sums``: sum g, sum g^2, sum |g| of the fallback's)."""
+    from ibs_force.estimator._kernels import target_samples
+
     lv = sil.levels
     full = q.full_scale
-    # the target's level: the mask's pixels, every 8th
-    tgt = gray[::8, ::8][sil.mask[::8, ::8] > 0]
-    contrast = float(np.median(tgt)) - lv.background if tgt.size else 0.0
+    # the target's level: the mask's pixels, every TARGET_STEP-th; the mask's border
+    med, n_tgt, saturated, border_share = target_samples(gray, sil.mask, TARGET_STEP, full - 0.5 * lv.quantum,
+                                                         gray.dtype == np.uint8)
+    contrast = float(med) - lv.background if n_tgt else 0.0
     q.contrast_sigma = contrast / lv.noise if lv.noise > 0 else float("inf")
-    if tgt.size:
-        q.saturated = float(np.mean(tgt >= full - 0.5 * lv.quantum))
+    if n_tgt:
+        q.saturated = float(saturated)
     # sensitivities: the force's change per pixel of outward shift, summed over the segments
     sum_g, sum_g2, sum_fb = sums
     q.dilation_N = 0.01 * sum_g
@@ -656,10 +661,9 @@ def _diagnose(gray, sil: Silhouette, sums, F, q: Quality, warnings: list, th: Th
                         f"{sil.psf_sigma_px:.2f} px) carry up to {100 * q.thin_share:.2f} % of the force inside "
                         "the cut: their edges are less accurate")
     m = sil.mask
-    border = np.concatenate([m[0], m[-1], m[:, 0], m[:, -1]])
-    if border.mean() > INVERTED_BORDER and q.background > INVERTED_SPACE and _solidity(1 - m) > _solidity(m) + 0.05:
+    if border_share > INVERTED_BORDER and q.background > INVERTED_SPACE and _solidity(1 - m) > _solidity(m) + 0.05:
         q.flags.append("inverted")
-        warnings.append(f"the image may be inverted: what is taken as target covers {100 * border.mean():.0f} % "
+        warnings.append(f"the image may be inverted: what is taken as target covers {100 * border_share:.0f} % "
                         f"of the image border and what is taken as space is at {100 * q.background:.0f} % of "
                         "full scale (space brighter than the target?); if so, the force is wrong")
 
