@@ -290,3 +290,20 @@ def test_truth_warns_of_a_coarse_mesh(tmp_path, capsys):
                  "--json"]) == 0
     cap = capsys.readouterr()
     assert "faceted" not in cap.err and __import__("json").loads(cap.out)["facet_err_N"] == 0
+
+
+def test_the_small_faces_polar_rule_is_as_accurate_as_the_full_one(th):
+    """A fine torus that the cut circle crosses, its hole and shadows in view: its many
+    small faces on the circle take the 3 x 3-node polar rule; with the full 6 x 8-node
+    rule on 3 pieces per interval the force agrees to 1e-8 of |F| (measured 5e-11 on a
+    10 k and a 160 k torus), with at least 5 times fewer nodes."""
+    from ibs_force.estimator.method1 import Quadrature
+
+    tm = trimesh.creation.torus(1.0, 0.3, major_sections=100, minor_sections=50)
+    tgt = Target("torus", np.asarray(tm.vertices), np.asarray(tm.faces), convex=False)
+    pose = Pose((0.0, 0.5, 8.0), (40.0, 20.0, 0.0))
+    q = Quadrature()
+    full = Quadrature(small_n_theta=q.n_theta, small_n_r=q.n_r, small_n_split=q.n_split)
+    fast, ref = method1(th, tgt, pose, quad=q), method1(th, tgt, pose, quad=full)
+    assert rel_err(fast.force_N, ref.force_N) < 1e-8
+    assert fast.n_nodes * 5 < ref.n_nodes

@@ -84,6 +84,8 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("silhouette_90k_over_all_faces", "  silhouette / baseline", "", "must be < 1"),
         ("silhouette_1M_s", "truth's silhouette of a 1 M-face torus", "s", "goal <= 20 s"),
         ("silhouette_1M_peak_GB", "  peak memory of its process (after the 90 k runs)", "GB", "goal <= 4 GB"),
+        ("truth_1M_s", "truth (methods 1 and 3) on the 1 M-face torus", "s", "goal <= 20 s"),
+        ("truth_1M_peak_GB", "  peak memory of the process so far", "GB", "goal <= 4 GB"),
     ]
     return out
 
@@ -115,6 +117,13 @@ def bench_silhouette(th, quick: bool = False) -> dict:
         xy, F = projected(1000)
         out["silhouette_1M_s"] = _median_time(lambda: projected_union(xy, F), 1)
         out["silhouette_1M_peak_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        from ibs_force.cli.truth import truth
+        from ibs_force.render.targets import Target
+
+        tm = trimesh.creation.torus(1.0, 0.3, major_sections=1000, minor_sections=500)
+        torus = Target("torus", np.asarray(tm.vertices), np.asarray(tm.faces), convex=False)
+        out["truth_1M_s"] = _median_time(lambda: truth(th, torus, pose), 1)  # methods 1 and 3
+        out["truth_1M_peak_GB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     return out
 
 

@@ -40,7 +40,10 @@ class Quadrature:
     """Resolution of method 1. cell: largest sub-triangle edge, normalised plane units
     (the beam's Gaussian has width 1/sqrt(C) = 0.41 there). n_theta, n_r, n_split: polar
     rule on faces that the cut crosses (nodes per angular piece, radial nodes, pieces per
-    interval between breakpoints). max_shadow_depth: how often a face that a shadow
+    interval between breakpoints); small_*: the same for such faces no larger than cell
+    (a fine mesh's faces, or a shadow's pieces: the integrand is smooth on them between
+    the breakpoints, so 3 x 3 Gauss nodes per interval hold about (cell / 0.41)^6).
+    max_shadow_depth: how often a face that a shadow
     edge crosses is split in four (non-convex meshes only), down to pieces of edge
     cell / 2^max_shadow_depth at the finest (a fine mesh's faces are split fewer times)."""
 
@@ -49,6 +52,9 @@ class Quadrature:
     n_r: int = 8
     n_split: int = 3
     max_shadow_depth: int = 8
+    small_n_theta: int = 3
+    small_n_r: int = 3
+    small_n_split: int = 1
 
 
 @lru_cache(maxsize=MAX_LEVEL + 1)
@@ -74,8 +80,10 @@ def _half_planes(tri: np.ndarray):
     return e, nrm, np.einsum("ski,ski->sk", nrm, tri)
 
 
-def _polar_rule(tri: np.ndarray, q: Quadrature):
-    """Nodes and weights on tri (S, 3, 2) (counter-clockwise) intersected with the unit disc.
+def _polar_rule(tri: np.ndarray, n_theta: int, n_r: int, n_split: int):
+    """Nodes and weights on tri (S, 3, 2) (counter-clockwise) intersected with the unit disc:
+    n_split angular pieces per interval between breakpoints (the vertices' angles and the
+    circle's crossings), n_theta Gauss nodes on each, n_r along each ray.
 
     Returns points (S, n, 2) and weights (S, n) (area element r dr dtheta included).
     """
@@ -107,10 +115,10 @@ def _polar_rule(tri: np.ndarray, q: Quadrature):
     bps = np.where(np.isnan(bps), hi[:, None], bps)
     bps = np.sort(np.clip(bps, lo[:, None], hi[:, None]), axis=1)  # (S, 11)
     t0, t1 = bps[:, :-1], bps[:, 1:]
-    frac = np.arange(q.n_split + 1) / q.n_split
+    frac = np.arange(n_split + 1) / n_split
     edges = t0[..., None] + (t1 - t0)[..., None] * frac  # (S, 10, n_split + 1)
     s0, s1 = edges[..., :-1].reshape(S, -1), edges[..., 1:].reshape(S, -1)
-    xt, wt = np.polynomial.legendre.leggauss(q.n_theta)
+    xt, wt = np.polynomial.legendre.leggauss(n_theta)
     th = (s0[..., None] + s1[..., None]) / 2 + (s1 - s0)[..., None] / 2 * xt  # (S, I, nt)
     wth = (s1 - s0)[..., None] / 2 * wt
     ang = th + base[:, None, None]
@@ -121,7 +129,7 @@ def _polar_rule(tri: np.ndarray, q: Quadrature):
     lower = np.maximum(np.where(den > 0, bound, -np.inf).max(axis=-1), 0.0)
     upper = np.minimum(np.where(den < 0, bound, np.inf).min(axis=-1), 1.0)
     length = np.clip(upper - lower, 0.0, None)
-    xr, wr = np.polynomial.legendre.leggauss(q.n_r)
+    xr, wr = np.polynomial.legendre.leggauss(n_r)
     r = lower[..., None] + length[..., None] * (xr + 1) / 2  # (S, I, nt, nr)
     w = wth[..., None] * wr * length[..., None] / 2 * r
     pts = r[..., None] * u[..., None, :]
@@ -256,12 +264,16 @@ def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
         dist2 = np.einsum("nki,nki->nk", near, near).min(axis=1)
         origin_in = np.all(c <= 0, axis=1)
         straddle = ~smooth & ((dist2 < 1.0) | origin_in)
-        if straddle.any():
-            p, w = _polar_rule(tri[straddle], quad)
-            pts_list.append(p.reshape(-1, 2))
-            w_list.append(w.reshape(-1))
-            i_list.append(np.repeat(np.nonzero(straddle)[0], p.shape[1]))
     edge = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2).max(axis=1)
+    if cut and straddle.any():
+        small = edge <= quad.cell
+        for sel, rule in ((straddle & ~small, (quad.n_theta, quad.n_r, quad.n_split)),
+                          (straddle & small, (quad.small_n_theta, quad.small_n_r, quad.small_n_split))):
+            if sel.any():
+                p, w = _polar_rule(tri[sel], *rule)
+                pts_list.append(p.reshape(-1, 2))
+                w_list.append(w.reshape(-1))
+                i_list.append(np.repeat(np.nonzero(sel)[0], p.shape[1]))
     level = np.clip(np.ceil(np.log2(np.maximum(edge, 1e-300) / quad.cell)), 0, MAX_LEVEL).astype(int)
     for k in np.unique(level[smooth]):
         sel = np.nonzero(smooth & (level == k))[0]
