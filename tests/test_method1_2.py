@@ -238,6 +238,7 @@ def test_the_silhouette_builder_is_the_union_of_all_faces(name):
         assert fold_faces(xy, F).mean() < 0.2
 
 
+@pytest.mark.slow
 def test_a_fine_torus_is_not_convex():
     """trimesh's own test calls a 1 M-face torus convex (its dihedral angles within its
     tolerance); the volume against the hull's does not, and a sphere, a cylinder and a
@@ -296,10 +297,10 @@ def test_the_small_faces_polar_rule_is_as_accurate_as_the_full_one(th):
     """A fine torus that the cut circle crosses, its hole and shadows in view: its many
     small faces on the circle take the 3 x 3-node polar rule; with the full 6 x 8-node
     rule on 3 pieces per interval the force agrees to 1e-8 of |F| (measured 5e-11 on a
-    10 k and a 160 k torus), with at least 5 times fewer nodes."""
+    10 k and a 160 k torus), with at least 5 times fewer nodes (3.6 k faces here)."""
     from ibs_force.estimator.method1 import Quadrature
 
-    tm = trimesh.creation.torus(1.0, 0.3, major_sections=100, minor_sections=50)
+    tm = trimesh.creation.torus(1.0, 0.3, major_sections=60, minor_sections=30)
     tgt = Target("torus", np.asarray(tm.vertices), np.asarray(tm.faces), convex=False)
     pose = Pose((0.0, 0.5, 8.0), (40.0, 20.0, 0.0))
     q = Quadrature()

@@ -79,7 +79,8 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
         ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
         ("startup_over_numpy", "  estimate / baseline", "", ""),
         ("estimate_over_naive", "estimate / baseline", "", ""),
-        ("silhouette_90k_s", "truth's silhouette of a 90 k-face torus (faces at fold edges)", "s", ""),
+        ("silhouette_90k_s", "truth's silhouette of a 90 k-face torus (faces at fold edges; 7 k with --quick)", "s",
+         ""),
         ("silhouette_90k_all_faces_s", "  baseline: the union of every projected face", "s", "baseline"),
         ("silhouette_90k_over_all_faces", "  silhouette / baseline", "", "must be < 1"),
         ("silhouette_1M_s", "truth's silhouette of a 1 M-face torus", "s", "goal <= 20 s"),
@@ -109,7 +110,7 @@ def bench_silhouette(th, quick: bool = False) -> dict:
         return project_from_apex(pose.to_T(np.asarray(tm.vertices)), th.f), np.asarray(tm.faces)
 
     out = {}
-    xy, F = projected(300)
+    xy, F = projected(120 if quick else 300)  # 7 k faces with --quick, else 90 k
     out["silhouette_90k_s"] = _median_time(lambda: projected_union(xy, F), 1 if quick else 3)
     out["silhouette_90k_all_faces_s"] = _median_time(lambda: shapely.unary_union(shapely.polygons(xy[F])), 1)
     out["silhouette_90k_over_all_faces"] = out["silhouette_90k_s"] / out["silhouette_90k_all_faces_s"]
