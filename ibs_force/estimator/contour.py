@@ -278,7 +278,8 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[fl
     across it, less the pixel's own (``PIXEL_VAR``)."""
     from ibs_force.estimator._kernels import edge_psf
 
-    return edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN)
+    med, hi = edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN)
+    return float(med), float(hi)
 
 
 def half_window(psf_sigma_px: float) -> int:
@@ -303,6 +304,7 @@ def fine_blocks_shape(width: int, height: int) -> tuple:
 
 @lru_cache(maxsize=8)
 def _all_fine(shape: tuple) -> np.ndarray:
+    """``silhouette``'s fine blocks where every block is fine (cached per shape; not to be changed)."""
     return np.ones(shape, np.uint8)
 
 
