@@ -54,6 +54,24 @@ def test_import_is_light():
     assert out.stdout.strip() == "[]"
 
 
+def test_an_estimate_does_not_import_scipy_linalg_and_numba_linalg_still_works():
+    """Start-up: numba's BLAS probe (an import of scipy.linalg, 0.13-0.2 s) is skipped for
+    the kernels' registration of numpy's functions; numba's own linear algebra still works
+    afterwards (its probe restored, importing scipy.linalg), and gives numpy's answers."""
+    code = ("import sys, numpy as np; from ibs_force.estimator.estimate import estimate_force; "
+            "from ibs_force.estimator.camera import validation_camera; "
+            "img = np.zeros((64, 64), np.uint8); img[20:40, 20:40] = 200; "
+            "estimate_force(img, validation_camera(64)); print('scipy.linalg' in sys.modules); "
+            "import numba\n"
+            "@numba.njit\n"
+            "def f(a, M): return np.dot(M, a)\n"
+            "a = np.array([1.0, 2.0, 3.0]); M = np.array([[2.0, 1, 0], [0, 3, 1], [1, 0, 4]]); "
+            "print(bool(np.array_equal(f(a, M), M @ a)), 'scipy.linalg' in sys.modules)")
+    out = _run_py(code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "True", "True"]
+
+
 def test_api_is_documented():
     doc = ibs_force.estimate.__doc__
     for word in ("Parameters", "Returns", "frame T", "newtons", "(h, w)", "com"):

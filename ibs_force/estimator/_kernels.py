@@ -29,6 +29,29 @@ else:
 
 from numba import njit  # noqa: E402  (after the cache folder is set)
 
+
+def _register_numpy_without_blas_probe() -> None:
+    """Numba registers its numpy implementations on the first call of a compiled kernel;
+    the module of numpy's array functions probes for BLAS by importing ``scipy.linalg``
+    (0.13-0.2 s of a one-image ``estimate``'s start-up). No kernel here uses BLAS, and
+    scipy is a dependency, so that module is imported now with the probe answering yes
+    at once; numba's linear algebra keeps its own check (restored at once)."""
+    try:
+        import numba.np.linalg as numba_linalg
+    except ImportError:  # another numba layout: let it probe
+        return
+    probe = getattr(numba_linalg, "ensure_blas", None)
+    if probe is None or "numba.np.arraymath" in sys.modules:
+        return
+    numba_linalg.ensure_blas = lambda: None
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        numba_linalg.ensure_blas = probe
+
+
+_register_numpy_without_blas_probe()
+
 # Gauss-Legendre, 3 points on [0, 1]
 _GL_S = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
