@@ -151,7 +151,8 @@ def test_offset_camera_with_a_depth_image():
 
 
 #: the study's cases whose force moves by at least DILATION_MIN for a 0.01 px dilation seen
-#: from 0.5 m beside the apex (the others: 2e-6 to 4e-5; cylinder case 3 has its own test)
+#: from 0.5 m beside the apex and 0.6 m ahead (the others: 2e-6 to 4e-5; cylinder case 3,
+#: sensitive from beside only, has its own test)
 SENSITIVE = [("sphere", 10), ("sphere", 11)]
 
 
@@ -164,7 +165,7 @@ def test_offset_camera_sensitive_cases(target, case_no, c_T):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("target, case_no", SENSITIVE)
+@pytest.mark.parametrize("target, case_no", SENSITIVE + [("cylinder", 3)])
 def test_offset_camera_with_noisy_depth(target, case_no):
     """Depth noise 1 cm quantised to 1 mm: within FORCE_REL_OFFSET_DEPTH_NOISE."""
     _check_case(target, case_no, BESIDE, FORCE_REL_OFFSET_DEPTH_NOISE, depth=DepthSensor(noise_m=0.01, step_m=0.001))
@@ -199,16 +200,32 @@ def test_range_only_states_its_model_and_an_honest_error():
     assert est.quality.depth_err_N > 0
 
 
-def test_parts_hidden_behind_the_outline_are_flagged():
-    """Cylinder case 3 seen from 0.5 m beside: the camera's outline there is the back rim,
-    the apex's the front one (a crease inside the camera's outline). Flagged hidden_parts,
-    and the stated error holds."""
-    case = get_case("cylinder", 3)
-    cam, img, depth_m = render(case, BESIDE)
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
-    F_ref = analytic_force(case)
+def test_a_crease_inside_the_cameras_outline_is_reached_and_flagged():
+    """Cylinder case 3 seen from 0.5 m beside: the camera's outline there is the back rim
+    over a band of the side 2-4 px wide, the apex's the front rim (a crease inside the
+    camera's outline). Reached from the depth inside the outline: within
+    FORCE_REL_OFFSET_DEPTH (2.4e-3 while the outline's spikes took their depth along their
+    tips' own normals), flagged hidden_parts, the stated error honest."""
+    est, _ = _check_case("cylinder", 3, BESIDE, FORCE_REL_OFFSET_DEPTH)
     assert "hidden_parts" in est.quality.flags
-    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+
+
+def test_a_spike_of_the_outline_takes_the_outlines_normal():
+    """The marching squares leave spikes out and back by half a pixel where an edge meets
+    a pixel's corner; the tip's normal is the outline's there (its own two segments point
+    opposite ways), and a plain vertex's is its edge's."""
+    t = np.linspace(0.0, 40.0, 81)
+    line = np.c_[t, 0.3 * t]  # the target on the segments' left (``Silhouette``'s orientation)
+    spike = np.array([[20.0, 6.0], [20.4, 6.5], [20.0, 6.05]])  # out and back
+    pts = np.concatenate([line[line[:, 0] < 20], spike, line[line[:, 0] > 20.2]])
+    P, Q = pts[:-1], pts[1:]
+    uv, iP, iQ, n_out = offset.contour_vertices(P, Q)
+    d = np.array([1.0, 0.3]) / np.hypot(1.0, 0.3)
+    edge_n = np.array([d[1], -d[0]])  # the segments' outward side: their right
+    tip = np.argmin(np.linalg.norm(uv - [20.4, 6.5], axis=1))
+    assert n_out[tip] @ edge_n > np.cos(np.radians(20)), n_out[tip]
+    plain = np.argmin(np.linalg.norm(uv - line[10], axis=1))
+    np.testing.assert_allclose(n_out[plain], edge_n, atol=1e-12)
 
 
 def test_cli_render_then_estimate_with_depth(tmp_path):

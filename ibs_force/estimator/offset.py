@@ -69,6 +69,7 @@ class Lifted:
     fitted: np.ndarray
     xy_f: np.ndarray = None  # (n, 2) the outline on the unit plane z_T = 1 (times f: the f-plane)
     reach_f: np.ndarray = None  # (n,) how far xy_f was moved out to surface inside the camera's outline
+    reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
 
 
 def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image") -> np.ndarray:
@@ -88,23 +89,46 @@ def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image
     return z
 
 
+#: a vertex's outward normal: the sum of the outward normals of the segments this many
+#: steps along the outline each way (1: its own two). The marching squares leave spikes
+#: where an edge meets a corner of the pixel grid (out and back in half a pixel); their
+#: tip's own two segments point opposite ways, and a depth sampled along their sum may
+#: land on space or another surface: 2.4e-3 of the force on cylinder case 3 seen from
+#: 0.5 m beside the apex, 4.5e-4 with the outline's direction over 3 steps
+NORMAL_STEPS = 3
+
+
 def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
     """The silhouette's segments P -> Q (n, 2) pixels (the target on their left,
     ``estimator.contour.Silhouette``) as vertices: the distinct points uv (k, 2), the
     index of each segment's P and Q among them (n,) each, and at each vertex the outward
-    unit normal (k, 2): the sum of its segments' normals, weighted by their lengths."""
+    unit normal (k, 2): the sum of the outward normals of its segments and of their
+    neighbours along the outline up to ``NORMAL_STEPS`` steps (each weighted by its
+    length)."""
     pts = np.concatenate([P_px, Q_px])
     keys, inv = np.unique(pts[:, 0] + 1j * pts[:, 1], return_inverse=True)  # one sort, not a row sort
     uv = np.c_[keys.real, keys.imag]
     inv = inv.reshape(-1)
     n = len(P_px)
+    iP, iQ = inv[:n], inv[n:]
     d = Q_px - P_px
     seg_out = np.c_[d[:, 1], -d[:, 0]]  # outward: the target lies on the segments' left
+    # along the outline: the segment that starts where each one ends, and the one that
+    # ends where it starts (-1: none, at an open end)
+    starts = np.full(len(uv), -1)
+    starts[iP] = np.arange(n)
+    ends = np.full(len(uv), -1)
+    ends[iQ] = np.arange(n)
+    nxt, prv = starts[iQ], ends[iP]
     acc = np.zeros((len(uv), 2))
-    np.add.at(acc, inv[:n], seg_out)
-    np.add.at(acc, inv[n:], seg_out)
+    for own, step in ((iP, nxt), (iQ, prv)):  # a vertex's outgoing segment and those after it; its incoming and those before
+        k = np.arange(n)
+        for _ in range(NORMAL_STEPS):
+            ok = k >= 0
+            np.add.at(acc, own[ok], seg_out[k[ok]])
+            k = np.where(ok, step[np.maximum(k, 0)], -1)
     norm = np.linalg.norm(acc, axis=1)
-    if np.any(norm == 0):  # a vertex between zero-length segments: the mean normal nearby
+    if np.any(norm == 0):  # no direction at all: the mean normal nearby
         good = norm > 0
         if not good.any():
             raise ValueError("the silhouette has no extent")
@@ -113,7 +137,7 @@ def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
         _, k = cKDTree(uv[good]).query(uv[~good])
         acc[~good] = acc[good][k]
         norm = np.linalg.norm(acc, axis=1)
-    return uv, inv[:n], inv[n:], acc / norm[:, None]
+    return uv, iP, iQ, acc / norm[:, None]
 
 
 def _rays_cam(cam: Camera, uv_px: np.ndarray) -> np.ndarray:
@@ -265,7 +289,9 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     apex's). Each vertex's depth samples X_cam (n, m, 3) are projected from the apex too;
     where one lies further out along the f-plane's outward normal than the rim, by more
     than 3 times its noise (sig_m, metres along the ray, times the parallax), the vertex
-    moves out to it. Sets ``xy_f`` and ``reach_f`` (the shift, metres on the f-plane)."""
+    moves out to it. Sets ``xy_f``, ``reach_f`` (the shift) and ``reach_sig_f`` (its
+    1-sigma: the RMS over the one sample step by which the true outline may stand out of
+    the outermost sample, step / sqrt(3)), on the unit plane z_T = 1."""
     f = 1.0  # unit plane; scaled by the caller
     R, t = cam.R_T_from_cam, cam.t_T_cam
     xy = project_from_apex(lifted.p_apex_T, f)
@@ -276,11 +302,30 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     z = np.where(ok, S_T[..., 2], 1.0)
     xy_s = f * S_T[..., :2] / np.where(z > 1e-9, z, 1.0)[..., None]
     out = np.where(ok & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[:, None, :], n_f), -np.inf)
-    reach = np.max(out, axis=1) if out.shape[1] else np.zeros(len(xy))
+    if not out.shape[1]:
+        lifted.reach_f = lifted.reach_sig_f = np.zeros(len(xy))
+        lifted.xy_f = xy
+        return
+    j = np.argmax(out, axis=1)
+    rows = np.arange(len(xy))
+    reach = out[rows, j]
+    # the surface's own outline (its crease) lies within a sample's step of the outermost
+    # sample, outward or between it and the next one in: it stands out of that sample by
+    # at most the surface's fall over one step inwards, read from the next two samples (the
+    # outermost one may lie beyond the crease); DEPTH_S0_PX steps where it is the first
+    m = out.shape[1]
+    g1, g2 = out[rows, np.minimum(j + 1, m - 1)], out[rows, np.minimum(j + 2, m - 1)]
+    ok1 = (j + 1 < m) & np.isfinite(g1)
+    ok2 = ok1 & (j + 2 < m) & np.isfinite(g2)
+    g1, g2 = np.where(ok1, g1, 0.0), np.where(ok2, g2, 0.0)
+    fall = np.fmax(np.where(ok1, reach - g1, np.nan), np.where(ok2, g1 - g2, np.nan))
+    step = np.where(j == 0, DEPTH_S0_PX, 1.0) * fall
     # the samples' own noise on the plane: sigma along the ray times the rays' parallax over depth
     noise_f = 3.0 * sig_m * _parallax_over_depth(lifted, cam)
-    reach = np.where(reach > noise_f, reach, 0.0)
+    moved = reach > noise_f
+    reach = np.where(moved, reach, 0.0)
     lifted.reach_f = reach
+    lifted.reach_sig_f = np.where(moved, np.nan_to_num(step, nan=0.0) / np.sqrt(3.0), 0.0)
     lifted.xy_f = xy + reach[:, None] * n_f
 
 
@@ -408,9 +453,13 @@ def range_variants(cam: Camera, f: float, outline: Outline):
 def depth_shifts(outline: Outline, cam: Camera, f: float):
     """Per segment, the outline's 1-sigma outward uncertainty on the f-plane from the
     depth, metres: (random (n,), systematic (n,)). Random: a0's fit error times the
-    parallax between the camera's and the apex's rays (over the depth). Systematic: the
+    parallax between the camera's and the apex's rays (over the depth); where the vertex
+    was moved out to a sample inside the camera's outline, that move's error
+    (``reach_sig_f``). Systematic: the
     rim correction's error (``RIM_REL_ERR`` of its shift)."""
     L = outline.lifted
     rand_v = f * L.sigma_m * _parallax_over_depth(L, cam)
+    if L.reach_f is not None:  # a vertex moved out to a sample: that sample's place, not a0, sets it
+        rand_v = np.where(L.reach_f > 0, f * L.reach_sig_f, rand_v)
     sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
     return 0.5 * (rand_v[outline.iP] + rand_v[outline.iQ]), 0.5 * (sys_v[outline.iP] + sys_v[outline.iQ])
