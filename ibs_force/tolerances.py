@@ -48,6 +48,10 @@ ERR_HONEST_FACTOR = 3.0
 #: with a noise-free depth image, and with 1 cm depth noise quantised to 1 mm.
 FORCE_REL_OFFSET_DEPTH = 5e-4
 FORCE_REL_OFFSET_DEPTH_NOISE = 1e-3
+#: 1.5 m beside the apex, where the band of a cylinder's side beyond its front rim is wider
+#: than the depth fits' window (cylinder case 15, 1 cm noise: measured 1.4e-3; 1.9e-2 with
+#: the reach stopped at the window): no goal in the study, the outline reached all the same.
+FORCE_REL_OFFSET_WIDE = 3e-3
 
 #: At the apex, a depth image or a range changes nothing: the same force to this share.
 FORCE_REL_APEX_SAME = 1e-9

@@ -22,9 +22,9 @@ from ibs_force.estimator.thruster import Thruster
 from ibs_force.render.images import render_target
 from ibs_force.render.sensor import DepthSensor, Sensor
 from ibs_force.render.targets import study_target
-from ibs_force.study import SPHERE, get_case, rel_error, study_silhouette_f
+from ibs_force.study import SPHERE, Pose, StudyCase, get_case, rel_error, study_silhouette_f
 from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_APEX_SAME, FORCE_REL_OFFSET_DEPTH,
-                                  FORCE_REL_OFFSET_DEPTH_NOISE)
+                                  FORCE_REL_OFFSET_DEPTH_NOISE, FORCE_REL_OFFSET_WIDE)
 
 TH = Thruster()
 BESIDE = (0.5, 0.0, 0.0)  # the issue's camera 0.5 m beside the apex
@@ -207,6 +207,34 @@ def test_a_crease_inside_the_cameras_outline_is_reached_and_flagged():
     FORCE_REL_OFFSET_DEPTH (2.4e-3 while the outline's spikes took their depth along their
     tips' own normals), flagged hidden_parts, the stated error honest."""
     est, _ = _check_case("cylinder", 3, BESIDE, FORCE_REL_OFFSET_DEPTH)
+    assert "hidden_parts" in est.quality.flags
+
+
+def test_a_crease_too_close_to_the_edge_for_the_depth_is_in_the_stated_error():
+    """Cylinder case 3 moved to 15 m, seen from 0.5 m beside: the band of the side beyond
+    the front rim is under a pixel wide, inside the mixed pixels the depth fits leave out,
+    so the vertices stay on the camera's outline, 4.6e-4 of |F| off. The edge's own pixels
+    show the farther surface: the stated error covers it (the true error was 6 times the
+    stated one before it did)."""
+    case = StudyCase("cylinder", 3, Pose((0.0, 1.0, 15.0)))
+    cam, img, depth_m = render(case, BESIDE, depth=DepthSensor(noise_m=0.01, step_m=0.001))
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    F_ref = analytic_force(case)
+    assert rel_error(est.force_N, F_ref, TH) > 1e-4, "the band no longer costs force: the test cannot fail"
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+
+
+@pytest.mark.slow
+def test_a_crease_beyond_the_fits_window_is_reached():
+    """Cylinder case 15 seen from 1.5 m beside: the side's band beyond the front rim is
+    wider than the fits' 17 px; the depth is read on inwards while the surface still stands
+    out (to REACH_SPAN_PX): within FORCE_REL_OFFSET_WIDE, the stated error honest."""
+    case = get_case("cylinder", 15)
+    cam, img, depth_m = render(case, (1.5, 0.0, 0.0), depth=DepthSensor(noise_m=0.01, step_m=0.001))
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    F_ref = analytic_force(case)
+    assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_WIDE
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
     assert "hidden_parts" in est.quality.flags
 
 

@@ -522,6 +522,17 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
                 warnings.append(f"the apex sees surface that is not on the camera's outline (a crease or a face "
                                 f"behind it, taken from the depth inside the outline): {100 * share:.2f} % of the "
                                 "force rests on it")
+        band_v = th.f * outline.lifted.band_sig_f
+        if np.any(band_v > 0):
+            sb, _ = sums(0.5 * (band_v[outline.iP] + band_v[outline.iQ]))
+            share = float(np.linalg.norm(sb)) / normF
+            if share > LIFT_SHARE_WARN:
+                if "hidden_parts" not in q.flags:
+                    q.flags.append("hidden_parts")
+                warnings.append(f"farther surface lies in the edge's own pixels along "
+                                f"{100 * float(np.mean(band_v > 0)):.1f} % of the outline (a crease within "
+                                f"{offset.DEPTH_S0_PX:g} px of the camera's edge, which the depth image cannot place): "
+                                f"the force is uncertain by {100 * share:.2f} % of |F| there")
         unfitted = 1.0 - float(np.mean(outline.lifted.fitted))
         if unfitted > UNFITTED_WARN:
             q.flags.append("depth_gaps")

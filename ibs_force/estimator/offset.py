@@ -52,6 +52,17 @@ RIM_ITERATIONS = 4
 #: a depth jump between neighbouring pixels larger than this share of the depth: one
 #: surface hides another (an occluding edge inside the silhouette)
 JUMP_SHARE = 0.03
+#: the edge's own pixels (px inside the outline, along the normal), read only to see
+#: whether surface farther than the outline's point lies there: a band of surface beyond
+#: a crease, narrower than the DEPTH_S0_PX the fits leave out (cylinder case 3 from 0.5 m
+#: beside at 15 m: 0.05-1.7 m farther; a rim or a plate's edge: never). Farther by more
+#: than BAND_NOISE times the depth's noise and BAND_SHARE of the depth: such a band
+BAND_S_PX = (0.0, 0.5, 1.0)
+#: how far in (px) the samples are read where the surface the apex sees still stands out
+#: at the fits' last sample (``_reach_out``)
+REACH_SPAN_PX = 96
+BAND_NOISE = 5.0
+BAND_SHARE = 0.01
 
 
 @dataclass
@@ -67,6 +78,8 @@ class Lifted:
     rho_m: np.ndarray
     sigma_m: np.ndarray
     fitted: np.ndarray
+    band: np.ndarray = None  # (n,) bool: farther surface in the edge's own pixels (``BAND_S_PX``)
+    band_sig_f: np.ndarray = None  # (n,) the crease's 1-sigma inwards there, on the unit plane z_T = 1
     xy_f: np.ndarray = None  # (n, 2) the outline on the unit plane z_T = 1 (times f: the f-plane)
     reach_f: np.ndarray = None  # (n,) how far xy_f was moved out to surface inside the camera's outline
     reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
@@ -208,22 +221,27 @@ def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return ok & (np.cumsum(jump, axis=1) == 0)
 
 
-def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
-    """Contour points uv_px (n, 2), outward image normals n_out_px (n, 2) (unit), lifted
-    to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
-    (``check_depth_image``). See the module docstring."""
+def _depth_samples(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, s_px: np.ndarray):
+    """The depth image read at the pixels s_px (m,) inside each point uv_px (n, 2) along
+    -n_out_px (n, 2): the pixels' centres lifted with their depths, X (n, m, 3) camera
+    frame metres, and ok (n, m) where there is a return."""
     h, w = depth_m.shape
-    d_C, n_s = edge_frames(cam, uv_px, n_out_px)
-    s_px = DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64)
-    uv_s = uv_px[:, None, :] - s_px[None, :, None] * n_out_px[:, None, :]  # inwards
-    ij = np.rint(uv_s).astype(np.int64)
+    ij = np.rint(uv_px[:, None, :] - s_px[None, :, None] * n_out_px[:, None, :]).astype(np.int64)
     inside = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
     ij[..., 0] = np.clip(ij[..., 0], 0, w - 1)
     ij[..., 1] = np.clip(ij[..., 1], 0, h - 1)
     z = np.where(inside, depth_m[ij[..., 1], ij[..., 0]], np.nan).astype(np.float64)
     ok = np.isfinite(z) & (z > 0)
-    # the sample pixels' centres lifted with their depths, in the edge's frame
     X = _rays_cam(cam, ij.reshape(-1, 2).astype(np.float64)).reshape(*ij.shape[:2], 3) * np.where(ok, z, 0.0)[..., None]
+    return X, ok
+
+
+def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
+    """Contour points uv_px (n, 2), outward image normals n_out_px (n, 2) (unit), lifted
+    to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
+    (``check_depth_image``). See the module docstring."""
+    d_C, n_s = edge_frames(cam, uv_px, n_out_px)
+    X, ok = _depth_samples(cam, uv_px, n_out_px, depth_m, DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64))
     a = np.einsum("nmk,nk->nm", X, d_C)
     e = -np.einsum("nmk,nk->nm", X, n_s)
     seen = ok.copy()  # every return, beyond jumps too (``_reach_out``)
@@ -278,12 +296,24 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     rho = np.where(on_border(uv_px, depth_m.shape), 0.0, rho)  # the frame is no rim
     p_cam = a0[:, None] * d_C
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
-    _reach_out(lifted, cam, X, seen, n_s, sig_ref)
+    lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
+    _reach_out(lifted, cam, X, seen, n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted
 
 
+def _edge_band(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, z_m: np.ndarray,
+               sig_z_m: np.ndarray) -> np.ndarray:
+    """Per vertex (n,) bool: a depth in the edge's own pixels (``BAND_S_PX`` inside the
+    outline uv_px (n, 2) along -n_out_px) farther than the vertex's own z-depth z_m (n,)
+    by more than BAND_NOISE sig_z_m (the depth's noise, z) and BAND_SHARE z_m: a band of
+    surface beyond a crease that the fits (from DEPTH_S0_PX in) cannot see."""
+    X, ok = _depth_samples(cam, uv_px, n_out_px, depth_m, np.asarray(BAND_S_PX, np.float64))
+    far = np.max(np.where(ok, X[..., 2], -np.inf), axis=1)
+    return far - z_m > np.maximum(BAND_NOISE * sig_z_m, BAND_SHARE * z_m)
+
+
 def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n_s: np.ndarray,
-               sig_m: float) -> None:
+               sig_m: float, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> None:
     """Surface the camera sees inside its outline may stand out of the apex's: a crease
     or another face behind the outline (the camera's outline is another edge than the
     apex's). Each vertex's depth samples X_cam (n, m, 3) are projected from the apex too;
@@ -298,16 +328,31 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     n_T = n_s @ R.T
     xy_n = project_from_apex(lifted.p_apex_T + 1e-3 * lifted.p_apex_T[:, 2:3] * n_T, f) - xy
     n_f = xy_n / np.maximum(np.linalg.norm(xy_n, axis=1, keepdims=True), 1e-300)
-    S_T = X_cam @ R.T + t
-    z = np.where(ok, S_T[..., 2], 1.0)
-    xy_s = f * S_T[..., :2] / np.where(z > 1e-9, z, 1.0)[..., None]
-    out = np.where(ok & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[:, None, :], n_f), -np.inf)
+
+    def outwardness(X, ok_, rows):  # the samples' apex projections out of the rim, along n_f (-inf: none)
+        S_T = X @ R.T + t
+        z = np.where(ok_, S_T[..., 2], 1.0)
+        xy_s = f * S_T[..., :2] / np.where(z > 1e-9, z, 1.0)[..., None]
+        return np.where(ok_ & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[rows, None, :], n_f[rows]), -np.inf)
+
+    rows = np.arange(len(xy))
+    out = outwardness(X_cam, ok, rows)
     if not out.shape[1]:
-        lifted.reach_f = lifted.reach_sig_f = np.zeros(len(xy))
+        lifted.reach_f = lifted.reach_sig_f = lifted.band_sig_f = np.zeros(len(xy))
         lifted.xy_f = xy
         return
     j = np.argmax(out, axis=1)
-    rows = np.arange(len(xy))
+    # still rising at the window's inner end: the surface the apex sees lies farther in
+    # (a wide band of the side beyond a crease); read on up to REACH_SPAN_PX
+    m0 = out.shape[1]
+    open_ = (j == m0 - 1) & np.isfinite(out[rows, j])
+    if np.any(open_) and REACH_SPAN_PX > DEPTH_S0_PX + m0:
+        s_ext = np.arange(DEPTH_S0_PX + m0, REACH_SPAN_PX + 1.0)
+        Xe, oke = _depth_samples(cam, uv_px[open_], n_out_px[open_], depth_m, s_ext)
+        ext = np.full((len(xy), len(s_ext)), -np.inf)
+        ext[open_] = outwardness(Xe, oke, rows[open_])
+        out = np.concatenate([out, ext], axis=1)
+        j = np.argmax(out, axis=1)
     reach = out[rows, j]
     # the surface's own outline (its crease) lies within a sample's step of the outermost
     # sample, outward or between it and the next one in: it stands out of that sample by
@@ -320,12 +365,20 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     g1, g2 = np.where(ok1, g1, 0.0), np.where(ok2, g2, 0.0)
     fall = np.fmax(np.where(ok1, reach - g1, np.nan), np.where(ok2, g1 - g2, np.nan))
     step = np.where(j == 0, DEPTH_S0_PX, 1.0) * fall
+    # still rising at the end of the span: the outline lies farther out by an unknown amount,
+    # taken as much again
+    step = np.where((j == m - 1) & (m > m0), np.sqrt(3.0) * np.maximum(reach, 0.0), step)
     # the samples' own noise on the plane: sigma along the ray times the rays' parallax over depth
     noise_f = 3.0 * sig_m * _parallax_over_depth(lifted, cam)
     moved = reach > noise_f
     reach = np.where(moved, reach, 0.0)
     lifted.reach_f = reach
     lifted.reach_sig_f = np.where(moved, np.nan_to_num(step, nan=0.0) / np.sqrt(3.0), 0.0)
+    # a band beyond a crease at the edge (``_edge_band``), not reached: the crease lies
+    # between the outline and the first sample, the RMS over that span from the outline
+    first = out[rows, np.argmax(np.isfinite(out), axis=1)]
+    band = (lifted.band if lifted.band is not None else np.zeros(len(xy), bool)) & ~moved & np.isfinite(first)
+    lifted.band_sig_f = np.where(band, np.abs(np.where(np.isfinite(first), first, 0.0)) / np.sqrt(3.0), 0.0)
     lifted.xy_f = xy + reach[:, None] * n_f
 
 
@@ -455,11 +508,13 @@ def depth_shifts(outline: Outline, cam: Camera, f: float):
     depth, metres: (random (n,), systematic (n,)). Random: a0's fit error times the
     parallax between the camera's and the apex's rays (over the depth); where the vertex
     was moved out to a sample inside the camera's outline, that move's error
-    (``reach_sig_f``). Systematic: the
-    rim correction's error (``RIM_REL_ERR`` of its shift)."""
+    (``reach_sig_f``). Systematic: the rim correction's error (``RIM_REL_ERR`` of its
+    shift), and where a band of farther surface lies at the edge, the crease's place
+    (``band_sig_f``)."""
     L = outline.lifted
     rand_v = f * L.sigma_m * _parallax_over_depth(L, cam)
+    sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
     if L.reach_f is not None:  # a vertex moved out to a sample: that sample's place, not a0, sets it
         rand_v = np.where(L.reach_f > 0, f * L.reach_sig_f, rand_v)
-    sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
+        sys_v = sys_v + f * L.band_sig_f
     return 0.5 * (rand_v[outline.iP] + rand_v[outline.iQ]), 0.5 * (sys_v[outline.iP] + sys_v[outline.iQ])
