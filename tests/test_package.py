@@ -133,6 +133,28 @@ def test_repository_is_self_contained():
     assert bad == []
 
 
+def test_the_docs_links_lead_to_files_of_the_repository():
+    """Every relative link of the README and the physics notes names a file the repository
+    holds (tracked by git where it is a checkout: a figure left out by .gitignore fails)."""
+    import re
+
+    tracked = None
+    if (REPO / ".git").exists():
+        out = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True)
+        if out.returncode == 0:
+            tracked = set(out.stdout.split())
+    missing = []
+    for doc in (REPO / "README.md", REPO / "docs" / "physics.md"):
+        for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", doc.read_text()):
+            if "://" in target:
+                continue
+            path = (doc.parent / target).resolve()
+            rel = path.relative_to(REPO.resolve()).as_posix() if path.is_relative_to(REPO.resolve()) else target
+            if not path.exists() or (tracked is not None and path.is_file() and rel not in tracked):
+                missing.append(f"{doc.name}: {target}")
+    assert missing == []
+
+
 @pytest.mark.slow
 def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
     code = ("import numpy as np; from ibs_force.estimator.estimate import estimate_force; "
