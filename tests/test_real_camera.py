@@ -190,3 +190,25 @@ def test_non_conical_beam_is_refused():
     img = np.zeros((1024, 1024), np.uint8)
     with pytest.raises(ValueError, match="conical"):
         estimate_force(img, CAM, TH.with_(model="selfsimilar", Te_eV=3.0))
+
+
+def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
+    """``render_exposures`` (one render, several sensors) gives each sensor's image as
+    ``render_target`` does (through a distorted lens); and the box filter of the
+    supersampled render is each block's mean (against numpy's, to float32's rounding)."""
+    from dataclasses import replace
+
+    from ibs_force.render.images import box_downsample, render_exposures
+
+    c = get_case("sphere", 11)
+    sensors = [Sensor.real_camera(seed=3), Sensor(psf_sigma_px=1.0, bits=16)]
+    cam = replace(validation_camera(256), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0.0]))
+    many = render_exposures(study_target("sphere"), c.pose, cam, sensors)
+    for s, img in zip(sensors, many):
+        one = render_target(study_target("sphere"), c.pose, cam, sensor=s)
+        assert img.dtype == one.dtype and np.array_equal(img, one)
+    assert not np.array_equal(many[0].astype(np.int64) << 8, many[1].astype(np.int64))  # two sensors, two images
+    a = np.random.default_rng(0).random((60, 80, 3), dtype=np.float32)
+    np.testing.assert_allclose(box_downsample(a, 4), a.reshape(15, 4, 20, 4, 3).mean(axis=(1, 3)), rtol=0, atol=3e-7)
+    np.testing.assert_allclose(box_downsample(a[..., 0], 2), a[..., 0].reshape(30, 2, 40, 2).mean(axis=(1, 3)),
+                               rtol=0, atol=3e-7)

@@ -136,12 +136,17 @@ def bench_estimate(th, repeat: int) -> dict:
     from ibs_force.estimator.camera import validation_camera
     from ibs_force.estimator.estimate import estimate_force
     from ibs_force.study import get_case
-    from ibs_force.render.images import render_target
+    from ibs_force.render.images import render_exposures, render_target
+    from ibs_force.render.sensor import Sensor
     from ibs_force.render.targets import study_target
 
     cam = validation_camera(1024)
     case = get_case("cylinder", 9)
-    img = render_target(study_target("cylinder"), case.pose, cam)
+    n_stream = 8 if repeat >= 100 else 2  # the stream's noise draws
+    # one render: sharp, through a real camera, and the stream's frames
+    img, real, *frames = render_exposures(study_target("cylinder"), case.pose, cam,
+                                          [Sensor(), Sensor.real_camera(),
+                                           *(Sensor.real_camera(seed=k) for k in range(n_stream))])
     import resource
 
     estimate_force(img, cam, th)  # compile / load the kernels
@@ -166,9 +171,6 @@ def bench_estimate(th, repeat: int) -> dict:
 
     out["naive_contour_1024_ms"] = 1e3 * _median_time(naive, repeat)
     out["estimate_over_naive"] = out["estimate_1024_ms"] / out["naive_contour_1024_ms"]
-    from ibs_force.render.sensor import Sensor
-
-    real = render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera())
     out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
     from dataclasses import replace
 
@@ -177,7 +179,7 @@ def bench_estimate(th, repeat: int) -> dict:
     out["estimate_1024_lens_ms"] = 1e3 * _median_time(lambda: estimate_force(seen, lens, th), repeat)
     out.update(bench_offset(th, max(5, repeat // 10)))
     out["offset_over_apex"] = out["estimate_offset_depth_ms"] / out["estimate_1024_ms"]
-    out.update(bench_stream(th, cam, case, 100 if repeat < 100 else 1000, quick=repeat < 100))
+    out.update(bench_stream(th, cam, frames, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
 
 
@@ -198,8 +200,8 @@ def bench_offset(th, repeat: int) -> dict:
             "estimate_offset_range_ms": 1e3 * _median_time(lambda: estimate_force(img, cam, th, range_m=5.0), repeat)}
 
 
-def bench_stream(th, cam, case, n_frames: int, quick: bool = False) -> dict:
-    """A stream of ``n_frames`` real-camera frames (8 noise realisations, 2 if ``quick``) through
+def bench_stream(th, cam, frames: list, n_frames: int, quick: bool = False) -> dict:
+    """A stream of ``n_frames`` real-camera frames (``frames`` repeated: noise realisations) through
     the stream loop of ``estimate`` in one process, records written to memory: ms per frame
     beyond decoding. And the start-up of a one-image ``estimate`` process, against a bare
     ``python -c 'import numpy'`` of the same interpreter."""
@@ -212,12 +214,7 @@ def bench_stream(th, cam, case, n_frames: int, quick: bool = False) -> dict:
     from ibs_force.cli import stream
     from ibs_force.estimator.camera import save_camera
     from ibs_force.estimator.io import write_png
-    from ibs_force.render.images import render_target
-    from ibs_force.render.sensor import Sensor
-    from ibs_force.render.targets import study_target
 
-    frames = [render_target(study_target("cylinder"), case.pose, cam, sensor=Sensor.real_camera(seed=k))
-              for k in range(2 if quick else 8)]
     feed = ((k, "memory", None, frames[k % len(frames)]) for k in range(n_frames))
     t0 = time.perf_counter()
     done, _ = stream.run_stream(feed, cam, th, None, True, None, stream.Writer(io.StringIO(), "jsonl"))

@@ -159,7 +159,7 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
         _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
         img = np.concatenate([img, z[..., None].astype(np.float32), (z[..., None] > 0).astype(np.float32)], axis=2)
     if s > 1:
-        img = img.reshape(h, s, w, s, img.shape[2]).mean(axis=(1, 3))
+        img = box_downsample(img, s)
     img[..., 0] *= lighting.level
     img[..., :2] = np.clip(img[..., :2], 0.0, 1.0)
     return img
@@ -203,7 +203,20 @@ def distort(img_pinhole_fn, cam: Camera, supersample: int):
     mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
     my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
     hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return hi.reshape(h, s, w, s, *hi.shape[2:]).mean(axis=(1, 3))
+    return box_downsample(hi, s)
+
+
+def box_downsample(img: np.ndarray, s: int) -> np.ndarray:
+    """The mean of each s x s block: (h s, w s) or (h s, w s, c) float32 -> (h, w) or
+    (h, w, c). OpenCV's area resampling, exact for an integer factor (to float32's
+    rounding) and 40 times faster than numpy's mean over a reshaped array."""
+    import cv2
+
+    if s == 1:
+        return img
+    h, w = img.shape[0] // s, img.shape[1] // s
+    out = cv2.resize(np.ascontiguousarray(img, np.float32), (w, h), interpolation=cv2.INTER_AREA)
+    return out.reshape(h, w, *img.shape[2:])
 
 
 def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
@@ -217,15 +230,28 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
     metres, NaN where no return (``render.sensor.depth_readout``), from the same render
     as the image (each sub-sample's own depth, so no multisampling offset).
     """
-    kw = dict(lighting=lighting, face_levels=face_levels, with_depth=depth is not None)
-    if cam.distorted:
-        layers = distort(lambda c: render_layers(V_T, faces, c, 1, **kw), cam, supersample)
-    else:
-        layers = render_layers(V_T, faces, cam, supersample, **kw)
+    layers = _camera_layers(V_T, faces, cam, supersample, lighting, face_levels, depth is not None)
     img = expose(layers[..., 0], layers[..., 1], sensor)
     if depth is None:
         return img
     return img, depth_readout(layers[..., 2], layers[..., 3], depth)
+
+
+def render_exposures(target, pose: Pose, cam: Camera, sensors, supersample: int = 4,
+                     lighting: Lighting = Lighting(), face_levels=None) -> list:
+    """One render of a ``render.targets.Target`` at ``pose`` through ``cam``, exposed
+    through each of ``sensors`` (``render.sensor.Sensor``): a list of images as
+    ``render_target`` gives them (noise draws or sensors of one scene for one render)."""
+    layers = _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
+    return [expose(layers[..., 0], layers[..., 1], s) for s in sensors]
+
+
+def _camera_layers(V_T, faces, cam: Camera, supersample: int, lighting, face_levels, with_depth: bool) -> np.ndarray:
+    """``render_layers`` through the camera, its lens distortion included (``distort``)."""
+    kw = dict(lighting=lighting, face_levels=face_levels, with_depth=with_depth)
+    if cam.distorted:
+        return distort(lambda c: render_layers(V_T, faces, c, 1, **kw), cam, supersample)
+    return render_layers(V_T, faces, cam, supersample, **kw)
 
 
 def check_ahead_of_camera(V_T: np.ndarray, cam: Camera) -> None:
@@ -237,7 +263,12 @@ def check_ahead_of_camera(V_T: np.ndarray, cam: Camera) -> None:
 
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
     """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
+    return render_image(_placed(target, pose, cam), target.faces, cam, **kw)
+
+
+def _placed(target, pose: Pose, cam: Camera) -> np.ndarray:
+    """The target's vertices in T (n, 3), checked ahead of the apex and of the camera."""
     V_T = pose.to_T(target.V_M)
     check_ahead_of_apex(V_T)
     check_ahead_of_camera(V_T, cam)
-    return render_image(V_T, target.faces, cam, **kw)
+    return V_T
