@@ -81,14 +81,42 @@ def _renderer(w: int, h: int, multisample: bool = True):
     return _RENDERERS[key]
 
 
-def _render(w: int, h: int, scene, flags, multisample: bool = True):
+def _read_colour_only(self, scene, flags):
+    """pyrender 0.1.45's ``Renderer._read_main_framebuffer`` for a colour render whose
+    depth nobody reads: the multisampled colour resolved and read, and no depth read and
+    linearised (half of a 4096 x 4096 render's time). Returns (colour, None)."""
+    from OpenGL.GL import (GL_COLOR_BUFFER_BIT, GL_DRAW_FRAMEBUFFER, GL_LINEAR, GL_READ_FRAMEBUFFER, GL_RGB, GL_RGBA,
+                           GL_UNSIGNED_BYTE, glBindFramebuffer, glBlitFramebuffer, glReadPixels)
+    from pyrender.constants import RenderFlags
+
+    width, height = self._main_fb_dims[0], self._main_fb_dims[1]
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, self._main_fb_ms)
+    glBindFramebuffer(GL_DRAW_FRAMEBUFFER, self._main_fb)
+    glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL_COLOR_BUFFER_BIT, GL_LINEAR)
+    glBindFramebuffer(GL_READ_FRAMEBUFFER, self._main_fb)
+    c = 4 if flags & RenderFlags.RGBA else 3
+    buf = glReadPixels(0, 0, width, height, GL_RGBA if c == 4 else GL_RGB, GL_UNSIGNED_BYTE)
+    return np.flip(np.frombuffer(buf, dtype=np.uint8).reshape((height, width, c)), axis=0), None
+
+
+def _render(w: int, h: int, scene, flags, multisample: bool = True, colour_only: bool = False):
     """Render ``scene`` with the renderer of w x h pixels (``_renderer``). The single-sample
     renderer allocates its framebuffers (at its first render) with pyrender's own
     ``glRenderbufferStorageMultisample(..., 4, ...)`` calls asked for 0 samples: the call
     is swapped around the render (nothing is stored on the renderer, which would tie it
     in a cycle that the garbage collector frees at a random time, ending the EGL display
-    under the others)."""
+    under the others). ``colour_only``: the depth buffer is not read (``_read_colour_only``,
+    swapped in around the render the same way)."""
     r = _renderer(w, h, multisample)
+    if colour_only:  # depth not read (``_read_colour_only``): the method swapped around the render
+        import types
+
+        inner = r._renderer
+        inner._read_main_framebuffer = types.MethodType(_read_colour_only, inner)
+        try:
+            return r.render(scene, flags=flags)
+        finally:
+            del inner._read_main_framebuffer  # the class's own again
     if multisample:
         return r.render(scene, flags=flags)
     import pyrender.renderer as pr
@@ -153,7 +181,7 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
                pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
         return sc
 
-    col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA)
+    col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, colour_only=True)
     img = col[..., [0, 3]].astype(np.float32) / 255.0
     if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
         _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
