@@ -212,3 +212,30 @@ def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
     np.testing.assert_allclose(box_downsample(a, 4), a.reshape(15, 4, 20, 4, 3).mean(axis=(1, 3)), rtol=0, atol=3e-7)
     np.testing.assert_allclose(box_downsample(a[..., 0], 2), a[..., 0].reshape(30, 2, 40, 2).mean(axis=(1, 3)),
                                rtol=0, atol=3e-7)
+
+
+def test_a_colour_render_without_its_depth_is_pyrenders_own_colour():
+    """The colour renders skip pyrender's depth read (``_read_colour_only``): the colour is
+    pyrender's own bit for bit, and the renderer's own reader is back afterwards."""
+    import pyrender
+    import trimesh
+
+    from ibs_force.render import images
+
+    tm = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+    tm.apply_translation([0.2, -0.1, 6.0])
+
+    def scene():
+        sc = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
+        sc.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
+        sc.add(pyrender.IntrinsicsCamera(300.0, 300.0, 127.5, 95.5, znear=1.0, zfar=20.0),
+               pose=images.pose_gl_from_cv(np.eye(3), np.zeros(3)))
+        return sc
+
+    flags = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
+    col_fast, depth_fast = images._render(256, 192, scene(), flags, colour_only=True)
+    col, depth = images._render(256, 192, scene(), flags)
+    assert depth_fast is None and depth.max() > 0
+    assert col.shape == col_fast.shape == (192, 256, 4) and np.array_equal(col, col_fast)
+    assert 0 < np.count_nonzero(col[..., 3]) < col[..., 3].size  # the sphere, and space around it
+    assert "_read_main_framebuffer" not in vars(images._renderer(256, 192)._renderer)
