@@ -516,7 +516,7 @@ def _diagnose_lift(outline, F, q: Quality, warnings: list, cam: Camera, th: Thru
         if np.any(reach > 0):
             xy_no = outline.xy_rim
             F_no = force_from_segments(th, xy_no[outline.iP], xy_no[outline.iQ], cut=cut)
-            share = float(np.linalg.norm(F - F_no)) / normF  # the move's own error is in depth_shifts'
+            share = float(np.linalg.norm(F - F_no)) / normF  # (the move's own error: offset.depth_shifts)
             if share > LIFT_SHARE_WARN:
                 q.flags.append("hidden_parts")
                 warnings.append(f"the apex sees surface that is not on the camera's outline (a crease or a face "

@@ -58,11 +58,11 @@ JUMP_SHARE = 0.03
 #: beside at 15 m: 0.05-1.7 m farther; a rim or a plate's edge: never). Farther by more
 #: than BAND_NOISE times the depth's noise and BAND_SHARE of the depth: such a band
 BAND_S_PX = (0.0, 0.5, 1.0)
+BAND_NOISE = 5.0
+BAND_SHARE = 0.01
 #: how far in (px) the samples are read where the surface the apex sees still stands out
 #: at the fits' last sample (``_reach_out``)
 REACH_SPAN_PX = 96
-BAND_NOISE = 5.0
-BAND_SHARE = 0.01
 
 
 @dataclass
@@ -107,7 +107,7 @@ def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image
 #: where an edge meets a corner of the pixel grid (out and back in half a pixel); their
 #: tip's own two segments point opposite ways, and a depth sampled along their sum may
 #: land on space or another surface: 2.4e-3 of the force on cylinder case 3 seen from
-#: 0.5 m beside the apex, 4.5e-4 with the outline's direction over 3 steps
+#: 0.5 m beside the apex, 4.4e-5 with the outline's direction over 3 steps
 NORMAL_STEPS = 3
 
 
@@ -134,7 +134,8 @@ def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
     ends[iQ] = np.arange(n)
     nxt, prv = starts[iQ], ends[iP]
     acc = np.zeros((len(uv), 2))
-    for own, step in ((iP, nxt), (iQ, prv)):  # a vertex's outgoing segment and those after it; its incoming and those before
+    # a vertex's outgoing segment and those after it, its incoming one and those before
+    for own, step in ((iP, nxt), (iQ, prv)):
         k = np.arange(n)
         for _ in range(NORMAL_STEPS):
             ok = k >= 0

@@ -84,7 +84,7 @@ def _renderer(w: int, h: int, multisample: bool = True):
 def _read_colour_only(self, scene, flags):
     """pyrender 0.1.45's ``Renderer._read_main_framebuffer`` for a colour render whose
     depth nobody reads: the multisampled colour resolved and read, and no depth read and
-    linearised (half of a 4096 x 4096 render's time). Returns (colour, None)."""
+    linearised (a third of a 4096 x 4096 render's time). Returns (colour, None)."""
     from OpenGL.GL import (GL_COLOR_BUFFER_BIT, GL_DRAW_FRAMEBUFFER, GL_LINEAR, GL_READ_FRAMEBUFFER, GL_RGB, GL_RGBA,
                            GL_UNSIGNED_BYTE, glBindFramebuffer, glBlitFramebuffer, glReadPixels)
     from pyrender.constants import RenderFlags
