@@ -435,9 +435,26 @@ def collect(parts: Path, tasks: list[dict]):
     return pa.concat_tables(tables) if tables else _schema().empty_table()
 
 
+def beam_misses(rows: list[dict]) -> np.ndarray:
+    """Per row (n,) bool: the truth's force is below a millionth of the thrust (the beam
+    misses the target), where a relative error compares against that floor, not |F|
+    (``study.rel_error``); such rows are summed up apart, by their absolute error."""
+    from ibs_force.estimator.thruster import Thruster
+    from ibs_force.tolerances import FORCE_FLOOR_REL_THRUST
+
+    floor = FORCE_FLOOR_REL_THRUST * Thruster().total_thrust()
+    return np.array([bool(np.linalg.norm(r["F_truth_N"]) < floor) for r in rows], dtype=bool)
+
+
+def abs_error_N(row: dict) -> float:
+    """A row's largest component error, newtons."""
+    return float(np.max(np.abs(np.asarray(row["F_image_N"]) - np.asarray(row["F_truth_N"]))))
+
+
 def factors_png(table, varied: list[str]) -> bytes:
     """The error's distribution against each factor that varies (a strip of points per
-    value, the median marked), log scale: a PNG's bytes."""
+    value, the median marked), log scale: a PNG's bytes. Rows where the beam misses the
+    target (``beam_misses``) are left out and counted in the title."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -446,6 +463,13 @@ def factors_png(table, varied: list[str]) -> bytes:
     from ibs_force.estimator.io import figure_png
 
     rows = table.to_pylist()
+    missed = beam_misses(rows)
+    missed_note = ""
+    if missed.any():
+        worst = max(abs_error_N(r) for r, m in zip(rows, missed) if m)
+        missed_note = f"; {int(missed.sum())} where the beam misses the target left out (worst |error| {worst:.1e} N)"
+    n_all = len(rows)
+    rows = [r for r, m in zip(rows, missed) if not m]
     n = max(1, len(varied))
     cols = min(3, n)
     fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(4.5 * cols, 3.6 * ((n + cols - 1) // cols)),
@@ -476,6 +500,7 @@ def factors_png(table, varied: list[str]) -> bytes:
         ax.grid(True, which="both", alpha=0.3)
     for ax in axes.ravel()[len(varied or ["case"]):]:
         ax.axis("off")
-    fig.suptitle(f"Sweep: {len(rows)} tasks, error against each factor (median: black; below {floor:g} drawn at it)")
+    fig.suptitle(f"Sweep: {n_all} tasks, error against each factor (median: black; below {floor:g} drawn at it"
+                 f"{missed_note})", fontsize=10)
     fig.tight_layout()
     return figure_png(fig)

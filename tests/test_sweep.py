@@ -152,6 +152,28 @@ def test_cli_sweep_writes_parquet_and_a_plot(tmp_path, capsys):
     assert code == 0 and json.loads(capsys.readouterr().out)["run"] == 0
 
 
+def test_a_task_where_the_beam_misses_is_summed_up_by_its_absolute_error(tmp_path, capsys):
+    """Sphere case 12 (the beam misses it: truth 0) beside sphere case 11: the relative
+    errors summed up are case 11's alone, and case 12 gets its absolute error in newtons
+    (its relative error, against a millionth of the thrust, is no share of its force)."""
+    import json
+
+    from ibs_force.cli.main import main
+
+    (tmp_path / "m.toml").write_text('[grid]\ncase = ["sphere:11", "sphere:12"]\nsize = [128]\n')
+    out = tmp_path / "m.parquet"
+    assert main(["sweep", str(tmp_path / "m.toml"), "--out", str(out), "--workers", "0", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(out).to_pylist()
+    by_case = {r["case"]: r for r in rows}
+    assert list(sweep.beam_misses([by_case["sphere:11"], by_case["sphere:12"]])) == [False, True]
+    assert summary["rel_error"]["max"] == by_case["sphere:11"]["rel_error"]
+    assert summary["beam_misses"]["tasks"] == 1
+    assert summary["beam_misses"]["max_abs_error_N"] == sweep.abs_error_N(by_case["sphere:12"])
+
+
 def test_calibration_std_from_a_camera_file_sets_the_draws(tmp_path):
     """``calibration_std = "cam.json"``: the file's K_std and dist_std become the sigmas of
     the calibration's errors (relative focal length, principal point px, k1)."""

@@ -53,14 +53,18 @@ def cmd_sweep(args) -> int:
     write_all(outputs)
     import numpy as np
 
-    err = np.array([e for e in table.column("rel_error").to_pylist() if e == e])
+    rows = table.select(["rel_error", "F_image_N", "F_truth_N"]).to_pylist()
+    missed = sweep.beam_misses(rows)  # their error is absolute: summed up apart
+    err = np.array([r["rel_error"] for r, m in zip(rows, missed) if not m and r["rel_error"] == r["rel_error"]])
+    missed_abs = [sweep.abs_error_N(r) for r, m in zip(rows, missed) if m]
     failed = sum(1 for e in table.column("error").to_pylist() if e)
     summary = {"tasks": len(tasks), "run": info["done"], "skipped (already done)": info["skipped"], "failed": failed,
                "seconds": info["seconds"], "workers": 0 if args.scheduler is None and workers == 0 else
                (args.scheduler or workers), "out": str(args.out),
                "rel_error": {"median": float(np.median(err)) if err.size else None,
                              "p95": float(np.percentile(err, 95)) if err.size else None,
-                             "max": float(err.max()) if err.size else None}}
+                             "max": float(err.max()) if err.size else None},
+               "beam_misses": {"tasks": len(missed_abs), "max_abs_error_N": max(missed_abs) if missed_abs else None}}
     if args.json:
         print_json(summary)
     else:
@@ -70,6 +74,9 @@ def cmd_sweep(args) -> int:
         if err.size:
             con.print(f"error / |F|: median {np.median(err):.2e}, 95 % {np.percentile(err, 95):.2e}, "
                       f"worst {err.max():.2e}")
+        if missed_abs:
+            con.print(f"{len(missed_abs)} task{'s' if len(missed_abs) != 1 else ''} where the beam misses the target "
+                      f"(its force below a millionth of the thrust): worst |error| {max(missed_abs):.2e} N")
     return 0
 
 
