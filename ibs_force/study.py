@@ -203,8 +203,18 @@ def study_silhouette_f(case: StudyCase, f: float, n: int = 8192) -> np.ndarray:
     return convex_silhouette_f(pts, f)
 
 
+def abs_error(F: np.ndarray, F_ref: np.ndarray) -> float:
+    """Largest component error of F (3,) against F_ref (3,), in their unit (N)."""
+    return float(np.max(np.abs(np.asarray(F) - np.asarray(F_ref))))
+
+
+def force_floor_N(th: Thruster) -> float:
+    """N: a millionth of the beam's thrust, below which a reference force counts as none
+    (the beam misses the target) and errors compare in absolute terms."""
+    return FORCE_FLOOR_REL_THRUST * th.total_thrust()
+
+
 def rel_error(F: np.ndarray, F_ref: np.ndarray, th: Thruster) -> float:
-    """Largest component error over the reference's norm (floored at a millionth of the
-    beam's thrust, so that a target the beam misses compares in absolute terms)."""
-    den = max(float(np.linalg.norm(F_ref)), FORCE_FLOOR_REL_THRUST * th.total_thrust())
-    return float(np.max(np.abs(np.asarray(F) - np.asarray(F_ref))) / den)
+    """Largest component error over the reference's norm (floored at ``force_floor_N``,
+    so that a target the beam misses compares in absolute terms)."""
+    return abs_error(F, F_ref) / max(float(np.linalg.norm(F_ref)), force_floor_N(th))

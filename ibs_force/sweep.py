@@ -280,7 +280,7 @@ def run_task(task: dict) -> dict:
     from ibs_force.render.images import render_target
     from ibs_force.render.sensor import DepthSensor, Sensor
     from ibs_force.render.targets import load_target, method1, study_target
-    from ibs_force.study import Pose, get_case, rel_error
+    from ibs_force.study import Pose, abs_error, get_case, rel_error
 
     th = Thruster()
     row = {k: (json.dumps(v) if isinstance(v, list) else v) for k, v in task.items()}
@@ -324,7 +324,7 @@ def run_task(task: dict) -> dict:
         err = rel_error(est.force_N, ref, th)
         row.update({"F_image_N": est.force_N.tolist(), "F_truth_N": ref.tolist(), "rel_error": err,
                     "force_err_N": est.force_err_N, "force_err_calib_N": est.quality.force_err_calib_N,
-                    "err_over_stated": float(np.max(np.abs(est.force_N - ref)) / est.force_err_N)
+                    "err_over_stated": abs_error(est.force_N, ref) / est.force_err_N
                     if est.force_err_N > 0 else math.inf,
                     "flags": ",".join(est.quality.flags), "psf_est_px": est.quality.psf_sigma_px,
                     "render_s": t1 - t0, "estimate_ms": 1e3 * (t2 - t1), "truth_s": t3 - t2})
@@ -436,19 +436,21 @@ def collect(parts: Path, tasks: list[dict]):
 
 
 def beam_misses(rows: list[dict]) -> np.ndarray:
-    """Per row (n,) bool: the truth's force is below a millionth of the thrust (the beam
+    """Per row (n,) bool: the truth's force is below ``study.force_floor_N`` (the beam
     misses the target), where a relative error compares against that floor, not |F|
     (``study.rel_error``); such rows are summed up apart, by their absolute error."""
     from ibs_force.estimator.thruster import Thruster
-    from ibs_force.tolerances import FORCE_FLOOR_REL_THRUST
+    from ibs_force.study import force_floor_N
 
-    floor = FORCE_FLOOR_REL_THRUST * Thruster().total_thrust()
+    floor = force_floor_N(Thruster())
     return np.array([bool(np.linalg.norm(r["F_truth_N"]) < floor) for r in rows], dtype=bool)
 
 
 def abs_error_N(row: dict) -> float:
-    """A row's largest component error, newtons."""
-    return float(np.max(np.abs(np.asarray(row["F_image_N"]) - np.asarray(row["F_truth_N"]))))
+    """A row's largest component error, newtons (``study.abs_error``)."""
+    from ibs_force.study import abs_error
+
+    return abs_error(row["F_image_N"], row["F_truth_N"])
 
 
 def factors_png(table, varied: list[str]) -> bytes:
