@@ -212,7 +212,7 @@ def test_a_crease_inside_the_cameras_outline_is_reached_and_flagged():
 
 def test_a_crease_too_close_to_the_edge_for_the_depth_is_in_the_stated_error():
     """Cylinder case 3 moved to 15 m, seen from 0.5 m beside: the band of the side beyond
-    the front rim is under a pixel wide, inside the mixed pixels the depth fits leave out,
+    the front rim is narrower than the 2 px next to the edge that the depth fits leave out,
     so the vertices stay on the camera's outline, 4.6e-4 of |F| off. The edge's own pixels
     show the farther surface: the stated error covers it (the true error was 6 times the
     stated one before it did)."""
