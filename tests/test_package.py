@@ -54,14 +54,15 @@ def test_import_is_light():
     assert out.stdout.strip() == "[]"
 
 
-def test_an_estimate_does_not_import_scipy_linalg_and_numba_linalg_still_works():
-    """Start-up: numba's BLAS probe (an import of scipy.linalg, 0.13-0.2 s) is skipped for
-    the kernels' registration of numpy's functions; numba's own linear algebra still works
-    afterwards (its probe restored, importing scipy.linalg), and gives numpy's answers."""
-    code = ("import sys, numpy as np; from ibs_force.estimator.estimate import estimate_force; "
-            "from ibs_force.estimator.camera import validation_camera; "
-            "img = np.zeros((64, 64), np.uint8); img[20:40, 20:40] = 200; "
-            "estimate_force(img, validation_camera(64)); print('scipy.linalg' in sys.modules); "
+def test_the_kernels_first_call_does_not_import_scipy_linalg_and_numba_linalg_still_works():
+    """Start-up: numba's BLAS probe (an import of scipy.linalg, 0.13-0.2 s) is skipped when
+    a compiled kernel's first call registers numba's numpy implementations; numba's own
+    linear algebra still works afterwards (its probe restored, importing scipy.linalg), and
+    gives numpy's answers. (An estimate may import scipy.linalg all the same where it needs
+    Owen's T from scipy.special, which imports it from scipy 1.18 on.)"""
+    code = ("import sys, numpy as np; from ibs_force.estimator._kernels import threshold_plane; "
+            "g = np.zeros((8, 8), np.uint8); g[2:5, 2:5] = 200; m = np.empty((8, 8), np.uint8); "
+            "threshold_plane(g, 100.0, 0.0, 0.0, m); print(int(m.sum()), 'scipy.linalg' in sys.modules); "
             "import numba\n"
             "@numba.njit\n"
             "def f(a, M): return np.dot(M, a)\n"
@@ -69,7 +70,7 @@ def test_an_estimate_does_not_import_scipy_linalg_and_numba_linalg_still_works()
             "print(bool(np.array_equal(f(a, M), M @ a)), 'scipy.linalg' in sys.modules)")
     out = _run_py(code)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False", "True", "True"]
+    assert out.stdout.split() == ["9", "False", "True", "True"]
 
 
 def test_api_is_documented():
