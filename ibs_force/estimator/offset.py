@@ -378,7 +378,7 @@ def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n
     # a band beyond a crease at the edge (``_edge_band``), not reached: the crease lies
     # between the outline and the first sample, the RMS over that span from the outline
     first = out[rows, np.argmax(np.isfinite(out), axis=1)]
-    band = (lifted.band if lifted.band is not None else np.zeros(len(xy), bool)) & ~moved & np.isfinite(first)
+    band = lifted.band & ~moved & np.isfinite(first)  # set by lift_with_depth, the only caller
     lifted.band_sig_f = np.where(band, np.abs(np.where(np.isfinite(first), first, 0.0)) / np.sqrt(3.0), 0.0)
     lifted.xy_f = xy + reach[:, None] * n_f
 
