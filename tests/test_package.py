@@ -167,3 +167,44 @@ def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
     assert out.returncode == 0, out.stderr
     assert list((tmp_path / "ibs-force" / "numba").rglob("*.nbi"))
+
+
+def test_compile_covers_every_kernel_real_frames_run():
+    """After ``compile_kernels`` (``ibs-force compile``), a fresh process estimating real
+    frames compiles nothing more: 8 bits through a real camera, 12 bits in 16 on glowing
+    space, float, colour, a distorted lens, and a camera beside the apex with noisy depth."""
+    code = """
+import json
+from dataclasses import replace
+import numpy as np
+from ibs_force.estimator import _kernels
+from ibs_force.estimator.camera import offset_camera, validation_camera
+from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.precompile import compile_kernels
+from ibs_force.estimator.thruster import Thruster
+from ibs_force.render.images import render_target
+from ibs_force.render.sensor import DepthSensor, Sensor
+from ibs_force.render.targets import study_target
+from ibs_force.study import get_case
+
+compile_kernels()
+disp = {n: f for n, f in vars(_kernels).items() if hasattr(f, "signatures")}
+before = {n: len(f.signatures) for n, f in disp.items()}
+th, case = Thruster(), get_case("sphere", 11)
+cam = validation_camera(256, th.alpha0_deg)
+sph = study_target("sphere")
+real8 = render_target(sph, case.pose, cam, sensor=Sensor.real_camera())
+glow16 = render_target(sph, case.pose, cam, sensor=Sensor(psf_sigma_px=0.8, noise=0.005, gradient=0.1, bits=12))
+frames = [(real8, cam), (glow16, cam), (glow16.astype(np.float32) / 4095, cam),
+          (np.dstack([real8] * 3), cam), (real8, replace(cam, dist=np.array([-0.05, 0.01, 0.0, 0.0, 0.0])))]
+for img, c in frames:
+    estimate_force(img, c, th)
+cam_off = offset_camera(256, th.alpha0_deg, (0.5, 0.0, 0.0), case.pose.com_T)
+img, depth_m = render_target(sph, case.pose, cam_off, sensor=Sensor.real_camera(),
+                             depth=DepthSensor(noise_m=0.01, step_m=0.001))
+estimate_force(img, cam_off, th, depth_m=depth_m)
+print(json.dumps({n: len(f.signatures) - before[n] for n, f in disp.items() if len(f.signatures) > before[n]}))
+"""
+    r = _run_py(code, {"PYOPENGL_PLATFORM": "egl"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == {}

@@ -66,14 +66,16 @@ def test_sensitive_cases_through_the_sensor(truth, name, key):
 
 
 def test_bit_depths_and_float_images_give_the_same_force(truth):
-    """One exposure stored five ways: 8 bits, 12 bits in a 16-bit file, 16 bits, float in
-    [0, 1] and float in [0, 255]: levels come from the data, not the container."""
+    """One exposure stored seven ways: 8 bits, 12 bits in a 16-bit file, 16 bits, float in
+    [0, 1] and float in [0, 255], float64 and int32: levels come from the data, not the
+    container. The kernels read three types (``contour.as_gray``): int32 data in 0-65535
+    is read as its 16 bits, bit for bit, and float64 as float32."""
     key = ("sphere", 11)
     c = get_case(*key)
     hi = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor(psf_sigma_px=0.8, noise=0.005, bits=16, seed=7))
     forms = {"16": hi, "12-in-16": (hi >> 4).astype(np.uint16), "8": (hi >> 8).astype(np.uint8),
              "float01": hi.astype(np.float32) / 65535, "float255": hi.astype(np.float32) * (255 / 65535),
-             "int32": hi.astype(np.int32)}
+             "int32": hi.astype(np.int32), "float64": hi.astype(np.float64) / 65535}
     F = {k: estimate_force(v, CAM, TH) for k, v in forms.items()}
     for k, est in F.items():
         assert rel_error(est.force_N, truth[key], TH) < FORCE_REL_IMAGE_1024, k
@@ -81,6 +83,28 @@ def test_bit_depths_and_float_images_give_the_same_force(truth):
     # the 12-bit data in its 16-bit file: full scale 4095, not 65535
     assert F["12-in-16"].quality.full_scale == 4095
     assert F["float01"].quality.full_scale == 1.0
+    assert np.array_equal(F["int32"].force_N, F["16"].force_N)
+    assert rel_error(F["float64"].force_N, F["float01"].force_N, TH) < 1e-6  # float32's rounding of the data
+
+
+def test_the_kernels_read_three_image_types_and_c_order():
+    """Every image reaches the kernels as uint8, uint16 or float32, C-ordered: a new
+    type or a strided view would cost a compilation of its own (10-20 s)."""
+    from ibs_force.estimator.contour import KERNEL_IMAGE_TYPES, as_gray
+
+    rng = np.random.default_rng(3)
+    base = rng.integers(0, 4096, (6, 8))
+    cases = {"uint8": base.astype(np.uint8), "int32 in 0-65535": base.astype(np.int32),
+             "int64 negative": base - 2048, "uint32 beyond 16 bits": base.astype(np.uint32) << 8,
+             "float64": base / 4095.0, "bool": base > 2000, "float16": base.astype(np.float16)}
+    want = {"uint8": np.uint8, "int32 in 0-65535": np.uint16, "int64 negative": np.float32,
+            "uint32 beyond 16 bits": np.float32, "float64": np.float32, "bool": np.float32, "float16": np.float32}
+    for name, img in cases.items():
+        g = as_gray(img)
+        assert g.dtype == want[name] and g.dtype in KERNEL_IMAGE_TYPES, name
+        assert np.array_equal(g, img.astype(np.float64).astype(g.dtype)), name  # the values kept
+    view = as_gray(base.astype(np.uint16)[::2, 1:])
+    assert view.flags.c_contiguous and view.dtype == np.uint16
 
 
 @pytest.mark.parametrize("psf", [0.6, 0.9, 1.2])

@@ -117,6 +117,27 @@ def cmd_bench(args) -> int:
     return 0
 
 
+# --- compile --------------------------------------------------------------------------
+def cmd_compile(args) -> int:
+    import numpy as np
+
+    from ibs_force.estimator.contour import KERNEL_IMAGE_TYPES
+    from ibs_force.estimator.precompile import compile_kernels
+
+    known = [np.dtype(t).name for t in KERNEL_IMAGE_TYPES]
+    types = known if args.types is None else [t.strip() for t in args.types.split(",") if t.strip()]
+    bad = [t for t in types if t not in known]
+    if bad or not types:
+        raise UserError(f"--types {args.types!r}: choose among {', '.join(known)} (comma-separated)")
+    out = compile_kernels(types, offset=not args.no_offset)
+    if args.json:
+        print_json({"seconds": out})
+    else:
+        for k, v in out.items():
+            print(f"{k:8s} {v:6.1f} s" + ("  (camera beside the apex, depth image)" if k == "offset" else ""))
+    return 0
+
+
 def build_parser():
     from ibs_force.cli.errors import OneLineParser
 
@@ -153,6 +174,14 @@ def build_parser():
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.add_argument("--sweep", action="store_true", help="also a 200-task sweep on 1 and on 2 Dask workers (3 min)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("compile", help="compile the image kernels into the user's cache ahead of the first frame "
+                       "(about 20 s for the first image type, 10 s for each further one; instant once cached)")
+    p.add_argument("--types", default=None, metavar="T1,T2",
+                   help="image types to compile for: uint8, uint16, float32 (default: all three)")
+    p.add_argument("--no-offset", action="store_true", help="leave out the kernels of a camera away from the apex")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout: seconds per image type")
+    p.set_defaults(func=cmd_compile)
 
     from ibs_force.cli import calib_cmds, image_cmds, sweep_cmd
 

@@ -258,11 +258,12 @@ def _add_edge_sums(sg, sg2, sfb, px, py, qx, qy, L_px, fallback, C, tan_a0, cut)
         sfb[2] += abs(g2)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(cache=True, error_model="numpy")
 def _percentiles(vals, qs, counts):
     """np.percentile(vals, qs) (linear, qs in % ascending) of vals (k,) float32; counts:
     (0,), or a (256,) int64 scratch for 8-bit data (whole values 0-255): then by counting,
-    with the same order statistics as a sort."""
+    with the same order statistics as a sort. (Not inlined: compiled and cached once for
+    every image type's kernels, numba's np.percentile taking 4 s to compile.)"""
     k = vals.shape[0]
     if counts.shape[0] != 256:
         return np.percentile(vals, qs)
@@ -308,10 +309,7 @@ def target_samples(gray, mask, step, saturation, counting):
                 k += 1
     med = np.nan
     if k > 0:
-        if counting:
-            med = _percentiles(vals[:k], np.array([50.0]), np.empty(256, np.int64))[0]
-        else:
-            med = np.median(vals[:k])
+        med = _percentiles(vals[:k], np.array([50.0]), np.empty(256 if counting else 0, np.int64))[0]
     lit = 0
     for j in range(w):
         lit += (mask[0, j] > 0) + (mask[h - 1, j] > 0)

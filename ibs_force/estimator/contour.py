@@ -71,9 +71,19 @@ class Levels:
         return abs(self.slope_u) * width + abs(self.slope_v) * height < 0.1 * max(self.offset, self.quantum)
 
 
+#: the image types the compiled kernels read (``as_gray``): each one they meet costs a compilation
+KERNEL_IMAGE_TYPES = (np.uint8, np.uint16, np.float32)
+
+
 def as_gray(img: np.ndarray) -> np.ndarray:
-    """(h, w) or (h, w, 3|4) uint8/uint16/float image -> (h, w) of the same dtype."""
+    """(h, w) or (h, w, 3|4) image -> (h, w) grey, uint8, uint16 or float32
+    (``KERNEL_IMAGE_TYPES``): those stay as they are; other integer types whose values
+    lie in 0-65535 become uint16 (exactly, still integer data), and everything else
+    float32 (24 significant bits: finer than any sensor's data); C-ordered."""
     img = np.asarray(img)
+    if img.dtype not in KERNEL_IMAGE_TYPES:
+        ints = np.issubdtype(img.dtype, np.integer) and img.size and img.min() >= 0 and img.max() <= 65535
+        img = img.astype(np.uint16 if ints else np.float32)
     if img.ndim == 3:
         if img.shape[2] == 1:
             img = img[..., 0]
@@ -83,7 +93,7 @@ def as_gray(img: np.ndarray) -> np.ndarray:
             img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
     if img.ndim != 2 or img.shape[0] < 2 or img.shape[1] < 2:
         raise ValueError(f"image must be 2-D (grey) or colour with at least 2 x 2 pixels, got shape {img.shape}")
-    return img
+    return np.ascontiguousarray(img)  # (a strided view would cost the kernels a compilation of its own)
 
 
 def _fit_plane(u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
