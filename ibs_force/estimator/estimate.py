@@ -703,7 +703,8 @@ def estimate(image, camera, *, thruster: Thruster | None = None, com=None, cut: 
     Parameters
     ----------
     image : ndarray, shape (h, w) or (h, w, 3), or str or Path
-        Grey or BGR image (uint8, uint16 or float), or the path of an image file. Its size
+        Grey or BGR image (uint8, uint16 or float32; other integers in 0-65535 are read
+        as uint16, everything else as float32), or the path of an image file. Its size
         must be the camera's ``image_size``.
     camera : Camera or str or Path
         The camera (``load_camera``) or the path of a camera file (physics notes §6): at
