@@ -156,17 +156,43 @@ def test_the_docs_links_lead_to_files_of_the_repository():
     assert missing == []
 
 
-@pytest.mark.slow
-def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
-    code = ("import numpy as np; from ibs_force.estimator.estimate import estimate_force; "
-            "from ibs_force.estimator.camera import validation_camera; "
-            "img = np.zeros((64, 64), np.uint8); img[20:40, 20:40] = 200; "
-            "estimate_force(img, validation_camera(64))")
+#: one kernel, quick to compile, called once (its cache statistics printed)
+_ONE_KERNEL = ("import numpy as np; from ibs_force.estimator._kernels import threshold_plane as k; "
+               "m = np.empty((8, 8), np.uint8); k(np.zeros((8, 8), np.uint8), 1.0, 0.0, 0.0, m); "
+               "print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()), k.stats.cache_path)")
+
+
+def _one_kernel(cache_home: Path, pythonpath=None) -> list:
+    """(cache hits, misses, cache folder) of ``_ONE_KERNEL`` run with XDG_CACHE_HOME=cache_home."""
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    env["XDG_CACHE_HOME"] = str(tmp_path)
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    env["XDG_CACHE_HOME"] = str(cache_home)
+    if pythonpath:
+        env["PYTHONPATH"] = str(pythonpath)
+    out = subprocess.run([sys.executable, "-c", _ONE_KERNEL], capture_output=True, text=True, env=env, timeout=600,
+                         cwd=pythonpath or cache_home)  # not the repository's folder: python -c looks there first
     assert out.returncode == 0, out.stderr
-    assert list((tmp_path / "ibs-force" / "numba").rglob("*.nbi"))
+    return out.stdout.split()
+
+
+def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
+    hits, misses, folder = _one_kernel(tmp_path)
+    assert (hits, misses) == ("0", "1")
+    assert Path(folder).parent == tmp_path / "ibs-force" / "numba" and list(Path(folder).glob("*.nbi"))
+    assert _one_kernel(tmp_path)[:2] == ["1", "0"]  # the next process loads it
+
+
+def test_two_copies_of_the_package_share_the_compiled_kernels(tmp_path):
+    """The cache is keyed by the kernels' content, not their path: a new clone or virtual
+    environment of the same version compiles nothing (about 40 s saved)."""
+    import shutil
+
+    for name in ("a", "b"):
+        shutil.copytree(REPO / "ibs_force", tmp_path / name / "ibs_force",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    first = _one_kernel(tmp_path / "cache", tmp_path / "a")
+    second = _one_kernel(tmp_path / "cache", tmp_path / "b")
+    assert first[:2] == ["0", "1"] and second[:2] == ["1", "0"] and first[2] == second[2]
+    assert Path(first[2]).name.startswith("ibs_force_kernels_")
 
 
 def test_compile_covers_every_kernel_real_frames_run():

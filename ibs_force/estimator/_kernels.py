@@ -30,6 +30,41 @@ else:
 from numba import njit  # noqa: E402  (after the cache folder is set)
 
 
+def _cache_by_content() -> None:
+    """Numba names a module's cache folder after the module's path, so every clone and
+    virtual environment would compile these kernels anew (about 40 s for the three image
+    types). Their folder is named after this file's content instead (numba's own check of
+    the content stays): every install of the same kernels shares one cache. A numba that
+    stamps the source by its time (before 0.61) or lays its cache out otherwise: its own
+    folders."""
+    import hashlib
+
+    from numba.core import caching
+
+    base = getattr(caching, "UserProvidedCacheLocator", None) or getattr(caching, "_UserProvidedCacheLocator", None)
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)
+    locators = getattr(impl, "_locator_classes", None)
+    if base is None or not isinstance(locators, list) or not hasattr(caching, "_hash_source_file"):
+        return
+    here = os.path.abspath(__file__)
+    folder = "ibs_force_kernels_" + hashlib.sha256(Path(here).read_bytes()).hexdigest()[:16]
+
+    class _ContentKeyedLocator(base):
+        @classmethod
+        def get_suitable_cache_subpath(cls, py_file):
+            return folder
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            return super().from_function(py_func, py_file) if os.path.abspath(py_file) == here else None
+
+    if not any(c.__name__ == "_ContentKeyedLocator" for c in locators):
+        locators.insert(0, _ContentKeyedLocator)
+
+
+_cache_by_content()
+
+
 def _register_numpy_without_blas_probe() -> None:
     """Numba registers its numpy implementations on the first call of a compiled kernel;
     the module of numpy's array functions probes for BLAS by importing ``scipy.linalg``
