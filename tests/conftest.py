@@ -12,7 +12,7 @@ def pytest_configure(config):
     """On several workers (pytest-xdist), the controller first compiles the kernels into
     the cache, in two processes at once (8-bit with the camera beside the apex; 16-bit and
     float), where each worker would compile all of them itself (``ibs-force compile``;
-    at once when cached). A failure here is left to the tests to show."""
+    instant when cached). A failure here is left to the tests to show."""
     if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
         return
     import subprocess

@@ -75,8 +75,9 @@ def test_truth_json_for_a_mesh_file(capsys, tmp_path):
     (["truth", "--com", "0,0"], "3 comma-separated"),
     (["truth", "--target", "sphere", "--case", "13"], "sphere cases 1-12"),
     (["truth", "--target", "/nonexistent/x.stl", "--com", "0,0,5"], "not found"),
-    (["compile", "--types", "uint8,int8"], "--types 'uint8,int8': choose among uint8, uint16, float32"),
-    (["compile", "--types", ","], "choose among"),
+    (["compile", "--types", "uint8,int8"], "--types 'uint8,int8': 'int8' is not an image type the kernels read: "
+                                           "choose among uint8, uint16, float32"),
+    (["compile", "--types", ","], "--types ',': no image type given"),
 ])
 def test_bad_input_is_one_line_and_status_2(capsys, argv, msg):
     code, out, err = run(capsys, *argv)

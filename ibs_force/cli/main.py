@@ -119,17 +119,14 @@ def cmd_bench(args) -> int:
 
 # --- compile --------------------------------------------------------------------------
 def cmd_compile(args) -> int:
-    import numpy as np
-
     from ibs_force.estimator.contour import KERNEL_IMAGE_TYPES
     from ibs_force.estimator.precompile import compile_kernels
 
-    known = [np.dtype(t).name for t in KERNEL_IMAGE_TYPES]
-    types = known if args.types is None else [t.strip() for t in args.types.split(",") if t.strip()]
-    bad = [t for t in types if t not in known]
-    if bad or not types:
-        raise UserError(f"--types {args.types!r}: choose among {', '.join(known)} (comma-separated)")
-    out = compile_kernels(types, offset=not args.no_offset)
+    types = KERNEL_IMAGE_TYPES if args.types is None else [t.strip() for t in args.types.split(",") if t.strip()]
+    try:
+        out = compile_kernels(types, offset=not args.no_offset)
+    except ValueError as exc:  # the types: checked there
+        raise UserError(f"--types {args.types!r}: {exc} (comma-separated)") from None
     if args.json:
         print_json({"seconds": out})
     else:

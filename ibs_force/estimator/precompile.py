@@ -48,8 +48,8 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
     type of ``image_types`` (numpy dtypes or their names).
 
     Returns {type name: seconds}, plus ``"offset"`` (seconds, the camera beside the
-    apex, on the first type's frame) if ``offset``. ValueError for a type the kernels do
-    not read (``contour.KERNEL_IMAGE_TYPES``)."""
+    apex, on the first type's frame) if ``offset``. ValueError for none or for a type
+    the kernels do not read (``contour.KERNEL_IMAGE_TYPES``)."""
     from ibs_force.estimator.camera import offset_camera, validation_camera
     from ibs_force.estimator.estimate import estimate_force
     from ibs_force.estimator.thruster import Thruster
@@ -59,8 +59,10 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
     for t in image_types:
         name = str(t) if isinstance(t, str) else np.dtype(t).name
         if name not in names:
-            raise ValueError(f"image type {name!r} is not one the kernels read: {', '.join(names)}")
+            raise ValueError(f"{name!r} is not an image type the kernels read: choose among {', '.join(names)}")
         types.append(names[name])
+    if not types:
+        raise ValueError(f"no image type given: choose among {', '.join(names)}")
     th = Thruster()
     out = {}
     cam = validation_camera(FRAME_PX, th.alpha0_deg)
@@ -68,7 +70,7 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
         t0 = time.perf_counter()
         estimate_force(_disc_frame(t), cam, th, com_T=(0.0, 0.0, PLATE_DEPTH_M))
         out[t.name] = time.perf_counter() - t0
-    if offset and types:
+    if offset:
         cam_off = replace(offset_camera(FRAME_PX, th.alpha0_deg, OFFSET_T_M, (0.0, 0.0, PLATE_DEPTH_M)),
                           dist=np.asarray(OFFSET_DIST, float))
         img = _disc_frame(types[0])
