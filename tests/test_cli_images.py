@@ -51,9 +51,16 @@ def test_estimate_json_matches_truth(capsys, rendered, tmp_path):
     assert (tmp_path / "ov.png").stat().st_size > 1000
 
 
-def test_estimate_human_output(capsys, rendered):
+def test_estimate_human_output(capsys, rendered, monkeypatch):
     code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "force" in out and "contours: 1" in out
+    assert "compiling" not in out  # the kernels came from the cache
+    # a process that compiled the kernels says its times include it
+    import ibs_force.estimator.precompile as pre
+
+    monkeypatch.setattr(pre, "kernels_compiled", lambda: 12)
+    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+    assert code == 0 and "include compiling the kernels" in out and "ibs-force compile" in out
 
 
 def test_render_16_bit_and_lit(capsys, tmp_path):

@@ -159,11 +159,13 @@ def test_the_docs_links_lead_to_files_of_the_repository():
 #: one kernel, quick to compile, called once (its cache statistics printed)
 _ONE_KERNEL = ("import numpy as np; from ibs_force.estimator._kernels import threshold_plane as k; "
                "m = np.empty((8, 8), np.uint8); k(np.zeros((8, 8), np.uint8), 1.0, 0.0, 0.0, m); "
-               "print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()), k.stats.cache_path)")
+               "from ibs_force.estimator.precompile import kernels_compiled as c; "
+    "print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()), k.stats.cache_path, c())")
 
 
 def _one_kernel(cache_home: Path, pythonpath=None) -> list:
-    """(cache hits, misses, cache folder) of ``_ONE_KERNEL`` run with XDG_CACHE_HOME=cache_home."""
+    """(cache hits, misses, cache folder, kernel versions compiled) of ``_ONE_KERNEL`` run with
+    XDG_CACHE_HOME=cache_home."""
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
     env["XDG_CACHE_HOME"] = str(cache_home)
     if pythonpath:
@@ -175,10 +177,11 @@ def _one_kernel(cache_home: Path, pythonpath=None) -> list:
 
 
 def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
-    hits, misses, folder = _one_kernel(tmp_path)
-    assert (hits, misses) == ("0", "1")
+    hits, misses, folder, compiled = _one_kernel(tmp_path)
+    assert (hits, misses, compiled) == ("0", "1", "1")
     assert Path(folder).parent == tmp_path / "ibs-force" / "numba" and list(Path(folder).glob("*.nbi"))
-    assert _one_kernel(tmp_path)[:2] == ["1", "0"]  # the next process loads it
+    again = _one_kernel(tmp_path)  # the next process loads it, and compiled nothing
+    assert again[:2] == ["1", "0"] and again[3] == "0"
 
 
 def test_two_copies_of_the_package_share_the_compiled_kernels(tmp_path):

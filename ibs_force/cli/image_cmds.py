@@ -205,6 +205,11 @@ def cmd_estimate(args) -> int:
         con.print(f"contours: {est.n_contours}   edge blur: sigma {q.psf_sigma_px:.2f} px   "
                   f"space: {100 * q.background:.1f} % of full scale   noise: {100 * q.noise:.2f} %")
         con.print("time: " + ", ".join(f"{k} {v:.2f} ms" for k, v in est.timings_ms.items()))
+        from ibs_force.estimator.precompile import kernels_compiled
+
+        if kernels_compiled():
+            con.print("      (these times include compiling the kernels for this image type, cached now: "
+                      "`ibs-force compile` does it ahead)")
         for w in est.warnings:
             con.print(f"[bold yellow]warning:[/bold yellow] {w}")
     return EXIT_NO_ANSWER if any(f in NO_ANSWER_FLAGS for f in est.quality.flags) else 0

@@ -79,3 +79,12 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
         estimate_force(img, cam_off, th, depth_m=depth_m)
         out["offset"] = time.perf_counter() - t0
     return out
+
+
+def kernels_compiled() -> int:
+    """How many kernel versions this process has compiled so far (numba's cache misses
+    of ``estimator._kernels``): nonzero where a run's times include compilation."""
+    from ibs_force.estimator import _kernels
+
+    return sum(sum(f.stats.cache_misses.values()) for f in vars(_kernels).values()
+               if hasattr(f, "stats") and hasattr(f.stats, "cache_misses"))
