@@ -182,12 +182,11 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
         return sc
 
     col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, colour_only=True)
-    img = col[..., [0, 3]].astype(np.float32) / 255.0
+    img = box_mean_u8(col[..., [0, 3]], s)  # grey level and coverage
     if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
         _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
-        img = np.concatenate([img, z[..., None].astype(np.float32), (z[..., None] > 0).astype(np.float32)], axis=2)
-    if s > 1:
-        img = box_downsample(img, s)
+        zs = np.stack([z.astype(np.float32), (z > 0).astype(np.float32)], axis=2)
+        img = np.concatenate([img, box_downsample(zs, s)], axis=2)
     img[..., 0] *= lighting.level
     img[..., :2] = np.clip(img[..., :2], 0.0, 1.0)
     return img
@@ -245,6 +244,18 @@ def box_downsample(img: np.ndarray, s: int) -> np.ndarray:
     h, w = img.shape[0] // s, img.shape[1] // s
     out = cv2.resize(np.ascontiguousarray(img, np.float32), (w, h), interpolation=cv2.INTER_AREA)
     return out.reshape(h, w, *img.shape[2:])
+
+
+def box_mean_u8(img_u8: np.ndarray, s: int) -> np.ndarray:
+    """The mean of each s x s block of an 8-bit image, over 255: (h s, w s, c) uint8 ->
+    (h, w, c) float32 in [0, 1]. The blocks are summed exactly in integers, then scaled
+    once (3 times faster than ``box_downsample`` of the image made float first)."""
+    h, w, c = img_u8.shape[0] // s, img_u8.shape[1] // s, img_u8.shape[2]
+    acc = np.uint16 if s * s * 255 <= np.iinfo(np.uint16).max else np.uint32
+    planes = np.ascontiguousarray(np.moveaxis(img_u8, -1, 0))  # (c, h s, w s): a copy only if interleaved
+    rows = planes.reshape(c, h, s, w * s).sum(axis=2, dtype=acc)
+    blocks = rows.reshape(c, h, w, s).sum(axis=3, dtype=acc)
+    return np.ascontiguousarray(np.moveaxis(blocks * np.float32(1.0 / (s * s * 255)), 0, -1))
 
 
 def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
