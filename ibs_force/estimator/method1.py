@@ -22,7 +22,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from ibs_force.estimator.frames import check_ahead_of_apex
-from ibs_force.estimator.thruster import Thruster, density, velocity
+from ibs_force.estimator.thruster import Thruster, beam_at
 
 # Dunavant's degree-5 rule: barycentric points and weights (sum 1).
 _A1, _B1, _W1 = 0.059715871789770, 0.470142064105115, 0.132394152788506
@@ -174,7 +174,8 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     nn = np.linalg.norm(nu, axis=1)
     keep = nn > 0
     nu = nu / np.where(keep, nn, 1.0)[:, None]
-    facing = np.einsum("ij,ij->i", nu, tri3.mean(axis=1)) < 0
+    d = np.einsum("ij,ij->i", nu, tri3[:, 0])  # the face's plane: nu . p = d for its every point
+    facing = d < 0
     if first_hit is None:  # convex, outward normals: the faces towards the apex are lit
         front = keep & facing
     elif outward:  # closed, outward: the faces towards the apex; the rays tell which are lit
@@ -182,13 +183,14 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     else:  # whatever the winding: every face, its normal towards the apex; the rays tell the first surface
         front = keep
         nu = np.where(facing[:, None], nu, -nu)
+        d = -np.abs(d)
     idx_all = np.nonzero(front)[0]
     com = None if com_T is None else np.asarray(com_T, float)
     F, T, n_nodes = np.zeros(3), np.zeros(3), 0
     seen_lit = np.zeros(len(faces), bool)  # faces that some ray hits first (non-convex meshes)
     for start in range(0, len(idx_all), FACES_PER_CHUNK):  # bounded memory on large meshes
         idx = idx_all[start:start + FACES_PER_CHUNK]
-        dF_sum, dT_sum, n = _force_faces(th, tri3, nu, idx, com, cut, first_hit, quad, seen_lit)
+        dF_sum, dT_sum, n = _force_faces(th, tri3, nu, d, idx, com, cut, first_hit, quad, seen_lit)
         F, T, n_nodes = F + dF_sum, T + dT_sum, n_nodes + n
     n_front = len(idx_all) if first_hit is None else int(seen_lit.sum())
     return Method1Result(F, None if com is None else T, n_front, n_nodes)
@@ -198,10 +200,11 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
 FACES_PER_CHUNK = 50_000
 
 
-def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, idx: np.ndarray, com, cut: bool,
+def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, d: np.ndarray, idx: np.ndarray, com, cut: bool,
                  first_hit, quad: Quadrature, seen_lit: np.ndarray):
     """Method 1's force (3,), torque (3,) and node count over the faces idx of the mesh
-    tri3 (m, 3, 3) with normals nu (m, 3); marks seen_lit (m,) where a ray hits first."""
+    tri3 (m, 3, 3) with normals nu (m, 3), planes nu . p = d (m,); marks seen_lit (m,)
+    where a ray hits first."""
     tri = tri3[idx, :, :2] / tri3[idx, :, 2:3] / th.tan_a0  # (n, 3, 2) normalised plane
     # front faces project counter-clockwise only if seen from their outer side: make sure
     area2 = _cross2(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -214,10 +217,9 @@ def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, idx: np.ndarray
             break
         n_nodes += len(xi)
         f = parent[piece]
-        omega = np.c_[th.tan_a0 * xi, np.ones(len(xi))]  # ray direction, (x/z, y/z, 1)
         last = first_hit is None or depth == quad.max_shadow_depth
         if first_hit is not None:
-            lit = first_hit(omega) == f
+            lit = first_hit(np.c_[th.tan_a0 * xi, np.ones(len(xi))]) == f  # rays (x/z, y/z, 1)
             seen_lit[f[lit]] = True
             n_lit = np.bincount(piece, lit, minlength=len(tri))
             n_all = np.bincount(piece, minlength=len(tri))
@@ -228,11 +230,11 @@ def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, idx: np.ndarray
             w = w * lit
             if not last:  # pieces wholly lit or dark (or as small as the finest cell) are done; mixed ones split
                 done = ~mixed[piece]
-                xi, w, f, omega = xi[done], w[done], f[done], omega[done]
-        dF, p = _force_at_nodes(th, nu[f], tri3[f, 0], omega, w)
-        F += dF.sum(axis=0)
+                xi, w, f = xi[done], w[done], f[done]
+        dF, dT = _force_at_nodes(th, nu[f], d[f], xi, w, com)
+        F += dF
         if com is not None:
-            T += np.cross(p - com, dF).sum(axis=0)
+            T += dT
         if last or not mixed.any():
             break
         tri, parent = _split4(tri[mixed]), np.repeat(parent[mixed], 4)
@@ -286,16 +288,26 @@ def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
     return np.concatenate(pts_list), np.concatenate(w_list), np.concatenate(i_list)
 
 
-def _force_at_nodes(th: Thruster, nu: np.ndarray, v0: np.ndarray, omega: np.ndarray, w: np.ndarray):
-    """Force (N, 3) of each node and its hit point p (N, 3) in T.
+def _force_at_nodes(th: Thruster, nu: np.ndarray, d: np.ndarray, xi: np.ndarray, w: np.ndarray, com):
+    """The force (3,) on nodes xi (N, 2) of the normalised plane, weights w (N,) (its
+    area), each on the face of normal nu (N, 3) and plane nu . p = d (N,) (frame T), and
+    their torque (3,) about com (3,) (None: no torque).
 
-    nu, v0 : (N, 3) face normal and a vertex of the face. omega : (N, 3) ray (x/z, y/z, 1).
-    w : (N,) weights, normalised plane area.
+    The ray (tan a0 xi, 1) meets the face at p = lambda (tan a0 xi, 1), where the beam
+    (``thruster.beam_at``: U = u0 (x s, y s, 1)) gives dF = m n max(0, -nu . U) ds U,
+    ds = tan^2 a0 lambda^2 / |nu . omega| dA_xi: dF = q (x s, y s, 1) with q the scalar
+    below, so that the sums are dot products over the nodes.
     """
-    nd = np.einsum("ij,ij->i", nu, omega)
-    lam = np.einsum("ij,ij->i", nu, v0) / nd  # = p_z of the hit point
-    p = lam[:, None] * omega
-    U = velocity(th, p)
-    ds = th.tan_a0**2 * lam**2 / np.abs(nd) * w
-    dF = (th.m_ion * density(th, p) * np.maximum(0.0, -np.einsum("ij,ij->i", nu, U)) * ds)[:, None] * U
-    return dF, p
+    wx, wy = th.tan_a0 * xi[:, 0], th.tan_a0 * xi[:, 1]
+    nd = nu[:, 0] * wx + nu[:, 1] * wy + nu[:, 2]  # nu . omega
+    z = d / nd  # lambda: the hit point's z
+    x, y = z * wx, z * wy
+    n, s = beam_at(th, x, y, z)
+    a, b = x * s, y * s  # U / u0 = (a, b, 1)
+    q = (th.m_ion * th.u0**2 * th.tan_a0**2) * n * np.maximum(0.0, -(nu[:, 0] * a + nu[:, 1] * b + nu[:, 2])) \
+        * (z * z / np.abs(nd) * w)
+    F = np.array([q @ a, q @ b, q.sum()])
+    if com is None:
+        return F, None
+    qa, qb = q * a, q * b  # sum of p x dF, less com x F
+    return F, np.array([y @ q - z @ qb, z @ qa - x @ q, x @ qb - y @ qa]) - np.cross(com, F)

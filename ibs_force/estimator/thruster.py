@@ -123,18 +123,10 @@ def h_profile(th: Thruster, z_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return h(zt), dh(zt)
 
 
-def density(th: Thruster, p_T: np.ndarray) -> np.ndarray:
-    """Ion number density, m^-3, at points p_T (..., 3) in T (physics notes §2)."""
-    p_T = np.asarray(p_T, float)
-    h, _ = h_profile(th, p_T[..., 2])
-    r2 = (p_T[..., 0] ** 2 + p_T[..., 1] ** 2) / th.R0**2
-    return th.n0 / h**2 * np.exp(-th.C * r2 / (2.0 * h**2))
-
-
-def velocity(th: Thruster, p_T: np.ndarray) -> np.ndarray:
-    """Ion velocity, m/s, (..., 3) in T: u_z = u0, u_r = u0 r~ h'/h (physics notes §2)."""
-    p_T = np.asarray(p_T, float)
-    h, dh = h_profile(th, p_T[..., 2])
-    s = dh / (h * th.R0)
-    return th.u0 * np.stack([p_T[..., 0] * s, p_T[..., 1] * s, np.ones_like(s)], axis=-1)
-
+def beam_at(th: Thruster, x_T: np.ndarray, y_T: np.ndarray, z_T: np.ndarray):
+    """The beam at points of T given by their coordinates (arrays of one shape, metres):
+    the ion number density n (m^-3) and the velocity's radial rate s (1/m), the velocity
+    being u0 (x s, y s, 1) (physics notes §2: u_z = u0, u_r = u0 r~ h'/h)."""
+    h, dh = h_profile(th, z_T)
+    r2 = (x_T * x_T + y_T * y_T) / th.R0**2
+    return th.n0 / h**2 * np.exp(-th.C * r2 / (2.0 * h**2)), dh / (h * th.R0)

@@ -182,7 +182,7 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
         return sc
 
     col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, colour_only=True)
-    img = box_mean_u8(col[..., [0, 3]], s)  # grey level and coverage
+    img = box_mean_u8(col[..., 0::3], s)  # R and A of RGBA: grey level and coverage
     if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
         _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
         zs = np.stack([z.astype(np.float32), (z > 0).astype(np.float32)], axis=2)
@@ -250,6 +250,8 @@ def box_mean_u8(img_u8: np.ndarray, s: int) -> np.ndarray:
     """The mean of each s x s block of an 8-bit image, over 255: (h s, w s, c) uint8 ->
     (h, w, c) float32 in [0, 1]. The blocks are summed exactly in integers, then scaled
     once (3 times faster than ``box_downsample`` of the image made float first)."""
+    if s == 1:
+        return np.multiply(img_u8, np.float32(1.0 / 255), dtype=np.float32)
     h, w, c = img_u8.shape[0] // s, img_u8.shape[1] // s, img_u8.shape[2]
     acc = np.uint16 if s * s * 255 <= np.iinfo(np.uint16).max else np.uint32
     planes = np.ascontiguousarray(np.moveaxis(img_u8, -1, 0))  # (c, h s, w s): a copy only if interleaved
