@@ -9,14 +9,20 @@ projection (the shapely union of its projected faces), the conical beam's identi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import trimesh
 
+from ibs_force.estimator.camera import validation_camera
 from ibs_force.estimator.method3 import force_exact
-from ibs_force.render.images import Lighting
-from ibs_force.render.targets import Target, combine, mesh_silhouette_f
-from ibs_force.study import Pose
+from ibs_force.render.images import Lighting, target_layers
+from ibs_force.render.sensor import Sensor, expose
+from ibs_force.render.targets import Target, combine, mesh_silhouette_f, study_target
+from ibs_force.study import Pose, get_case
+
+#: the camera of the image tests: the study's validation camera, 1024 px
+CAM = validation_camera(1024)
 
 
 @dataclass
@@ -63,3 +69,31 @@ def scenes() -> list[Scene]:
         Scene("two_tone_faces", tone, Pose((-0.6, 0.45, 6.5), (25.0, 30.0, 15.0)),
               Lighting(mode="sun", sun_dir_T=(-0.5, 0.3, 1.0), ambient=0.2), levels),
     ]
+
+
+# --- one render per scene and worker, exposed through each test's sensor -----------------
+# A render is deterministic and the sensor acts on its layers alone (``render_exposures``
+# against ``render_target``: test_real_camera), so the tests that see one scene through
+# several sensors or lightings share its layers. Each 1024 px render costs about 0.5 s.
+
+@lru_cache(maxsize=32)
+def _study_layers(target: str, case: int, lighting: Lighting) -> np.ndarray:
+    return target_layers(study_target(target), get_case(target, case).pose, CAM, lighting=lighting)
+
+
+def study_image(key: tuple, sensor: Sensor = Sensor(), lighting: Lighting = Lighting()) -> np.ndarray:
+    """The study's case key = (target, case) through CAM, as ``render_target`` renders it."""
+    layers = _study_layers(key[0], key[1], lighting)
+    return expose(layers[..., 0], layers[..., 1], sensor)
+
+
+@lru_cache(maxsize=8)
+def _scene_layers(name: str) -> np.ndarray:
+    sc = next(s for s in scenes() if s.name == name)
+    return target_layers(sc.target, sc.pose, CAM, lighting=sc.lighting, face_levels=sc.face_levels)
+
+
+def scene_image(scene: Scene, sensor: Sensor) -> np.ndarray:
+    """An edge-sensitive scene through CAM and ``sensor``, as ``render_target`` renders it."""
+    layers = _scene_layers(scene.name)
+    return expose(layers[..., 0], layers[..., 1], sensor)

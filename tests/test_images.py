@@ -17,7 +17,7 @@ from ibs_force.render.images import Lighting, gl_intrinsics, render_coverage, re
 from ibs_force.render.targets import Target, method1, study_target
 from ibs_force.estimator.thruster import Thruster
 
-CAM = validation_camera(1024)
+from scenes import CAM, study_image
 
 
 def test_gl_pose_is_cv_pose_times_flip():
@@ -97,7 +97,7 @@ def truth():
 @pytest.mark.parametrize("case", CASES, ids=lambda c: f"{c.target}{c.case}")
 def test_27_cases_at_1024(truth, case):
     th, ref = truth
-    img = render_target(study_target(case.target), case.pose, CAM)
+    img = study_image((case.target, case.case))
     est = estimate_force(img, CAM, th)
     assert rel_error(est.force_N, ref[(case.target, case.case)], th) < FORCE_REL_IMAGE_1024
     if img.min() == img.max():  # the target fills the view: no space to tell it from
@@ -111,8 +111,7 @@ def test_naive_contour_misses_by_far(truth, key):
     """Otsu + cv2.findContours' pixel-centre polygons (cli.validate.naive_force) err by
     1.7e-3 (cylinder 3) and 6.1e-3 (sphere 11)."""
     th, ref = truth
-    c = get_case(*key)
-    img = render_target(study_target(c.target), c.pose, CAM)
+    img = study_image(key)
     assert rel_error(naive_force(img, CAM, th), ref[key], th) > 5 * FORCE_REL_IMAGE_1024
     assert rel_error(estimate_force(img, CAM, th).force_N, ref[key], th) < FORCE_REL_IMAGE_1024 / 5
 
@@ -124,8 +123,7 @@ def test_naive_contour_misses_by_far(truth, key):
 @pytest.mark.parametrize("key", [("cylinder", 9), ("cylinder", 15), ("sphere", 10), ("sphere", 11)])
 def test_lit_and_noisy_images(truth, light, sensor, key):
     th, ref = truth
-    c = get_case(*key)
-    img = render_target(study_target(c.target), c.pose, CAM, lighting=light, sensor=sensor)
+    img = study_image(key, sensor, light)
     assert rel_error(estimate_force(img, CAM, th).force_N, ref[key], th) < FORCE_REL_IMAGE_1024
 
 
@@ -165,11 +163,10 @@ def test_16_bit_and_colour_images(truth, tmp_path):
     import cv2
 
     th, ref = truth
-    c = get_case("sphere", 11)
-    img16 = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor(bits=16))
+    img16 = study_image(("sphere", 11), Sensor(bits=16))
     assert img16.dtype == np.uint16
     assert rel_error(estimate_force(img16, CAM, th).force_N, ref[("sphere", 11)], th) < FORCE_REL_IMAGE_1024
-    img8 = render_target(study_target("sphere"), c.pose, CAM)
+    img8 = study_image(("sphere", 11))
     bgr = cv2.cvtColor(img8, cv2.COLOR_GRAY2BGR)
     np.testing.assert_allclose(estimate_force(bgr, CAM, th).force_N, estimate_force(img8, CAM, th).force_N)
 

@@ -17,7 +17,7 @@ from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_IMA
                                   FORCE_REL_SCENE)
 from scenes import scenes
 
-CAM = validation_camera(1024)
+from scenes import CAM, scene_image, study_image
 TH = Thruster()
 #: the study's cases whose force moves most with the edges, the only two above 5e-5 of |F|
 #: for a 0.01 px dilation (sphere 11: 1.4e-4, sphere 10: 1.1e-4; next cylinder 3 at 4.0e-5,
@@ -53,7 +53,7 @@ def test_sensitive_cases_through_the_sensor(truth, name, key):
     Each case moves by >= 5e-5 of |F| for a 0.01 px dilation; the error stays within
     3x its own stated 1-sigma error."""
     sensor, tol = SENSORS[name]
-    img = render_target(study_target(key[0]), get_case(*key).pose, CAM, sensor=sensor)
+    img = study_image(key, sensor)
     est = estimate_force(img, CAM, TH)
     ref = truth[key]
     assert _sensitivity(est, ref) >= DILATION_MIN
@@ -71,8 +71,7 @@ def test_bit_depths_and_float_images_give_the_same_force(truth):
     container. The kernels read three types (``contour.as_gray``): int32 data in 0-65535
     is read as its 16 bits, bit for bit, and float64 as float32."""
     key = ("sphere", 11)
-    c = get_case(*key)
-    hi = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor(psf_sigma_px=0.8, noise=0.005, bits=16, seed=7))
+    hi = study_image(key, Sensor(psf_sigma_px=0.8, noise=0.005, bits=16, seed=7))
     forms = {"16": hi, "12-in-16": (hi >> 4).astype(np.uint16), "8": (hi >> 8).astype(np.uint8),
              "float01": hi.astype(np.float32) / 65535, "float255": hi.astype(np.float32) * (255 / 65535),
              "int32": hi.astype(np.int32), "float64": hi.astype(np.float64) / 65535}
@@ -117,8 +116,7 @@ def test_edge_sensitive_scenes(scene, psf):
     the mesh's own projection, where a 0.01 px dilation moves the force by >= 5e-5
     (measured 7.7e-5 to 1.5e-4); Otsu + findContours errs 5x more at least (measured
     1.2e-3 to 6.7e-3)."""
-    img = render_target(scene.target, scene.pose, CAM, lighting=scene.lighting, face_levels=scene.face_levels,
-                        sensor=Sensor(psf_sigma_px=psf, noise=0.005, black_level=0.03, seed=11))
+    img = scene_image(scene, Sensor(psf_sigma_px=psf, noise=0.005, black_level=0.03, seed=11))
     est = estimate_force(img, CAM, TH)
     ref = scene.truth(TH)
     assert _sensitivity(est, ref) >= DILATION_MIN
@@ -158,7 +156,7 @@ def test_27_cases_through_the_sensor(name):
     sensor, tol = SENSORS[name]
     for c in CASES:
         ref = method1(TH, study_target(c.target), c.pose).force_N
-        est = estimate_force(render_target(study_target(c.target), c.pose, CAM, sensor=sensor), CAM, TH)
+        est = estimate_force(study_image((c.target, c.case), sensor), CAM, TH)
         assert rel_error(est.force_N, ref, TH) < tol, (c.target, c.case)
 
 
@@ -181,14 +179,12 @@ def test_pure_noise_is_not_a_target():
 
 
 def test_inverted_image_is_flagged():
-    c = get_case("sphere", 10)
-    img = render_target(study_target("sphere"), c.pose, CAM, sensor=Sensor.real_camera())
+    img = study_image(("sphere", 10), Sensor.real_camera())
     assert "inverted" in _flags(255 - img)
 
 
 def test_saturated_target_is_flagged():
-    c = get_case("cylinder", 9)
-    img = render_target(study_target("cylinder"), c.pose, CAM, sensor=Sensor(psf_sigma_px=0.6, noise=0.005))
+    img = study_image(("cylinder", 9), Sensor(psf_sigma_px=0.6, noise=0.005))
     sat = np.clip(img.astype(np.int32) * 3, 0, 255).astype(np.uint8)
     assert "saturated" in _flags(sat)
 

@@ -278,12 +278,21 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
     return img, depth_readout(layers[..., 2], layers[..., 3], depth)
 
 
+def target_layers(target, pose: Pose, cam: Camera, supersample: int = 4, lighting: Lighting = Lighting(),
+                  face_levels=None) -> np.ndarray:
+    """What the sensor is exposed to, for a ``render.targets.Target`` at ``pose`` through
+    ``cam`` (its lens distortion included): (h, w, 2) float32, the target's radiance and
+    its coverage of each pixel (``render_layers``). ``render.sensor.expose(layers[..., 0],
+    layers[..., 1], sensor)`` makes the image ``render_target`` gives with that sensor."""
+    return _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
+
+
 def render_exposures(target, pose: Pose, cam: Camera, sensors, supersample: int = 4,
                      lighting: Lighting = Lighting(), face_levels=None) -> list:
     """One render of a ``render.targets.Target`` at ``pose`` through ``cam``, exposed
     through each of ``sensors`` (``render.sensor.Sensor``): a list of images as
     ``render_target`` gives them (noise draws or sensors of one scene for one render)."""
-    layers = _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
+    layers = target_layers(target, pose, cam, supersample, lighting, face_levels)
     return [expose(layers[..., 0], layers[..., 1], s) for s in sensors]
 
 
