@@ -199,38 +199,56 @@ def distort(img_pinhole_fn, cam: Camera, supersample: int):
     pinhole image."""
     import cv2
 
-    s = supersample
-    w, h = cam.image_size
-    K_hi = cam.K.copy()
+    size_src, K_src, mx, my = _distortion_maps(cam.image_size, cam.K, cam.dist, supersample)
+    src_cam = Camera(size_src, K_src, np.zeros(5), cam.R_T_from_cam, cam.t_T_cam)
+    src = img_pinhole_fn(src_cam).astype(np.float32)
+    hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return box_downsample(hi, supersample)
+
+
+#: the last lens's maps (``_distortion_maps``): a board's views or a stream of renders
+#: through one camera compute them once
+_MAPS: dict = {}
+
+
+def _distortion_maps(size, K: np.ndarray, dist: np.ndarray, s: int):
+    """Where each pixel of the distorted view at s times the resolution meets the pinhole
+    image (rendered with the margin that the distorted border needs): that image's size
+    (w, h) and K, and the maps mx, my (h s, w s) float32 of ``cv2.remap``. The distortion
+    is undone on a coarse grid (the map is smooth) and interpolated up. The last lens's
+    maps are kept."""
+    import cv2
+
+    key = (tuple(size), K.tobytes(), np.asarray(dist, float).tobytes(), s)
+    if key in _MAPS:
+        return _MAPS[key]
+    w, h = size
+    K_hi = K.copy()
     K_hi[:2] *= s
-    K_hi[0, 2] = (cam.K[0, 2] + 0.5) * s - 0.5
-    K_hi[1, 2] = (cam.K[1, 2] + 0.5) * s - 0.5
-    # the pinhole image is rendered with the margin that the distorted view's border needs
+    K_hi[0, 2] = (K[0, 2] + 0.5) * s - 0.5
+    K_hi[1, 2] = (K[1, 2] + 0.5) * s - 0.5
     t = np.linspace(0.0, 1.0, 64)
     border = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1],
                              np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]])
-    und = cv2.undistortPoints(border.reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K).reshape(-1, 2)
+    und = cv2.undistortPoints(border.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
     over = max(0.0, -und.min(), (und[:, 0] - (w - 1)).max(), (und[:, 1] - (h - 1)).max())
     pad = int(np.ceil((over + 2.0) * s))
     K_src = K_hi.copy()
     K_src[0, 2] += pad
     K_src[1, 2] += pad
-    src_cam = Camera((w * s + 2 * pad, h * s + 2 * pad), K_src, np.zeros(5), cam.R_T_from_cam, cam.t_T_cam)
-    src = img_pinhole_fn(src_cam).astype(np.float32)
-    # for every pixel of the distorted view, where its ray meets the pinhole image: undo
-    # the distortion on a coarse grid (the map is smooth) and interpolate it up
     step = 8
     gu = np.arange(0, w * s + step, step, dtype=np.float64)
     gv = np.arange(0, h * s + step, step, dtype=np.float64)
     GU, GV = np.meshgrid(gu, gv)
-    und = cv2.undistortPoints(np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2), K_hi, cam.dist, P=K_src,
+    und = cv2.undistortPoints(np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2), K_hi, dist, P=K_src,
                               criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
     und = und.reshape(len(gv), len(gu), 2).astype(np.float32)
     X, Y = np.meshgrid(np.arange(w * s, dtype=np.float32) / step, np.arange(h * s, dtype=np.float32) / step)
     mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
     my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
-    hi = cv2.remap(src, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return box_downsample(hi, s)
+    _MAPS.clear()
+    _MAPS[key] = ((w * s + 2 * pad, h * s + 2 * pad), K_src, mx, my)
+    return _MAPS[key]
 
 
 def box_downsample(img: np.ndarray, s: int) -> np.ndarray:
