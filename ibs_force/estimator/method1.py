@@ -306,8 +306,14 @@ def _force_at_nodes(th: Thruster, nu: np.ndarray, d: np.ndarray, xi: np.ndarray,
     a, b = x * s, y * s  # U / u0 = (a, b, 1)
     q = (th.m_ion * th.u0**2 * th.tan_a0**2) * n * np.maximum(0.0, -(nu[:, 0] * a + nu[:, 1] * b + nu[:, 2])) \
         * (z * z / np.abs(nd) * w)
-    F = np.array([q @ a, q @ b, q.sum()])
+    F = np.array([_dot(q, a), _dot(q, b), q.sum()])
     if com is None:
         return F, None
     qa, qb = q * a, q * b  # sum of p x dF, less com x F
-    return F, np.array([y @ q - z @ qb, z @ qa - x @ q, x @ qb - y @ qa]) - np.cross(com, F)
+    return F, np.array([_dot(y, q) - _dot(z, qb), _dot(z, qa) - _dot(x, q), _dot(x, qb) - _dot(y, qa)]) - np.cross(com, F)
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> float:
+    """sum(u v) over (N,) arrays, summed in the same order whatever the machine's threads
+    (a threaded BLAS would make a sweep's rows depend on its workers' thread counts)."""
+    return float(np.einsum("i,i->", u, v))
