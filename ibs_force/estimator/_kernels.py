@@ -295,33 +295,51 @@ def _add_edge_sums(sg, sg2, sfb, px, py, qx, qy, L_px, fallback, C, tan_a0, cut)
 
 @njit(cache=True, error_model="numpy")
 def _percentiles(vals, qs, counts):
-    """np.percentile(vals, qs) (linear, qs in % ascending) of vals (k,) float32; counts:
-    (0,), or a (256,) int64 scratch for 8-bit data (whole values 0-255): then by counting,
-    with the same order statistics as a sort. (Not inlined: compiled and cached once for
-    every image type's kernels, numba's np.percentile taking 4 s to compile.)"""
+    """np.percentile(vals, qs) (linear, qs in % ascending) of vals (k,) float32, k >= 1;
+    counts: (0,), or a (256,) int64 scratch for 8-bit data (whole values 0-255): then the
+    order statistics are counted, else sorted. (Not inlined: compiled and cached once for
+    every image type's kernels. numba's own np.percentile took 4 s to compile, the sort
+    1 s.)"""
     k = vals.shape[0]
-    if counts.shape[0] != 256:
-        return np.percentile(vals, qs)
-    counts[:] = 0
-    for i in range(k):
-        counts[int(vals[i])] += 1
+    srt = vals[:0]
+    if counts.shape[0] == 256:
+        counts[:] = 0
+        for i in range(k):
+            counts[int(vals[i])] += 1
+    else:
+        srt = np.sort(vals)
     out = np.empty(qs.shape[0])
     for m in range(qs.shape[0]):
         pos = qs[m] / 100.0 * (k - 1)
         lo = int(math.floor(pos))
         hi = min(lo + 1, k - 1)
-        v_lo = v_hi = -1.0
-        seen = 0
-        for v in range(256):  # the lo-th and hi-th order statistics
-            seen += counts[v]
-            if v_lo < 0 and seen > lo:
-                v_lo = v
-            if seen > hi:
-                v_hi = v
-                break
-        t = pos - lo
+        if counts.shape[0] == 256:
+            v_lo = v_hi = -1.0
+            seen = 0
+            for v in range(256):  # the lo-th and hi-th order statistics
+                seen += counts[v]
+                if v_lo < 0 and seen > lo:
+                    v_lo = v
+                if seen > hi:
+                    v_hi = v
+                    break
+        else:
+            v_lo, v_hi = float(srt[lo]), float(srt[hi])
+        t = pos - lo  # numpy's linear interpolation, in its own form
         out[m] = v_lo + (v_hi - v_lo) * t if t < 0.5 else v_hi - (v_hi - v_lo) * (1.0 - t)
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _median(x):
+    """np.median of x (k,) float64: the middle of the sorted values, or the mean of the
+    two middle ones; NaN for none. (Not inlined, as ``_percentiles``: numba's np.median
+    was compiled into every kernel that called it, and into every image type's.)"""
+    k = x.shape[0]
+    if k == 0:
+        return np.nan
+    s = np.sort(x)
+    return 0.5 * (s[(k - 1) // 2] + s[k // 2])
 
 
 @njit(cache=True, error_model="numpy")
@@ -525,7 +543,7 @@ def fit_plane(u, v, z, sel):
             b2 += dv * dz
     det = a11 * a22 - a12 * a12
     if n < 3 or det <= 1e-12 * (a11 * a22 + 1e-300):
-        out[0] = np.median(z[sel])
+        out[0] = _median(z[sel])
         return out
     b = (a22 * b1 - a12 * b2) / det
     c = (a11 * b2 - a12 * b1) / det
@@ -556,15 +574,15 @@ def refine_space(u, v, z, plane, noise, quantum, tilt_max, w, h, mad_quanta):
         plane = fit_plane(u, v, z, near)
         if abs(plane[1]) * w + abs(plane[2]) * h > tilt_max:
             plane[:] = 0.0
-            plane[0] = np.median(z[near])
+            plane[0] = _median(z[near])
         res = np.empty(cnt)
         m = 0
         for k in range(z.shape[0]):
             if near[k]:
                 res[m] = z[k] - (plane[0] + plane[1] * u[k] + plane[2] * v[k])
                 m += 1
-        med = np.median(res)
-        noise = 1.4826 * np.median(np.abs(res - med))
+        med = _median(res)
+        noise = 1.4826 * _median(np.abs(res - med))
         if noise < mad_quanta * quantum:  # quantised: the MAD takes whole grey steps
             rms = math.sqrt(np.mean(res * res))  # a band of 4 deviations holds 99.99 %
             noise = rms if rms >= quantum else math.sqrt(max(rms * rms - quantum * quantum / 12, 0.0))
@@ -606,7 +624,7 @@ def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
         cos2[q] = (gx[q] * gx[q] if along_u[q] else gy[q] * gy[q]) / (g2 if g2 > 0 else 1.0)
     sig2, good = edge_spreads(img, r, c, along_u, cos2, 6, pixel_var)  # a first look, then a window to fit
     if good.any():
-        W = int(min(max(math.ceil(4 * math.sqrt(max(np.median(sig2[good]), 0.0))) + 2, 3), window_max))
+        W = int(min(max(math.ceil(4 * math.sqrt(max(_median(sig2[good]), 0.0))) + 2, 3), window_max))
         if W != 6:
             sig2, good = edge_spreads(img, r, c, along_u, cos2, W, pixel_var)
     if not good.any():
@@ -619,12 +637,12 @@ def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
             a = math.atan2(gy[q], gx[q]) % math.pi
             ang[g] = int(math.floor(a / (math.pi / 4) + 0.5)) % 4
             g += 1
-    med = np.median(sg)
+    med = _median(sg)
     hi = -1.0
     for a in range(4):
         sel = sg[ang == a]
         if sel.shape[0] >= max(dir_min, sg.shape[0] // 8):
-            hi = max(hi, np.median(sel))
+            hi = max(hi, _median(sel))
     return med, (hi if hi >= 0 else med)
 
 
@@ -980,6 +998,5 @@ def rim_median(idx, near, rho):
                     buf[c] = r
                     c += 1
         if 2 * c > m:
-            s = np.sort(buf[:c])
-            out[i] = 0.5 * (s[(c - 1) // 2] + s[c // 2])
+            out[i] = _median(buf[:c])
     return out
