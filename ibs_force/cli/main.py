@@ -173,7 +173,7 @@ def build_parser():
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("compile", help="compile the image kernels into the user's cache ahead of the first frame "
-                       "(about 20 s for the first image type, 10 s for each further one; instant once cached)")
+                       "(about 15 s for the first image type, 7 s for each further one; instant once cached)")
     p.add_argument("--types", default=None, metavar="T1,T2",
                    help="image types to compile for: uint8, uint16, float32 (default: all three)")
     p.add_argument("--no-offset", action="store_true", help="leave out the kernels of a camera away from the apex")

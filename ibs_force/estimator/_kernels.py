@@ -32,7 +32,7 @@ from numba import njit  # noqa: E402  (after the cache folder is set)
 
 def _cache_by_content() -> None:
     """Numba names a module's cache folder after the module's path, so every clone and
-    virtual environment would compile these kernels anew (about 40 s for the three image
+    virtual environment would compile these kernels anew (about 30 s for the three image
     types). Their folder is named after this file's content instead (numba's own check of
     the content stays): every install of the same kernels shares one cache. A numba that
     stamps the source by its time (before 0.61) or lays its cache out otherwise: its own

@@ -2,7 +2,7 @@
 
 The kernels (``estimator._kernels``, numba) are compiled on their first call, once per
 image type (``contour.KERNEL_IMAGE_TYPES``), and cached in the user's cache folder: the
-first ``estimate`` on a machine takes about 20 s, each further image type about 10 s.
+first ``estimate`` on a machine takes about 15 s, each further image type about 7 s.
 ``compile_kernels`` pays that once, at install or deployment time, by running the whole
 pipeline on a small synthetic frame of each type: a blurred disc on glowing space, seen by a
 camera at the beam's apex and, with ``offset=True``, by a distorted camera beside it with
