@@ -103,3 +103,21 @@ def test_the_allocator_is_tuned_on_glibc():
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         pytest.skip("glibc only")
     assert E.keep_freed_memory() is True
+
+
+def test_the_kernels_median_and_percentiles_are_numpys():
+    """The kernels' own median (quickselect, three-way partition) and percentiles (by
+    counting 8-bit values, else by a sort) give numpy's values exactly, on noise, on
+    quantised data with many repeats, on constant and on reversed data, odd and even."""
+    from ibs_force.estimator._kernels import _median, _percentiles
+
+    rng = np.random.default_rng(3)
+    qs = np.array([0.1, 1.0, 10.0, 50.0, 99.9])
+    for n in [1, 2, 3, 4, 7, 10, 64, 1001, 4096]:
+        for x in (rng.normal(size=n), rng.integers(0, 3, n).astype(float), np.full(n, 2.5),
+                  np.sort(rng.normal(size=n))[::-1].copy()):
+            assert _median(x) == np.median(x), (n, x[:5])
+        x8 = rng.integers(0, 256, n).astype(np.float32)
+        for counts in (np.empty(256, np.int64), np.empty(0, np.int64)):
+            np.testing.assert_array_equal(_percentiles(x8, qs, counts), np.percentile(x8.astype(np.float64), qs))
+    assert np.isnan(_median(np.zeros(0)))

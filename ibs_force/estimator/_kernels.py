@@ -332,14 +332,52 @@ def _percentiles(vals, qs, counts):
 
 @njit(cache=True, error_model="numpy")
 def _median(x):
-    """np.median of x (k,) float64: the middle of the sorted values, or the mean of the
-    two middle ones; NaN for none. (Not inlined, as ``_percentiles``: numba's np.median
-    was compiled into every kernel that called it, and into every image type's.)"""
+    """np.median of x (k,) float64, finite: the middle order statistic, or the mean of
+    the two middle ones; NaN for none. By selection, O(k) (``_select``). (Not inlined, as
+    ``_percentiles``: numba's np.median was compiled into every kernel that called it,
+    and into every image type's.)"""
     k = x.shape[0]
     if k == 0:
         return np.nan
-    s = np.sort(x)
-    return 0.5 * (s[(k - 1) // 2] + s[k // 2])
+    w = x.copy()
+    m = k // 2
+    upper = _select(w, m)
+    if k % 2 == 1:
+        return upper
+    lower = w[0]  # the largest of w[:m], all at most w[m] after the selection
+    for i in range(1, m):
+        lower = max(lower, w[i])
+    return 0.5 * (lower + upper)
+
+
+@njit(cache=True, error_model="numpy")
+def _select(w, m):
+    """The m-th smallest of w (k,), 0 <= m < k, by quickselect with a three-way
+    partition (quantised data repeat values): w is reordered so that w[:m] <= w[m] <=
+    w[m + 1:]."""
+    lo, hi = 0, w.shape[0] - 1
+    while lo < hi:
+        a, b, c = w[lo], w[(lo + hi) // 2], w[hi]
+        pivot = max(min(a, b), min(max(a, b), c))  # the median of the three
+        lt, i, gt = lo, lo, hi
+        while i <= gt:  # w[lo:lt] < pivot, w[lt:i] == pivot, w[gt + 1:hi + 1] > pivot
+            v = w[i]
+            if v < pivot:
+                w[i], w[lt] = w[lt], v
+                lt += 1
+                i += 1
+            elif v > pivot:
+                w[i], w[gt] = w[gt], v
+                gt -= 1
+            else:
+                i += 1
+        if m < lt:
+            hi = lt - 1
+        elif m > gt:
+            lo = gt + 1
+        else:
+            return pivot
+    return w[m]
 
 
 @njit(cache=True, error_model="numpy")
