@@ -218,7 +218,7 @@ def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
     supersampled render is each block's mean (against numpy's, to float32's rounding)."""
     from dataclasses import replace
 
-    from ibs_force.render.images import box_downsample, render_exposures
+    from ibs_force.render.images import box_downsample, box_mean_u8, render_exposures
 
     c = get_case("sphere", 11)
     sensors = [Sensor.real_camera(seed=3), Sensor(psf_sigma_px=1.0, bits=16)]
@@ -232,6 +232,13 @@ def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
     np.testing.assert_allclose(box_downsample(a, 4), a.reshape(15, 4, 20, 4, 3).mean(axis=(1, 3)), rtol=0, atol=3e-7)
     np.testing.assert_allclose(box_downsample(a[..., 0], 2), a[..., 0].reshape(30, 2, 40, 2).mean(axis=(1, 3)),
                                rtol=0, atol=3e-7)
+    # the 8-bit colour buffer's blocks, summed in integers: interleaved, strided (R and A
+    # of RGBA, flipped as the buffer is read), and at a factor whose sums exceed 16 bits
+    u8 = np.random.default_rng(1).integers(0, 256, (68, 85, 4), dtype=np.uint8)
+    for img, f in ((u8[:64, :80], 4), (u8[::-1, :80][:64, :, 0::3], 4), (u8[:51, :85], 17), (u8[:5, :7], 1)):
+        h, w = img.shape[0] // f, img.shape[1] // f
+        mean = img[:h * f, :w * f].reshape(h, f, w, f, -1).mean(axis=(1, 3)) / 255
+        np.testing.assert_allclose(box_mean_u8(img, f), mean, rtol=0, atol=2e-7)
 
 
 def test_a_colour_render_without_its_depth_is_pyrenders_own_colour():

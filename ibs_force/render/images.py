@@ -220,8 +220,9 @@ def _distortion_maps(size, K: np.ndarray, dist: np.ndarray, s: int):
     import cv2
 
     key = (tuple(size), K.tobytes(), np.asarray(dist, float).tobytes(), s)
-    if key in _MAPS:
-        return _MAPS[key]
+    kept = _MAPS.get(key)  # one lookup: another thread may replace the entry
+    if kept is not None:
+        return kept
     w, h = size
     K_hi = K.copy()
     K_hi[:2] *= s
@@ -246,9 +247,10 @@ def _distortion_maps(size, K: np.ndarray, dist: np.ndarray, s: int):
     X, Y = np.meshgrid(np.arange(w * s, dtype=np.float32) / step, np.arange(h * s, dtype=np.float32) / step)
     mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
     my = cv2.remap(np.ascontiguousarray(und[..., 1]), X, Y, interpolation=cv2.INTER_LINEAR)
+    maps = ((w * s + 2 * pad, h * s + 2 * pad), K_src, mx, my)
     _MAPS.clear()
-    _MAPS[key] = ((w * s + 2 * pad, h * s + 2 * pad), K_src, mx, my)
-    return _MAPS[key]
+    _MAPS[key] = maps
+    return maps
 
 
 def box_downsample(img: np.ndarray, s: int) -> np.ndarray:
