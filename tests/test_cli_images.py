@@ -55,12 +55,19 @@ def test_estimate_human_output(capsys, rendered, monkeypatch):
     code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "force" in out and "contours: 1" in out
     assert "compiling" not in out  # the kernels came from the cache
-    # a process that compiled the kernels says its times include it
+    # an estimate that compiled kernels says its times include it; kernels compiled before
+    # it in the same process (``main`` called in-process, as here) are not its own
+    import itertools
+
     import ibs_force.estimator.precompile as pre
 
-    monkeypatch.setattr(pre, "kernels_compiled", lambda: 12)
+    counts = itertools.count(0, 5)
+    monkeypatch.setattr(pre, "kernels_compiled", lambda: next(counts))
     code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "include compiling the kernels" in out and "ibs-force compile" in out
+    monkeypatch.setattr(pre, "kernels_compiled", lambda: 12)
+    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+    assert code == 0 and "compiling" not in out
 
 
 def test_render_16_bit_and_lit(capsys, tmp_path):

@@ -237,3 +237,39 @@ print(json.dumps({n: len(f.signatures) - before[n] for n, f in disp.items() if l
     r = _run_py(code, {"PYOPENGL_PLATFORM": "egl"})
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads(r.stdout.strip().splitlines()[-1]) == {}
+
+
+def test_concurrent_saves_into_the_kernels_cache_keep_every_entry(tmp_path):
+    """Two processes saving one kernel's versions at once (the test controller's two
+    compile steps, a Dask cluster's workers on a new machine) each keep their entry under
+    its own data file: numba reads the index, takes the first free number and writes both
+    back, and without the lock (``_kernels._serialise_cache_saves``) both took number 1.
+    The window between reading and writing is widened here to make the race certain."""
+    import threading
+    import time
+
+    from numba.core import caching
+
+    from ibs_force.estimator import _kernels
+
+    folder = tmp_path / (_kernels.CACHE_FOLDER_PREFIX + "test")
+    folder.mkdir()
+
+    class Slow(caching.IndexDataCacheFile):
+        def _load_index(self):
+            index = super()._load_index()
+            time.sleep(0.2)
+            return index
+
+    def save(key):
+        Slow(str(folder), "kernel-1.py3", "stamp").save(key, ("code for", key))
+
+    threads = [threading.Thread(target=save, args=(k,)) for k in ("uint8", "uint16")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    cache = caching.IndexDataCacheFile(str(folder), "kernel-1.py3", "stamp")
+    index = cache._load_index()
+    assert set(index) == {"uint8", "uint16"} and len(set(index.values())) == 2
+    assert all(cache.load(k) == ("code for", k) for k in index)

@@ -178,8 +178,12 @@ def cmd_estimate(args) -> int:
         if not args.threshold < full:
             raise UserError(f"--threshold must lie between 0 and the image's full scale ({full:g}), "
                             f"got {args.threshold:g}")
+    from ibs_force.estimator.precompile import kernels_compiled
+
+    compiled_before = kernels_compiled()  # this estimate's compiling, not the process's (``main`` in-process)
     est = estimate_force(img, cam, th, com_T=com, threshold=args.threshold, cut=not args.no_cut,
                          depth_m=depth_m, range_m=args.range)
+    compiled_now = kernels_compiled() > compiled_before
     if args.overlay is not None:
         from ibs_force.cli.overlay import overlay_png
 
@@ -205,9 +209,7 @@ def cmd_estimate(args) -> int:
         con.print(f"contours: {est.n_contours}   edge blur: sigma {q.psf_sigma_px:.2f} px   "
                   f"space: {100 * q.background:.1f} % of full scale   noise: {100 * q.noise:.2f} %")
         con.print("time: " + ", ".join(f"{k} {v:.2f} ms" for k, v in est.timings_ms.items()))
-        from ibs_force.estimator.precompile import kernels_compiled
-
-        if kernels_compiled():
+        if compiled_now:
             con.print("      (these times include compiling the kernels for this image type, cached now: "
                       "`ibs-force compile` does it ahead)")
         for w in est.warnings:

@@ -30,6 +30,10 @@ else:
 from numba import njit  # noqa: E402  (after the cache folder is set)
 
 
+#: the folder prefix of these kernels' content-keyed cache (``_cache_by_content``)
+CACHE_FOLDER_PREFIX = "ibs_force_kernels_"
+
+
 def _cache_by_content() -> None:
     """Numba names a module's cache folder after the module's path, so every clone and
     virtual environment would compile these kernels anew (about 30 s for the three image
@@ -47,7 +51,7 @@ def _cache_by_content() -> None:
     if base is None or not isinstance(locators, list) or not hasattr(caching, "_hash_source_file"):
         return
     here = os.path.abspath(__file__)
-    folder = "ibs_force_kernels_" + hashlib.sha256(Path(here).read_bytes()).hexdigest()[:16]
+    folder = CACHE_FOLDER_PREFIX + hashlib.sha256(Path(here).read_bytes()).hexdigest()[:16]
 
     class _ContentKeyedLocator(base):
         @classmethod
@@ -63,6 +67,39 @@ def _cache_by_content() -> None:
 
 
 _cache_by_content()
+
+def _serialise_cache_saves() -> None:
+    """Numba saves a cache entry by reading the function's index, taking the first free
+    data-file number and writing both back, with no lock: two processes compiling one
+    kernel for two image types at once (the test controller's two compile steps, a Dask
+    cluster's workers on a new machine) could both take the same number, and the index
+    of one then names the other's code, for other array types. Saves into these kernels'
+    cache hold an exclusive lock on a file beside the index (POSIX ``fcntl``; elsewhere,
+    or for a numba laid out otherwise, numba's own saves)."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    from numba.core import caching
+
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    save = getattr(cls, "save", None)
+    if save is None or getattr(save, "serialised", False):
+        return
+
+    def locked_save(self, key, data):
+        index = getattr(self, "_index_path", "")
+        if not os.path.basename(os.path.dirname(index)).startswith(CACHE_FOLDER_PREFIX):
+            return save(self, key, data)
+        with open(index + ".lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            return save(self, key, data)
+
+    locked_save.serialised = True
+    cls.save = locked_save
+
+
+_serialise_cache_saves()
 
 
 def _register_numpy_without_blas_probe() -> None:
