@@ -68,6 +68,7 @@ def _cache_by_content() -> None:
 
 _cache_by_content()
 
+
 def _serialise_cache_saves() -> None:
     """Numba saves a cache entry by reading the function's index, taking the first free
     data-file number and writing both back, with no lock: two processes compiling one
