@@ -16,8 +16,8 @@ import trimesh
 
 from ibs_force.estimator.camera import validation_camera
 from ibs_force.estimator.method3 import force_exact
-from ibs_force.render.images import Lighting, target_layers
-from ibs_force.render.sensor import Sensor, expose
+from ibs_force.render.images import Lighting, expose_layers, target_layers
+from ibs_force.render.sensor import Sensor
 from ibs_force.render.targets import Target, combine, mesh_silhouette_f, study_target
 from ibs_force.study import Pose, get_case
 
@@ -84,7 +84,7 @@ def _study_layers(target: str, case: int, lighting: Lighting) -> np.ndarray:
 def study_image(key: tuple, sensor: Sensor = Sensor(), lighting: Lighting = Lighting()) -> np.ndarray:
     """The study's case key = (target, case) through CAM, as ``render_target`` renders it."""
     layers = _study_layers(key[0], key[1], lighting)
-    return expose(layers[..., 0], layers[..., 1], sensor)
+    return expose_layers(layers, sensor)
 
 
 @lru_cache(maxsize=8)
@@ -96,4 +96,4 @@ def _scene_layers(name: str) -> np.ndarray:
 def scene_image(scene: Scene, sensor: Sensor) -> np.ndarray:
     """An edge-sensitive scene through CAM and ``sensor``, as ``render_target`` renders it."""
     layers = _scene_layers(scene.name)
-    return expose(layers[..., 0], layers[..., 1], sensor)
+    return expose_layers(layers, sensor)

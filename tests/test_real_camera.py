@@ -15,9 +15,8 @@ from ibs_force.render.targets import method1, study_target
 from ibs_force.study import get_case, rel_error
 from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15,
                                   FORCE_REL_SCENE)
-from scenes import scenes
+from scenes import CAM, scene_image, scenes, study_image
 
-from scenes import CAM, scene_image, study_image
 TH = Thruster()
 #: the study's cases whose force moves most with the edges, the only two above 5e-5 of |F|
 #: for a 0.01 px dilation (sphere 11: 1.4e-4, sphere 10: 1.1e-4; next cylinder 3 at 4.0e-5,

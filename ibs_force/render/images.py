@@ -292,18 +292,24 @@ def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: i
     as the image (each sub-sample's own depth, so no multisampling offset).
     """
     layers = _camera_layers(V_T, faces, cam, supersample, lighting, face_levels, depth is not None)
-    img = expose(layers[..., 0], layers[..., 1], sensor)
+    img = expose_layers(layers, sensor)
     if depth is None:
         return img
     return img, depth_readout(layers[..., 2], layers[..., 3], depth)
+
+
+def expose_layers(layers: np.ndarray, sensor: Sensor) -> np.ndarray:
+    """The image a sensor records from rendered layers (h, w, >= 2): radiance and
+    coverage (``render_layers``) through ``render.sensor.expose``."""
+    return expose(layers[..., 0], layers[..., 1], sensor)
 
 
 def target_layers(target, pose: Pose, cam: Camera, supersample: int = 4, lighting: Lighting = Lighting(),
                   face_levels=None) -> np.ndarray:
     """What the sensor is exposed to, for a ``render.targets.Target`` at ``pose`` through
     ``cam`` (its lens distortion included): (h, w, 2) float32, the target's radiance and
-    its coverage of each pixel (``render_layers``). ``render.sensor.expose(layers[..., 0],
-    layers[..., 1], sensor)`` makes the image ``render_target`` gives with that sensor."""
+    its coverage of each pixel (``render_layers``). ``expose_layers(layers, sensor)`` makes
+    the image ``render_target`` gives with that sensor."""
     return _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
 
 
@@ -313,7 +319,7 @@ def render_exposures(target, pose: Pose, cam: Camera, sensors, supersample: int 
     through each of ``sensors`` (``render.sensor.Sensor``): a list of images as
     ``render_target`` gives them (noise draws or sensors of one scene for one render)."""
     layers = target_layers(target, pose, cam, supersample, lighting, face_levels)
-    return [expose(layers[..., 0], layers[..., 1], s) for s in sensors]
+    return [expose_layers(layers, s) for s in sensors]
 
 
 def _camera_layers(V_T, faces, cam: Camera, supersample: int, lighting, face_levels, with_depth: bool) -> np.ndarray:
