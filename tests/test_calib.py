@@ -20,6 +20,10 @@ TRUE = camera_from_fov(1280, 960, 40.0, principal_offset_px=(12.3, -8.7), dist=n
 #: a lens without tangential distortion
 RADIAL = camera_from_fov(800, 600, 50.0, principal_offset_px=(-6.1, 4.4), dist=np.array([-0.25, 0.08, 0, 0, 0]))
 
+#: the tests on the 20 board views below run on one worker, so that the views (about 20 s
+#: of rendering) are made once
+ON_THE_BOARDS_WORKER = pytest.mark.xdist_group("boards")
+
 
 @pytest.fixture(scope="module")
 def boards(tmp_path_factory):
@@ -43,12 +47,13 @@ def calibrated(boards, tmp_path_factory):
     return out
 
 
+@ON_THE_BOARDS_WORKER
 def test_calibration_meets_its_goals(calibrated):
     """20 blurred, noisy views of a decentred lens with tangential distortion: ``auto``
-    picks the full model; fx, fy within 0.02 %, k1 within 0.005 (the goals); cx, cy
-    within 3 of their own stated sigmas. (The 0.2 px goal for cx, cy lies below this data's
-    own 1 sigma, 0.2-0.33 px over 6 such sets: see the README.) The camera file holds
-    the uncertainty."""
+    picks the full model; fx, fy within 0.02 %, k1 within 0.005, cx, cy within 0.2 px (the
+    goals; measured here 0.06 and 0.12 px) and within 3 of their own stated sigmas. (Over
+    13 such sets, 24 of the 26 coordinates came within 0.2 px, one at 0.39 px: see the
+    README.) The camera file holds the uncertainty."""
     cam = load_camera(calibrated)
     d = json.loads(calibrated.read_text())
     assert set(d) >= {"image_size", "K", "dist", "K_std", "dist_std", "intrinsics_cov"}
@@ -57,12 +62,14 @@ def test_calibration_meets_its_goals(calibrated):
     assert abs(K[0, 0] / TRUE.K[0, 0] - 1) < 2e-4 and abs(K[1, 1] / TRUE.K[1, 1] - 1) < 2e-4
     assert abs(cam.dist[0] - TRUE.dist[0]) < 0.005
     for i in range(2):
+        assert abs(K[i, 2] - TRUE.K[i, 2]) < 0.2
         assert abs(K[i, 2] - TRUE.K[i, 2]) < 3 * K_std[i, 2]
         assert 0 < K_std[i, 2] < 0.5
     assert cam.dist_std[2] > 0 and abs(cam.dist[2] - TRUE.dist[2]) < 3 * cam.dist_std[2]  # p1 fitted
     assert calibrated.with_suffix(".png").stat().st_size > 1000
 
 
+@ON_THE_BOARDS_WORKER
 def test_auto_picks_the_model_by_held_out_error(boards, capsys):
     """Tangential distortion present (the fixture): the full model, and its held-out error
     lower than the radial one's. Absent (RADIAL, 20 views): the radial model. The choice
@@ -81,6 +88,7 @@ def test_auto_picks_the_model_by_held_out_error(boards, capsys):
     assert abs(rcal.camera.K[0, 0] / RADIAL.K[0, 0] - 1) < 2e-4 and abs(rcal.camera.dist[0] - RADIAL.dist[0]) < 0.005
 
 
+@ON_THE_BOARDS_WORKER
 def test_the_printed_choice_and_sigmas(boards, tmp_path, capsys):
     d, _ = boards
     out = tmp_path / "c.json"
@@ -95,6 +103,7 @@ def test_the_printed_choice_and_sigmas(boards, tmp_path, capsys):
     assert "p1" not in rep["std"] and rep["std"]["cx"] > 0
 
 
+@ON_THE_BOARDS_WORKER
 def test_covariance_is_opencvs(boards):
     """The intrinsics' sigmas from our normal matrix (Schur complement over the poses) are
     calibrateCameraExtended's, an independent computation, to 1e-4 (measured 3e-6)."""
@@ -110,6 +119,7 @@ def test_covariance_is_opencvs(boards):
     assert ours == pytest.approx(std, rel=1e-4)
 
 
+@ON_THE_BOARDS_WORKER
 def test_a_view_that_does_not_fit_is_left_out(boards, tmp_path, capsys):
     """One view warped by 2 px (a moved board, a wrong detection): left out, with its
     reprojection error on one line; the others calibrate as before."""
@@ -129,6 +139,7 @@ def test_a_view_that_does_not_fit_is_left_out(boards, tmp_path, capsys):
     assert len(lines) == 1 and "warped.png" in lines[0] and "reprojection error" in lines[0]
 
 
+@ON_THE_BOARDS_WORKER
 def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     """A camera file with an uncertainty adds ``force_err_calib_N`` to the error; one
     without states None; K_std and dist_std alone (no covariance) are read as independent."""
@@ -168,6 +179,7 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     assert np.count_nonzero(diag.intrinsics_cov - np.diag(np.diag(diag.intrinsics_cov))) == 0
 
 
+@ON_THE_BOARDS_WORKER
 @pytest.mark.slow
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
@@ -193,6 +205,7 @@ def test_distorted_image_end_to_end(calibrated):
     assert e_true_raw > 3e-4 > 10 * e_true  # the distortion alone matters; undone, it is gone
 
 
+@ON_THE_BOARDS_WORKER
 def test_calibrate_bad_input(boards, tmp_path, capsys):
     import cv2
 
@@ -214,6 +227,7 @@ def test_calibrate_bad_input(boards, tmp_path, capsys):
         assert not out.exists()
 
 
+@ON_THE_BOARDS_WORKER
 def test_unusable_views_are_reported(boards, tmp_path, capsys):
     import cv2
 
@@ -225,6 +239,7 @@ def test_unusable_views_are_reported(boards, tmp_path, capsys):
     assert code == 0 and "not used" in out and "blank.png" in out
 
 
+@ON_THE_BOARDS_WORKER
 def test_a_corrupt_file_among_the_views_is_skipped(boards, tmp_path, capsys):
     """One unreadable file among good views: the calibration goes on without it and says
     so on one line; the camera file is written."""
@@ -328,19 +343,31 @@ def test_circle_grid_meets_the_principal_point_goal():
 
 def test_charuco_views_that_show_part_of_the_board():
     """A ChArUco board: views with a third of the board hidden still count (their corners
-    by id); the calibration lies within 3 sigma of the lens."""
+    by id); a view is left out only where its corners are off the truth (here one tilted
+    60 degrees: OpenCV's corners 0.25 px RMS off, 0.9 px at worst, against 0.03-0.09 px in
+    the others); the calibration lies within 3 sigma of the lens."""
+    import cv2
+
+    from ibs_force.calib.calibrate import detect_corners
     from ibs_force.render.sensor import Sensor
 
     board = Board(9, 6, 0.03, pattern="charuco")
-    views, _ = render_board_views(board, LENS_960, 14, seed=2, sensor=Sensor.real_camera())
-    hidden = {}
-    for k, v in enumerate(views):
+    views, poses = render_board_views(board, LENS_960, 14, seed=2, sensor=Sensor.real_camera())
+    hidden, off_px = {}, {}
+    for k, (v, (R, t)) in enumerate(zip(views, poses)):
         if k % 2:
             v = v.copy()
             v[:, : v.shape[1] // 3] = 0  # the left third covered
         hidden[f"v{k}"] = v
+        obj, uv = detect_corners(v, board)
+        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K,
+                                    LENS_960.dist)[0].reshape(-1, 2)
+        off_px[f"v{k}"] = float(np.sqrt(np.mean(np.sum((uv.reshape(-1, 2) - true_uv) ** 2, axis=1))))
     cal = calibrate_images(hidden, board)
-    assert cal.rejected == {} and cal.refinement == "OpenCV's"
+    assert cal.refinement == "OpenCV's"
+    assert not any(int(name[1:]) % 2 for name in cal.rejected)  # no partial view left out
+    kept_off = np.median([off_px[n] for n in cal.residuals_px])
+    assert all(off_px[n] > 2 * kept_off for n in cal.rejected)
     n_full = len(board.corners_B())
     counts = [len(d) for d in cal.residuals_px.values()]
     assert min(counts) < n_full  # partial views were used

@@ -10,11 +10,18 @@ from ibs_force.estimator.camera import Camera
 from ibs_force.estimator.frames import R_T_from_M_krylov
 
 TILT = 50.0  # degrees: the largest tilt of a synthetic board view about x and y
-#: share of the image width a synthetic board view fills, and the span of its centre as a
-#: share of the image (views near the corners are what separate the tangential terms from
-#: the principal point)
-FILL = (0.4, 0.8)
-CENTRE_SPAN = (0.15, 0.85)
+#: share of the image width a synthetic board view (margin included) fills, and the span of
+#: its centre as a share of the image: views near the corners, and boards that fill the
+#: view, are what separate the tangential terms from the principal point (9 x 6 corners,
+#: 20 views at 1280 x 960: the principal point's sigma 0.29-0.35 px with 40-80 % of the
+#: width and the centre in the middle 70 %, 0.12-0.17 px with these)
+FILL = (0.6, 0.95)
+CENTRE_SPAN = (0.1, 0.9)
+#: views are rendered at this many times the resolution: a real sensor integrates the
+#: light over each pixel's area, and 2 x 2 samples per pixel quantise an edge's coverage
+#: in quarters (chessboard corners against the truth, PSF 0.6 px, 0.5 % noise, 8 bits:
+#: 0.019 px RMS at 2, 0.014 at 4, 0.013 at 8)
+BOARD_SUPERSAMPLE = 4
 
 
 #: board patterns: a chessboard (``cols`` x ``rows`` inner corners), OpenCV's asymmetric
@@ -166,7 +173,7 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
     return poses
 
 
-def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = 2,
+def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = BOARD_SUPERSAMPLE,
                        sensor=None):
     """n grey views (h, w) of the board through ``cam`` (distortion included) and a
     sensor (``ibs_force.render.sensor.Sensor``; default sharp, 8 bits, black level 8 %),

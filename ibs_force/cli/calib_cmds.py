@@ -155,6 +155,7 @@ def add_pattern_options(p) -> None:
 
 
 def add_parsers(sub) -> None:
+    from ibs_force.calib.board import BOARD_SUPERSAMPLE
     from ibs_force.cli.common import add_sensor_options
 
     p = sub.add_parser("calibrate", help="camera file from views of a calibration board")
@@ -176,7 +177,8 @@ def add_parsers(sub) -> None:
     p.add_argument("-n", type=int, default=20, help="number of views (default 20)")
     p.add_argument("--out", required=True, help="folder for board_NN.png")
     add_pattern_options(p)
-    p.add_argument("--supersample", type=int, default=2, help="render at N times the resolution (default 2)")
+    p.add_argument("--supersample", type=int, default=BOARD_SUPERSAMPLE,
+                   help=f"render at N times the resolution (default {BOARD_SUPERSAMPLE})")
     add_sensor_options(p)
     p.set_defaults(func=cmd_render_board)
 
