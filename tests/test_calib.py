@@ -183,8 +183,8 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
 @pytest.mark.slow
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
-    within 5e-4 of |F| (measured 1.9e-4); ignoring the distortion errs more (2.6e-4 with
-    the calibrated K; 4.0e-4 with the true K, which is the distortion's own effect)."""
+    within 5e-4 of |F| (measured 9.8e-5); ignoring the distortion errs more, with the
+    calibrated K and with the true K (4.0e-4: the distortion's own effect)."""
     from ibs_force.estimator.camera import Camera
     from ibs_force.estimator.thruster import Thruster
 
@@ -308,8 +308,8 @@ LENS_960 = camera_from_fov(960, 720, 40.0, principal_offset_px=(9.2, -6.5), dist
 def test_circle_grid_meets_the_principal_point_goal():
     """An asymmetric 4 x 11 circle grid, 20 real-camera views (PSF 0.6 px, 0.5 % noise):
     its centres, corrected for the perspective offset of a tilted circle's centroid,
-    give fx, fy within 0.02 % and cx, cy within 0.2 px (the goals; measured 0.07-0.10
-    px at 1280 x 960); the full model is picked. The predicted centroid offsets, through
+    give fx, fy within 0.02 % and cx, cy within 0.2 px (the goals; within 0.031 px over 6
+    sets at 1280 x 960); the full model is picked. The predicted centroid offsets, through
     the true camera and poses, explain most of the measured centres' offsets from the
     true centres' images (an independent check of the correction)."""
     import cv2
