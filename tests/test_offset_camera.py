@@ -171,6 +171,27 @@ def test_offset_camera_with_noisy_depth(target, case_no):
     _check_case(target, case_no, BESIDE, FORCE_REL_OFFSET_DEPTH_NOISE, depth=DepthSensor(noise_m=0.01, step_m=0.001))
 
 
+@pytest.mark.slow
+def test_noisy_depth_over_eight_draws():
+    """Sphere case 11 (the beam cuts the rim, which slides by 8 % of the force) with eight
+    draws of 1 cm depth noise in 1 mm steps: each within FORCE_REL_OFFSET_DEPTH_NOISE and
+    its stated error. The rim's radius needs the long profiles: 1 % of it moves the force
+    by 1.9e-3; from 16-sample profiles two draws failed (1.05e-3 and 1.93e-3), from 96
+    the worst is 7.1e-4."""
+    case = get_case("sphere", 11)
+    cam, img, _ = render(case, BESIDE)
+    F_ref = analytic_force(case)
+    errs = []
+    for seed in range(1, 9):
+        depth_m = render_target(study_target("sphere"), case.pose, cam,
+                                depth=DepthSensor(noise_m=0.01, step_m=0.001, seed=seed))[1]
+        est = estimate_force(img, cam, TH, depth_m=depth_m)
+        errs.append(rel_error(est.force_N, F_ref, TH))
+        assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+    print("sphere 11, 8 depth-noise draws:", " ".join(f"{e:.1e}" for e in errs))
+    assert max(errs) <= FORCE_REL_OFFSET_DEPTH_NOISE, errs
+
+
 def test_missing_returns_and_mixed_pixels():
     """A flash lidar's depth: 10 % of the returns missing at random and mixed pixels kept
     down to a quarter coverage at the edge: still within FORCE_REL_OFFSET_DEPTH_NOISE, and
@@ -227,7 +248,7 @@ def test_a_crease_too_close_to_the_edge_for_the_depth_is_in_the_stated_error():
 @pytest.mark.slow
 def test_a_crease_beyond_the_fits_window_is_reached():
     """Cylinder case 15 seen from 1.5 m beside: the side's band beyond the front rim is
-    wider than the fits' 17 px; the depth is read on inwards while the surface still stands
+    wider than the reach's first 17 px; the depth is read on inwards while the surface still stands
     out (to REACH_SPAN_PX): within FORCE_REL_OFFSET_WIDE, the stated error honest."""
     case = get_case("cylinder", 15)
     cam, img, depth_m = render(case, (1.5, 0.0, 0.0), depth=DepthSensor(noise_m=0.01, step_m=0.001))

@@ -30,15 +30,19 @@ from ibs_force.estimator.frames import project_from_apex
 from ibs_force.estimator.contour import on_border
 
 #: the depth profile's samples along the inward normal, pixels from the edge: the first
-#: beyond the mixed pixels (a PSF's reach), the last where the rim's sqrt profile still
-#: dominates
+#: beyond the mixed pixels (a PSF's reach), the last as far in as a rim's circle fit still
+#: gains from (the rim's radius is what the depth's noise spoils: 1 % of it moves sphere
+#: case 11's force by 1.9e-3; over 8 draws of 1 cm noise the worst error was 1.9e-3 from
+#: 16 samples, 1.3e-3 from 48, 7.1e-4 from 96)
 DEPTH_S0_PX = 2.0
-DEPTH_SAMPLES = 16
+DEPTH_SAMPLES = 96
 #: the fits' windows, samples from the edge: the longest whose residual is within
-#: WINDOW_ACCEPT times the depth's noise (the median residual of the longest fits, at
-#: least DEPTH_FLOOR_SHARE of the depth: quantisation, facets)
-DEPTH_WINDOWS = (16, 8, 3)
+#: WINDOW_ACCEPT times the depth's noise (the median residual of the NOISE_WINDOW fits,
+#: short enough to follow the surface; at least DEPTH_FLOOR_SHARE of the depth:
+#: quantisation, facets)
+DEPTH_WINDOWS = (96, 48, 16, 8, 3)
 WINDOW_ACCEPT = 3.0
+NOISE_WINDOW = 16
 DEPTH_FLOOR_SHARE = 1e-6
 #: the rim's radius: the median over the SMOOTH_K nearest vertices within SMOOTH_PX (fewer
 #: leave more of the depth's noise in it: 1.5e-3 instead of 8.8e-4 on sphere case 11 with
@@ -60,8 +64,9 @@ JUMP_SHARE = 0.03
 BAND_S_PX = (0.0, 0.5, 1.0)
 BAND_NOISE = 5.0
 BAND_SHARE = 0.01
-#: how far in (px) the samples are read where the surface the apex sees still stands out
-#: at the fits' last sample (``_reach_out``)
+#: the surface the apex sees is looked for among the first REACH_SAMPLES samples, and read
+#: on up to REACH_SPAN_PX in where it still stands out at the last of them (``_reach_out``)
+REACH_SAMPLES = 16
 REACH_SPAN_PX = 96
 
 
@@ -251,8 +256,9 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     # the longest window along the normal whose fit is as good as the depth's noise: a
     # shorter one where the profile bends (a crease, another face)
     fits, counts = _fit_profiles(e, a, ok, var_e)
-    full = counts[:, 0] >= DEPTH_WINDOWS[0]
-    sig_ref = max(float(np.median(fits[full, 0, 2])) if np.any(full) else 0.0,
+    jn = DEPTH_WINDOWS.index(NOISE_WINDOW)
+    full = counts[:, jn] >= NOISE_WINDOW
+    sig_ref = max(float(np.median(fits[full, jn, 2])) if np.any(full) else 0.0,
                   DEPTH_FLOOR_SHARE * float(np.nanmedian(np.where(ok, a, np.nan))) if ok.any() else 0.0)
     # the longest window accepted; where none is, the shortest with two samples
     chosen = np.full(len(a), -1)
@@ -298,7 +304,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     p_cam = a0[:, None] * d_C
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
-    _reach_out(lifted, cam, X, seen, n_s, sig_ref, uv_px, n_out_px, depth_m)
+    _reach_out(lifted, cam, X[:, :REACH_SAMPLES], seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted
 
 
