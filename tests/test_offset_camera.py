@@ -192,6 +192,29 @@ def test_noisy_depth_over_eight_draws():
     assert max(errs) <= FORCE_REL_OFFSET_DEPTH_NOISE, errs
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("case_no", [4, 9])
+def test_the_long_rim_fit_states_its_bias(case_no):
+    """Cylinder cases 4 and 9 moved to 10 m, 0.5 m beside, 1 cm depth noise: across the rim
+    of a cylinder seen obliquely the surface is no circle, and the 96-sample fit's radius
+    carries a bias; the rim's stated error takes the long and the 16-sample radii's
+    disagreement, and the force stays within ERR_HONEST_FACTOR of it (without: 3.4 and 3.1
+    times it) and within FORCE_REL_OFFSET_DEPTH_NOISE."""
+    from dataclasses import replace
+
+    from ibs_force.render.targets import method1
+
+    c = get_case("cylinder", case_no)
+    pose = replace(c.pose, com_T=(c.pose.com_T[0], c.pose.com_T[1], 10.0))
+    F_ref = method1(TH, study_target("cylinder"), pose).force_N
+    cam = offset_camera(1024, TH.alpha0_deg, BESIDE, pose.com_T)
+    img, depth_m = render_target(study_target("cylinder"), pose, cam,
+                                 depth=DepthSensor(noise_m=0.01, step_m=0.001))
+    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+
+
 def test_missing_returns_and_mixed_pixels():
     """A flash lidar's depth: 10 % of the returns missing at random and mixed pixels kept
     down to a quarter coverage at the edge: still within FORCE_REL_OFFSET_DEPTH_NOISE, and

@@ -88,6 +88,7 @@ class Lifted:
     xy_f: np.ndarray = None  # (n, 2) the outline on the unit plane z_T = 1 (times f: the f-plane)
     reach_f: np.ndarray = None  # (n,) how far xy_f was moved out to surface inside the camera's outline
     reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
+    rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
 
 
 def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image") -> np.ndarray:
@@ -271,6 +272,11 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     # a rim's curvature varies slowly along it: the median over the neighbours, then a0
     # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
     rho = _smooth_along(uv_px, rho)
+    # the long window's radius against the NOISE_WINDOW one's: where the surface across the
+    # rim is no circle (a cylinder seen obliquely), they part by more than the noise
+    short = np.maximum(chosen, DEPTH_WINDOWS.index(NOISE_WINDOW))
+    rho_short = _smooth_along(uv_px, fits[np.arange(len(a)), short, 1])
+    rho_rel_err = np.where((rho > 0) & (rho_short > 0), np.abs(rho - rho_short) / np.where(rho > 0, rho, 1.0), 0.0)
     rim = rho > 0
     if np.any(rim):
         use = ok & (np.arange(DEPTH_SAMPLES)[None, :] < window[:, None]) & rim[:, None]
@@ -303,6 +309,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     rho = np.where(on_border(uv_px, depth_m.shape), 0.0, rho)  # the frame is no rim
     p_cam = a0[:, None] * d_C
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
+    lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X[:, :REACH_SAMPLES], seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted
@@ -437,7 +444,7 @@ def lifted_to_f_plane(lifted: Lifted, f: float) -> np.ndarray:
 RANGE_DEPTH_SHARE = 1.0
 #: the rim correction's own error, share of the shift it makes (the radius's accuracy,
 #: measured on the study's sphere and cylinder: 0.3-1 % noise-free, about 1 % with 1 cm
-#: depth noise)
+#: depth noise), at least; more where the long and the NOISE_WINDOW fits' radii part
 RIM_REL_ERR = 0.02
 
 
@@ -515,12 +522,13 @@ def depth_shifts(outline: Outline, cam: Camera, f: float):
     depth, metres: (random (n,), systematic (n,)). Random: a0's fit error times the
     parallax between the camera's and the apex's rays (over the depth); where the vertex
     was moved out to a sample inside the camera's outline, that move's error
-    (``reach_sig_f``). Systematic: the rim correction's error (``RIM_REL_ERR`` of its
-    shift), and where a band of farther surface lies at the edge, the crease's place
+    (``reach_sig_f``). Systematic: the rim correction's error (its radius's relative
+    error ``rho_rel_err``, at least ``RIM_REL_ERR``, of its shift), and where a band of farther surface lies at the edge, the crease's place
     (``band_sig_f``)."""
     L = outline.lifted
     rand_v = f * L.sigma_m * _parallax_over_depth(L, cam)
-    sys_v = RIM_REL_ERR * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
+    rel = RIM_REL_ERR if L.rho_rel_err is None else L.rho_rel_err
+    sys_v = rel * np.linalg.norm(outline.xy_rim - outline.xy_cam_rim, axis=1)
     if L.reach_f is not None:  # a vertex moved out to a sample: that sample's place, not a0, sets it
         rand_v = np.where(L.reach_f > 0, f * L.reach_sig_f, rand_v)
         sys_v = sys_v + f * L.band_sig_f
