@@ -177,7 +177,7 @@ def test_noisy_depth_over_eight_draws():
     draws of 1 cm depth noise in 1 mm steps: each within FORCE_REL_OFFSET_DEPTH_NOISE and
     its stated error. The rim's radius needs the long profiles: 1 % of it moves the force
     by 1.9e-3; from 16-sample profiles two draws failed (1.05e-3 and 1.93e-3), from 96
-    the worst is 7.1e-4."""
+    the worst is 6.2e-4 (8.7e-4 over 16 further draws)."""
     case = get_case("sphere", 11)
     cam, img, _ = render(case, BESIDE)
     F_ref = analytic_force(case)
@@ -196,10 +196,11 @@ def test_noisy_depth_over_eight_draws():
 @pytest.mark.parametrize("case_no", [4, 9])
 def test_the_long_rim_fit_states_its_bias(case_no):
     """Cylinder cases 4 and 9 moved to 10 m, 0.5 m beside, 1 cm depth noise: across the rim
-    of a cylinder seen obliquely the surface is no circle, and the 96-sample fit's radius
-    carries a bias; the rim's stated error takes the long and the 16-sample radii's
-    disagreement, and the force stays within ERR_HONEST_FACTOR of it (without: 3.4 and 3.1
-    times it) and within FORCE_REL_OFFSET_DEPTH_NOISE."""
+    of a cylinder seen obliquely the surface is no circle, and a long fit's radius may
+    carry a bias; the rim's stated error takes the long and the 16-sample radii's
+    disagreement, and the force stays within ERR_HONEST_FACTOR of it (without it case 4
+    is 3.5 times it) and within FORCE_REL_OFFSET_DEPTH_NOISE (case 9 at 1.1e-4 when the
+    long windows were accepted up to WINDOW_ACCEPT, 3.2e-5 now)."""
     from dataclasses import replace
 
     from ibs_force.render.targets import method1

@@ -43,6 +43,12 @@ DEPTH_SAMPLES = 96
 DEPTH_WINDOWS = (96, 48, 16, 8, 3)
 WINDOW_ACCEPT = 3.0
 NOISE_WINDOW = 16
+#: a window longer than NOISE_WINDOW is accepted only while its residual sigma stays
+#: within this many of its own sampling errors (1 / sqrt(2 (n - 2)) of it) above the
+#: noise: over 96 px a surface that is no circle across its rim (a cylinder's side seen
+#: obliquely) hides in 1 cm of noise under WINDOW_ACCEPT (cylinder case 9 at 10 m: 1.1e-4
+#: of the force, 3.2e-5 with this)
+LONG_WINDOW_SIGMAS = 3.0
 DEPTH_FLOOR_SHARE = 1e-6
 #: the rim's radius: the median over the SMOOTH_K nearest vertices within SMOOTH_PX (fewer
 #: leave more of the depth's noise in it: 1.5e-3 instead of 8.8e-4 on sphere case 11 with
@@ -200,6 +206,12 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
                               np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS)
 
 
+def window_accept(n: int) -> float:
+    """The largest residual sigma, in units of the depth's noise, a fit over a window of
+    n samples may have (``WINDOW_ACCEPT``, ``LONG_WINDOW_SIGMAS``)."""
+    return WINDOW_ACCEPT if n <= NOISE_WINDOW else 1.0 + LONG_WINDOW_SIGMAS / np.sqrt(2.0 * (n - 2))
+
+
 def _smooth_along(uv_px: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """Each vertex's rim radius (n,) as the median over its ``SMOOTH_K`` nearest vertices
     within ``SMOOTH_PX`` (uv_px (n, 2)), rims only, where most of them are rims; 0 (a
@@ -264,7 +276,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     # the longest window accepted; where none is, the shortest with two samples
     chosen = np.full(len(a), -1)
     for j in range(len(DEPTH_WINDOWS)):
-        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= WINDOW_ACCEPT * sig_ref)] = j
+        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= window_accept(DEPTH_WINDOWS[j]) * sig_ref)] = j
     for j in reversed(range(len(DEPTH_WINDOWS))):
         chosen[(chosen < 0) & (counts[:, j] >= 2)] = j
     a0, rho, sig, a0_sig = fits[np.arange(len(a)), np.maximum(chosen, 0)].T
