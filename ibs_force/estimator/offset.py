@@ -33,7 +33,7 @@ from ibs_force.estimator.contour import on_border
 #: beyond the mixed pixels (a PSF's reach), the last as far in as a rim's circle fit still
 #: gains from (the rim's radius is what the depth's noise spoils: 1 % of it moves sphere
 #: case 11's force by 1.9e-3; over 8 draws of 1 cm noise the worst error was 1.9e-3 from
-#: 16 samples, 1.3e-3 from 48, 7.1e-4 from 96)
+#: 16 samples, 1.3e-3 from 48, 6.2e-4 from 96)
 DEPTH_S0_PX = 2.0
 DEPTH_SAMPLES = 96
 #: the fits' windows, samples from the edge: the longest whose residual is within
@@ -286,7 +286,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     rho = _smooth_along(uv_px, rho)
     # the long window's radius against the NOISE_WINDOW one's: where the surface across the
     # rim is no circle (a cylinder seen obliquely), they part by more than the noise
-    short = np.maximum(chosen, DEPTH_WINDOWS.index(NOISE_WINDOW))
+    short = np.maximum(chosen, jn)
     rho_short = _smooth_along(uv_px, fits[np.arange(len(a)), short, 1])
     rho_rel_err = np.where((rho > 0) & (rho_short > 0), np.abs(rho - rho_short) / np.where(rho > 0, rho, 1.0), 0.0)
     rim = rho > 0
@@ -535,8 +535,8 @@ def depth_shifts(outline: Outline, cam: Camera, f: float):
     parallax between the camera's and the apex's rays (over the depth); where the vertex
     was moved out to a sample inside the camera's outline, that move's error
     (``reach_sig_f``). Systematic: the rim correction's error (its radius's relative
-    error ``rho_rel_err``, at least ``RIM_REL_ERR``, of its shift), and where a band of farther surface lies at the edge, the crease's place
-    (``band_sig_f``)."""
+    error ``rho_rel_err``, at least ``RIM_REL_ERR``, of its shift), and where a band of
+    farther surface lies at the edge, the crease's place (``band_sig_f``)."""
     L = outline.lifted
     rand_v = f * L.sigma_m * _parallax_over_depth(L, cam)
     rel = RIM_REL_ERR if L.rho_rel_err is None else L.rho_rel_err
