@@ -212,19 +212,26 @@ def window_accept(n: int) -> float:
     return WINDOW_ACCEPT if n <= NOISE_WINDOW else 1.0 + LONG_WINDOW_SIGMAS / np.sqrt(2.0 * (n - 2))
 
 
-def _smooth_along(uv_px: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """Each vertex's rim radius (n,) as the median over its ``SMOOTH_K`` nearest vertices
-    within ``SMOOTH_PX`` (uv_px (n, 2)), rims only, where most of them are rims; 0 (a
-    sharp edge) where most are not (compiled: ``_kernels.rim_median``)."""
+def _neighbours_along(uv_px: np.ndarray):
+    """Each vertex's ``SMOOTH_K`` nearest vertices within ``SMOOTH_PX`` (uv_px (n, 2)):
+    their indices (n, k) and where they are within reach (n, k) bool."""
     from scipy.spatial import cKDTree
-
-    from ibs_force.estimator._kernels import rim_median
 
     k = min(SMOOTH_K, len(uv_px))
     dist, idx = cKDTree(uv_px).query(uv_px, k=k, distance_upper_bound=SMOOTH_PX)
     dist, idx = dist.reshape(len(uv_px), k), idx.reshape(len(uv_px), k)
     near = np.isfinite(dist)
-    return rim_median(np.where(near, idx, 0), near, np.nan_to_num(rho, nan=0.0))
+    return np.where(near, idx, 0), near
+
+
+def _smooth_along(neighbours, rho: np.ndarray) -> np.ndarray:
+    """Each vertex's rim radius (n,) as the median over its neighbours along the outline
+    (``_neighbours_along``), rims only, where most of them are rims; 0 (a sharp edge) where
+    most are not (compiled: ``_kernels.rim_median``)."""
+    from ibs_force.estimator._kernels import rim_median
+
+    idx, near = neighbours
+    return rim_median(idx, near, np.nan_to_num(rho, nan=0.0))
 
 
 def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
@@ -283,11 +290,12 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     window = np.asarray(DEPTH_WINDOWS)[np.maximum(chosen, 0)]
     # a rim's curvature varies slowly along it: the median over the neighbours, then a0
     # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
-    rho = _smooth_along(uv_px, rho)
+    neighbours = _neighbours_along(uv_px)
+    rho = _smooth_along(neighbours, rho)
     # the long window's radius against the NOISE_WINDOW one's: where the surface across the
     # rim is no circle (a cylinder seen obliquely), they part by more than the noise
     short = np.maximum(chosen, jn)
-    rho_short = _smooth_along(uv_px, fits[np.arange(len(a)), short, 1])
+    rho_short = _smooth_along(neighbours, fits[np.arange(len(a)), short, 1])
     rho_rel_err = np.where((rho > 0) & (rho_short > 0), np.abs(rho - rho_short) / np.where(rho > 0, rho, 1.0), 0.0)
     rim = rho > 0
     if np.any(rim):
