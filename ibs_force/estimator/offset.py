@@ -206,7 +206,7 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
                               np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS)
 
 
-def window_accept(n: int) -> float:
+def _window_accept(n: int) -> float:
     """The largest residual sigma, in units of the depth's noise, a fit over a window of
     n samples may have (``WINDOW_ACCEPT``, ``LONG_WINDOW_SIGMAS``)."""
     return WINDOW_ACCEPT if n <= NOISE_WINDOW else 1.0 + LONG_WINDOW_SIGMAS / np.sqrt(2.0 * (n - 2))
@@ -283,7 +283,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     # the longest window accepted; where none is, the shortest with two samples
     chosen = np.full(len(a), -1)
     for j in range(len(DEPTH_WINDOWS)):
-        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= window_accept(DEPTH_WINDOWS[j]) * sig_ref)] = j
+        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= _window_accept(DEPTH_WINDOWS[j]) * sig_ref)] = j
     for j in reversed(range(len(DEPTH_WINDOWS))):
         chosen[(chosen < 0) & (counts[:, j] >= 2)] = j
     a0, rho, sig, a0_sig = fits[np.arange(len(a)), np.maximum(chosen, 0)].T
