@@ -18,8 +18,8 @@ STUDY_SPREAD_FZ = 4e-3
 #: Force from a 1024 x 1024 rendered image against method 1.
 FORCE_REL_IMAGE_1024 = 2e-4
 
-#: Force from a distorted image through a calibrated camera file.
-FORCE_REL_CALIBRATED = 5e-4
+#: Force from a distorted image through a calibrated camera file (the calibration's goal).
+FORCE_REL_CALIBRATED = 3e-4
 
 #: Relative accuracy to which the physics notes print its reference values (6 significant digits,
 #: half a unit in the last place of the smallest component printed is below this).

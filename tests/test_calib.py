@@ -50,10 +50,11 @@ def calibrated(boards, tmp_path_factory):
 @ON_THE_BOARDS_WORKER
 def test_calibration_meets_its_goals(calibrated):
     """20 blurred, noisy views of a decentred lens with tangential distortion: ``auto``
-    picks the full model; fx, fy within 0.02 %, k1 within 0.005, cx, cy within 0.2 px (the
-    goals; measured here 0.06 and 0.12 px) and within 3 of their own stated sigmas. (Over
-    13 such sets, 24 of the 26 coordinates came within 0.2 px, one at 0.39 px: see the
-    README.) The camera file holds the uncertainty."""
+    picks the full model and the fitted corners; fx, fy within 0.02 %, k1 within 0.005, cx,
+    cy within 0.2 px (the goals; measured here 0.085 and 0.041 px, sigmas 0.057 and 0.037 px)
+    and within 3 of their own stated sigmas. (Over 14 such sets all 28 coordinates came
+    within 0.2 px, at most 0.112 px; with cornerSubPix's corners 26 of 28, one at 0.39 px:
+    see the README.) The camera file holds the uncertainty."""
     cam = load_camera(calibrated)
     d = json.loads(calibrated.read_text())
     assert set(d) >= {"image_size", "K", "dist", "K_std", "dist_std", "intrinsics_cov"}
@@ -78,8 +79,9 @@ def test_auto_picks_the_model_by_held_out_error(boards, capsys):
 
     _, views = boards
     cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board())
-    assert cal.model == "full" and cal.refinement == "smoothed"
-    assert cal.evidence[("full", "smoothed")] < cal.evidence[("radial", "smoothed")]
+    assert cal.model == "full" and cal.refinement == "fitted"
+    assert cal.evidence[("full", "fitted")] < cal.evidence[("radial", "fitted")]
+    assert cal.evidence[("full", "fitted")] < cal.evidence[("full", "smoothed")] < cal.evidence[("full", "plain")]
     assert cal.rms_px <= 0.05 and len(cal.per_image_px) == 20 and cal.rejected == {}
     rviews, _ = render_board_views(Board(), RADIAL, 20, seed=3, sensor=Sensor.real_camera())
     rcal = calibrate_images({f"v{k}": v for k, v in enumerate(rviews)}, Board())
@@ -101,6 +103,75 @@ def test_the_printed_choice_and_sigmas(boards, tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out)
     assert rep["model"] == "radial" and rep["refinement"] == "plain" and rep["held_out_rms_px"] == []
     assert "p1" not in rep["std"] and rep["std"]["cx"] > 0
+
+
+def _corner_rms_against_truth(views, poses, lens, refinement, board=Board()):
+    """RMS (px) of the detected, refined corners against their true images."""
+    import cv2
+
+    from ibs_force.calib.calibrate import detect_corners
+
+    d = []
+    for v, (R, t) in zip(views, poses):
+        obj, uv = detect_corners(v, board, refinement)
+        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), lens.K, lens.dist)[0]
+        d.append(uv - true_uv.reshape(-1, 2))
+    d = np.concatenate(d)
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+@ON_THE_BOARDS_WORKER
+def test_fitted_corners_against_the_truth(boards):
+    """The fixture's 20 views (PSF 0.6 px, 0.5 % noise, 8 bits), against the corners' true
+    images: the fitted X-junction within 0.008 px RMS and under 0.6 of the smoothed
+    cornerSubPix's error (measured 0.0058 against 0.0134 px on another set; the principal
+    point's sigma scales with it)."""
+    from ibs_force.calib.board import random_board_poses
+
+    _, views = boards
+    poses = random_board_poses(Board(), TRUE, 20, seed=0)  # the fixture's
+    fitted = _corner_rms_against_truth(views, poses, TRUE, "fitted")
+    smoothed = _corner_rms_against_truth(views, poses, TRUE, "smoothed")
+    print(f"corner RMS against the truth: fitted {fitted:.4f} px, smoothed {smoothed:.4f} px")
+    assert fitted < 0.008 and fitted < 0.6 * smoothed
+
+
+@pytest.mark.parametrize("blur", [dict(defocus_px=2.0), dict(motion_px=2.0, motion_deg=20.0)])
+def test_fitted_corners_under_a_blur_it_does_not_model(blur):
+    """A defocus disc of 2 px, or a 2 px smear, instead of the Gaussian the fit assumes:
+    the fitted corners stay closer to the truth than cornerSubPix's (measured on 4 views:
+    defocus 0.0050 against 0.0125 px, smear 0.0096 against 0.0145), for the model is
+    point-symmetric as these blurs are."""
+    from ibs_force.render.sensor import Sensor
+
+    views, poses = render_board_views(Board(), TRUE, 4, seed=7, sensor=Sensor.real_camera(**blur))
+    fitted = _corner_rms_against_truth(views, poses, TRUE, "fitted")
+    smoothed = _corner_rms_against_truth(views, poses, TRUE, "smoothed")
+    assert fitted < 0.8 * smoothed and fitted < 0.012
+
+
+def test_12_bit_views_in_16_bit_files(tmp_path, capsys):
+    """A machine-vision camera's 12-bit views stored as 16-bit PNGs (values 0-4095): read at
+    their own depth (an 8-bit reading would keep 16 grey levels), found through a
+    stretched 8-bit copy, refined on the data itself: the corners within 0.008 px RMS of
+    the truth (as the 8-bit fixture views' goal) and ``calibrate`` fits them to under
+    0.01 px RMS."""
+    from ibs_force.estimator.io import write_png
+    from ibs_force.render.sensor import Sensor
+
+    views, poses = render_board_views(Board(), TRUE, 4, seed=8, sensor=Sensor.real_camera(bits=16))
+    views = [(v >> 4).astype(np.uint16) for v in views]
+    assert views[0].dtype == np.uint16 and views[0].max() < 4096
+    rms = _corner_rms_against_truth(views, poses, TRUE, "fitted")
+    print(f"12-bit views: corners {rms:.4f} px RMS off the truth")
+    assert rms < 0.008
+    capsys.readouterr()
+    for k, v in enumerate(views):
+        write_png(tmp_path / f"b{k}.png", v)
+    out = tmp_path / "c.json"
+    assert main(["calibrate", *map(str, sorted(tmp_path.glob("b*.png"))), "-o", str(out), "--model", "full",
+                 "--refinement", "fitted", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["rms_px"] < 0.01
 
 
 @ON_THE_BOARDS_WORKER
@@ -183,7 +254,7 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
 @pytest.mark.slow
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
-    within 5e-4 of |F| (measured 9.8e-5); ignoring the distortion errs more, with the
+    within 3e-4 of |F| (the goal; measured 5.7e-5); ignoring the distortion errs more, with the
     calibrated K and with the true K (4.0e-4: the distortion's own effect)."""
     from ibs_force.estimator.camera import Camera
     from ibs_force.estimator.thruster import Thruster

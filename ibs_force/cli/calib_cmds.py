@@ -29,6 +29,7 @@ def cmd_calibrate(args) -> int:
 
     from ibs_force.calib.calibrate import TANGENTIAL_CHI2, calibrate_images, residuals_png
     from ibs_force.estimator.camera import INTRINSIC_NAMES, camera_bytes
+    from ibs_force.estimator.contour import as_gray
     from ibs_force.estimator.io import check_output_path, read_image, write_all
     from ibs_force.cli.common import console
 
@@ -41,7 +42,7 @@ def cmd_calibrate(args) -> int:
     images, unreadable = {}, {}
     for p in args.images:  # a view that cannot be read is skipped, with its reason
         try:
-            images[p] = read_image(p, gray=True)
+            images[p] = as_gray(read_image(p))  # at the file's own depth: 16-bit views refine finer
         except ValueError as exc:
             unreadable[p] = str(exc)
     if len(images) < 3:
@@ -156,6 +157,7 @@ def add_pattern_options(p) -> None:
 
 def add_parsers(sub) -> None:
     from ibs_force.calib.board import BOARD_SUPERSAMPLE
+    from ibs_force.calib.calibrate import REFINEMENTS
     from ibs_force.cli.common import add_sensor_options
 
     p = sub.add_parser("calibrate", help="camera file from views of a calibration board")
@@ -164,9 +166,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--model", choices=("auto", "radial", "full", "rational"), default="auto",
                    help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
                         "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)")
-    p.add_argument("--refinement", choices=("auto", "smoothed", "plain"), default="auto",
-                   help="corner refinement: auto (default) picks by held-out error; smoothed: cornerSubPix on a "
-                        "smoothed copy; plain: on the image itself")
+    p.add_argument("--refinement", choices=("auto", *REFINEMENTS), default="auto",
+                   help="corner refinement: auto (default) picks by held-out error; fitted: a blurred corner "
+                        "fitted to the pixels; smoothed: cornerSubPix on a smoothed copy; plain: on the image itself")
     p.add_argument("-o", "--output", required=True, help="camera file (JSON) to write")
     p.add_argument("--plot", default=None, help="PNG of the reprojection residuals")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

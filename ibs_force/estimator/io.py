@@ -86,16 +86,16 @@ def check_input_path(path: str | Path, what: str) -> Path:
     return p
 
 
-def read_image(path: str | Path, gray: bool = False) -> np.ndarray:
-    """An image file as an array ((h, w) grey, or as stored: uint8, uint16 or float32);
-    ValueError with a one-line message if it is missing, empty or not an image."""
+def read_image(path: str | Path) -> np.ndarray:
+    """An image file as an array, as stored: (h, w) or (h, w, c), uint8, uint16 or
+    float32; ValueError with a one-line message if it is missing, empty or not an image."""
     import cv2
 
     p = check_input_path(path, "image file")
     if p.stat().st_size == 0:
         raise ValueError(f"image file is empty: {p}")
     try:
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_UNCHANGED)
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:  # e.g. a declared size beyond OpenCV's pixel limit
         why = ("it declares more pixels than OpenCV reads (2^30)" if "MAX_IMAGE_PIXELS" in str(exc)
                else "OpenCV refused it")
