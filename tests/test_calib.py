@@ -53,7 +53,7 @@ def test_calibration_meets_its_goals(calibrated):
     picks the full model and the fitted corners; fx, fy within 0.02 %, k1 within 0.005, cx,
     cy within 0.2 px (the goals; measured here 0.085 and 0.041 px, sigmas 0.057 and 0.037 px)
     and within 3 of their own stated sigmas. (Over 14 such sets all 28 coordinates came
-    within 0.2 px, at most 0.112 px; with cornerSubPix's corners 26 of 28, one at 0.39 px:
+    within 0.2 px, at most 0.112 px; with cornerSubPix's corners 25 of 28, one at 0.39 px:
     see the README.) The camera file holds the uncertainty."""
     cam = load_camera(calibrated)
     d = json.loads(calibrated.read_text())
@@ -124,8 +124,8 @@ def _corner_rms_against_truth(views, poses, lens, refinement, board=Board()):
 def test_fitted_corners_against_the_truth(boards):
     """The fixture's 20 views (PSF 0.6 px, 0.5 % noise, 8 bits), against the corners' true
     images: the fitted X-junction within 0.008 px RMS and under 0.6 of the smoothed
-    cornerSubPix's error (measured 0.0058 against 0.0134 px on another set; the principal
-    point's sigma scales with it)."""
+    cornerSubPix's error (measured 0.0063 against 0.0145 px; the principal point's sigma
+    scales with it)."""
     from ibs_force.calib.board import random_board_poses
 
     _, views = boards
@@ -152,9 +152,9 @@ def test_fitted_corners_under_a_blur_it_does_not_model(blur):
 
 def test_12_bit_views_in_16_bit_files(tmp_path, capsys):
     """A machine-vision camera's 12-bit views stored as 16-bit PNGs (values 0-4095): read at
-    their own depth (an 8-bit reading would keep 16 grey levels), found through a
+    their own depth (an 8-bit reading kept 15 grey levels), found through a
     stretched 8-bit copy, refined on the data itself: the corners within 0.008 px RMS of
-    the truth (as the 8-bit fixture views' goal) and ``calibrate`` fits them to under
+    the truth (measured 0.0069; as the 8-bit fixture views' bound) and ``calibrate`` fits them to under
     0.01 px RMS."""
     from ibs_force.estimator.io import write_png
     from ibs_force.render.sensor import Sensor

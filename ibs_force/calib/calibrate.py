@@ -181,7 +181,7 @@ def _corner_spacing_px(corners_px: np.ndarray) -> float:
     return float(np.min(d[:, 1]))
 
 
-def refine_corners(gray: np.ndarray, corners_px: np.ndarray, refinement: str = "fitted",
+def refine_corners(gray: np.ndarray, corners_px: np.ndarray, refinement: str = "smoothed",
                    grid_shape: tuple | None = None) -> np.ndarray:
     """X-corners (n, 2) px refined to sub-pixel: by cornerSubPix, on a smoothed copy
     ("smoothed") or on the image itself ("plain"), in windows that stay clear of the
@@ -190,6 +190,8 @@ def refine_corners(gray: np.ndarray, corners_px: np.ndarray, refinement: str = "
     import cv2
 
     if refinement == "fitted":
+        if grid_shape is None:
+            raise ValueError("the fitted refinement needs the corners' grid_shape (rows, cols)")
         return fit_x_corners(gray, refine_corners(gray, corners_px, "smoothed"), grid_shape)
     if gray.dtype != np.uint8:  # cornerSubPix reads 8 bits or float32
         gray = np.asarray(gray, np.float32)
