@@ -173,12 +173,17 @@ def _detection_copy(gray: np.ndarray) -> np.ndarray:
     return cv2.normalize(np.asarray(gray, np.float32), None, 0, 255, cv2.NORM_MINMAX, cv2.CV_8U)
 
 
-def _corner_spacing_px(corners_px: np.ndarray) -> float:
-    """The smallest distance (px) between a view's corners."""
+def _nearest_corner_px(corners_px: np.ndarray) -> np.ndarray:
+    """Each corner's distance (n,) px to the nearest other corner of its view."""
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(corners_px).query(corners_px, k=2)
-    return float(np.min(d[:, 1]))
+    return d[:, 1]
+
+
+def _corner_spacing_px(corners_px: np.ndarray) -> float:
+    """The smallest distance (px) between a view's corners."""
+    return float(np.min(_nearest_corner_px(corners_px)))
 
 
 def refine_corners(gray: np.ndarray, corners_px: np.ndarray, refinement: str = "smoothed",
@@ -240,16 +245,13 @@ def fit_x_corners(gray: np.ndarray, corners_px: np.ndarray, grid_shape: tuple) -
     of a pixel: the grid gives the edges' first directions. Pixel centres at integer
     coordinates (OpenCV's convention). A corner whose fit does not settle within
     FIT_MAX_SHIFT_PX of its start keeps the start."""
-    from scipy.spatial import cKDTree
-
     g = np.asarray(gray, np.float64)
     h, w = g.shape
     c = np.asarray(corners_px, float).reshape(-1, 2)
     grid = c.reshape(*grid_shape, 2)
     along_row = np.gradient(grid, axis=1).reshape(-1, 2)  # the edges' directions
     along_col = np.gradient(grid, axis=0).reshape(-1, 2)
-    d, _ = cKDTree(c).query(c, k=2)
-    radius = np.clip(HALF_WIN_SHARE * d[:, 1] - 1, MIN_HALF_WIN, FIT_RADIUS)[:, None]
+    radius = np.clip(HALF_WIN_SHARE * _nearest_corner_px(c) - 1, MIN_HALF_WIN, FIT_RADIUS)[:, None]
     half = int(np.ceil(radius.max()))
     oy, ox = np.mgrid[-half:half + 1, -half:half + 1]
     ix = np.rint(c[:, :1]).astype(int) + ox.ravel()
