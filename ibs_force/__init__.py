@@ -2,8 +2,10 @@
 
 The Python API (physics and conventions: docs/physics.md in the repository):
 
-* ``estimate(image, camera, *, thruster=None, com=None, cut=True)`` -> ``Estimate``:
-  force (N) and torque (N m) in the thruster frame T from one image;
+* ``estimate(image, camera, *, thruster=None, com=None, cut=True, threshold=None,
+  depth=None, range_m=None)`` -> ``Estimate``: force (N) and torque (N m) in the thruster
+  frame T from one image, its stated error and what was found wrong (``Estimate.quality``);
+  bad arguments raise TypeError or ValueError naming them;
 * ``load_camera(path)`` -> ``Camera``: a camera file;
 * ``Thruster``: beam parameters, the study's LEOSWEEP thruster by default.
 
@@ -12,6 +14,7 @@ image to force), ``ibs_force.render`` (synthetic images, mesh truth), ``ibs_forc
 (camera calibration), ``ibs_force.cli`` (the ``ibs-force`` command).
 Names are imported when first used, so ``import ibs_force`` costs nothing.
 """
+
 from __future__ import annotations
 
 __version__ = "0.2.0"

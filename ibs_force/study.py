@@ -1,15 +1,19 @@
-"""The study's targets and validation cases (physics notes §1 and §5), as plain arrays.
+"""The study's targets, validation cases (physics notes §1 and §5) and validation cameras.
 
 A target is described in its own frame M (origin at the CoM, metres); a pose places it
-in T: ``p_T = com_T + R_T_from_M @ p_M``.
+in T: ``p_T = com_T + R_T_from_M @ p_M``. The validation cameras (``validation_camera``
+at the apex, ``offset_camera`` beside it) are the study's fixtures, not the onboard side's.
 """
+
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibs_force.estimator.frames import R_T_from_M_krylov, project_from_apex
+from ibs_force.estimator.camera import Camera, camera_from_fov
+from ibs_force.estimator.frames import R_T_from_M_krylov, look_at, project_from_apex
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.tolerances import FORCE_FLOOR_REL_THRUST
 
@@ -126,12 +130,47 @@ class Sphere:
 def icosphere(subdivisions: int):
     """Unit icosphere: vertices (nv, 3), faces (nf, 3), counter-clockwise from outside."""
     p = (1 + 5**0.5) / 2
-    V = np.array([[-1, p, 0], [1, p, 0], [-1, -p, 0], [1, -p, 0], [0, -1, p], [0, 1, p],
-                  [0, -1, -p], [0, 1, -p], [p, 0, -1], [p, 0, 1], [-p, 0, -1], [-p, 0, 1]], float)
-    F = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
-                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
-                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-                  [8, 6, 7], [9, 8, 1]])
+    V = np.array(
+        [
+            [-1, p, 0],
+            [1, p, 0],
+            [-1, -p, 0],
+            [1, -p, 0],
+            [0, -1, p],
+            [0, 1, p],
+            [0, -1, -p],
+            [0, 1, -p],
+            [p, 0, -1],
+            [p, 0, 1],
+            [-p, 0, -1],
+            [-p, 0, 1],
+        ],
+        float,
+    )
+    F = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
     V /= np.linalg.norm(V, axis=1, keepdims=True)
     for _ in range(subdivisions):
         edges = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
@@ -141,8 +180,7 @@ def icosphere(subdivisions: int):
         m = len(V) + inv.reshape(3, -1)
         V = np.vstack([V, mid])
         a, b, c = F.T
-        F = np.vstack([np.c_[a, m[0], m[2]], np.c_[b, m[1], m[0]], np.c_[c, m[2], m[1]],
-                       np.c_[m[0], m[1], m[2]]])
+        F = np.vstack([np.c_[a, m[0], m[2]], np.c_[b, m[1], m[0]], np.c_[c, m[2], m[1]], np.c_[m[0], m[1], m[2]]])
     return V, F
 
 
@@ -181,8 +219,11 @@ def get_case(target: str, case: int) -> StudyCase:
         if c.target == target and c.case == case:
             return c
     n = sum(c.target == target for c in CASES)
-    raise ValueError(f"no {target} case {case}: the study has {target} cases 1-{n}" if n
-                     else f"unknown study target {target!r} (cylinder or sphere)")
+    raise ValueError(
+        f"no {target} case {case}: the study has {target} cases 1-{n}"
+        if n
+        else f"unknown study target {target!r} (cylinder or sphere)"
+    )
 
 
 def convex_silhouette_f(points_T: np.ndarray, f: float) -> np.ndarray:
@@ -218,3 +259,38 @@ def rel_error(F: np.ndarray, F_ref: np.ndarray, th: Thruster) -> float:
     """Largest component error over the reference's norm (floored at ``force_floor_N``,
     so that a target the beam misses compares in absolute terms)."""
     return abs_error(F, F_ref) / max(float(np.linalg.norm(F_ref)), force_floor_N(th))
+
+
+# --- the study's cameras ---------------------------------------------------------------
+def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) -> Camera:
+    """The default validation camera: at the apex, aligned with T, its field of view
+    holding the beam's cut cone (half-angle alpha0) with ``margin``."""
+    fov = 2 * math.degrees(math.atan(margin * math.tan(math.radians(alpha0_deg))))
+    return camera_from_fov(size, size, fov)
+
+
+def offset_camera(
+    size: int, alpha0_deg: float, c_T, target_T, depth_span_m: float = 2.0, margin: float = 1.1
+) -> Camera:
+    """A validation camera away from the apex: at c_T (3,) metres in T, looking at the beam
+    axis where the target is (``(0, 0, target_T z)``); its field of view holds the cut
+    cone from ``depth_span_m`` nearer (at most to 0.4 of the depth: the study's sphere at
+    3 m reaches 1.3 m) to as much farther, with ``margin``. Square, ``size`` px."""
+    c_T = np.asarray(c_T, float)
+    zc = float(np.asarray(target_T, float)[2])
+    if c_T[2] >= 0.4 * zc:
+        raise ValueError(
+            f"the camera (z_T = {c_T[2]:g} m) sits at or beyond the target (its CoM at z_T = {zc:g} m): "
+            "place it behind the target, near the shepherd"
+        )
+    R = look_at(c_T, np.array([0.0, 0.0, zc]))
+    t = np.linspace(0.0, 2 * np.pi, 64)
+    tan_a0 = math.tan(math.radians(alpha0_deg))
+    half = 0.0
+    for z in (max(0.4 * zc, zc - depth_span_m), zc + depth_span_m):
+        ring_T = np.c_[z * tan_a0 * np.cos(t), z * tan_a0 * np.sin(t), np.full(len(t), z)]
+        p_cam = (ring_T - c_T) @ R
+        if np.any(p_cam[:, 2] <= 0):
+            raise ValueError("the beam's cut cone passes behind the camera: place it behind the target")
+        half = max(half, float(np.max(np.abs(np.arctan2(p_cam[:, :2], p_cam[:, 2:3])))))
+    return camera_from_fov(size, size, min(2 * math.degrees(half) * margin, 170.0), R_T_from_cam=R, t_T_cam=c_T)

@@ -43,6 +43,8 @@ DILATION_MIN = 5e-5
 #: The stated 1-sigma error is honest if the true error is within this factor of it in at
 #: least 95 % of the images.
 ERR_HONEST_FACTOR = 3.0
+#: ... in at least this share of the images.
+ERR_HONEST_SHARE = 0.95
 
 #: A camera away from the apex (0.5 m beside it, or 0.6 m ahead on the axis), 1024 px:
 #: with a noise-free depth image, and with 1 cm depth noise quantised to 1 mm.

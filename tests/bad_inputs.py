@@ -7,6 +7,7 @@ Each case: ``(name, argv, status)``; status 2 (refused: one line on stderr, noth
 written), or for images that hold no answer, the status ``estimate`` gives them with its
 warning (3: noise only; 0: flagged with a warning).
 """
+
 from __future__ import annotations
 
 import json
@@ -26,8 +27,12 @@ def _png_header(w: int, h: int) -> bytes:
     def chunk(kind, data):
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b""))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+        + chunk(b"IDAT", zlib.compress(b""))
+        + chunk(b"IEND", b"")
+    )
 
 
 def _camera(**change) -> dict:
@@ -88,7 +93,10 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     for what, (pre, post) in outputs.items():
         for why, path in bad_paths.items():
             add(f"{what}: {why}", pre + [path] + post)
-    add("render --out equals --camera-out", ["render", "--size", "64x64", "--out", d / "same", "--camera-out", d / "same"])
+    add(
+        "render --out equals --camera-out",
+        ["render", "--size", "64x64", "--out", d / "same", "--camera-out", d / "same"],
+    )
     add("render --out onto the camera file", ["render", "--camera", cam, "--out", cam])
     add("render --out onto the mesh", ["render", "--target", box, "--com", "0,0,8", "--out", box])
     add("estimate --overlay onto the image", ["estimate", img, "--camera", cam, "--overlay", img])
@@ -97,17 +105,23 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     add("calibrate --plot equals -o", ["calibrate", img, "-o", d / "c.json", "--plot", d / "c.json"])
     add("render-board --out onto a file", ["render-board", "--camera", cam, "-n", "2", "--out", d / "afile"])
     add("render-board --out under a file", ["render-board", "--camera", cam, "-n", "2", "--out", d / "afile" / "b"])
-    add("render-board --out under a missing folder", ["render-board", "--camera", cam, "-n", "2", "--out",
-                                                      d / "nodir" / "b"])
+    add(
+        "render-board --out under a missing folder",
+        ["render-board", "--camera", cam, "-n", "2", "--out", d / "nodir" / "b"],
+    )
     add("render-board --out empty", ["render-board", "--camera", cam, "-n", "2", "--out", ""])
     boards = d / "boards"
     boards.mkdir()
     (boards / "board_01.png").mkdir()  # a board's file name taken by a folder
     add("render-board: a board file is a folder", ["render-board", "--camera", cam, "-n", "2", "--out", boards])
-    add("render-board: bad option after a good folder", ["render-board", "--camera", cam, "-n", "2", "--out",
-                                                         d / "newboards", "--psf", "-1"])
-    add("render-board: bad camera, new folder", ["render-board", "--camera", d / "nope.json", "-n", "2", "--out",
-                                                 d / "newboards2"])
+    add(
+        "render-board: bad option after a good folder",
+        ["render-board", "--camera", cam, "-n", "2", "--out", d / "newboards", "--psf", "-1"],
+    )
+    add(
+        "render-board: bad camera, new folder",
+        ["render-board", "--camera", d / "nope.json", "-n", "2", "--out", d / "newboards2"],
+    )
 
     # --- 2. numbers and options ----------------------------------------------------------
     for name in ("R0", "m_ion", "n0", "u0", "alpha0_deg", "C", "Te_eV", "f"):
@@ -286,33 +300,58 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     for val in ("-1", "0", "nan", "inf"):
         add(f"--range {val}", est_off + ["--range", val])
     add("--depth at the apex, wrong size", ["estimate", img, "--camera", cam, "--depth", d / "depth_small.npy"])
-    add("render: camera behind the target", ["render", "--size", "64x64", "--camera-offset", "0,0,9", "--out",
-                                             d / "behind.png", "--quiet"])
-    add("render: --camera-offset with --camera", ["render", "--camera", cam, "--camera-offset", "0.5,0,0", "--out",
-                                                  d / "both.png", "--quiet"])
-    add("render: --camera-offset far away", ["render", "--size", "64x64", "--camera-offset", "500,0,0", "--out",
-                                             d / "far.png", "--quiet"])
-    add("render: --camera-offset not 3 numbers", ["render", "--size", "64x64", "--camera-offset", "0.5,0", "--out",
-                                                  d / "two.png", "--quiet"])
-    for opt, val in (("--depth-noise", "-1"), ("--depth-noise", "nan"), ("--depth-step", "-0.001"),
-                     ("--depth-step", "inf")):
-        add(f"render {opt} {val}", ["render", "--size", "64x64", "--out", d / "dn.png", "--depth-out",
-                                    d / "dn.npy", opt, val, "--quiet"])
-    add("render --depth-noise without --depth-out", ["render", "--size", "64x64", "--out", d / "dn2.png",
-                                                      "--depth-noise", "0.01", "--quiet"])
-    add("render --depth-out .txt", ["render", "--size", "64x64", "--out", d / "dt.png", "--depth-out", d / "d.txt",
-                                    "--quiet"])
-    add("render --depth-out equals --out", ["render", "--size", "64x64", "--out", d / "dd.png", "--depth-out",
-                                            d / "dd.png", "--quiet"])
+    add(
+        "render: camera behind the target",
+        ["render", "--size", "64x64", "--camera-offset", "0,0,9", "--out", d / "behind.png", "--quiet"],
+    )
+    add(
+        "render: --camera-offset with --camera",
+        ["render", "--camera", cam, "--camera-offset", "0.5,0,0", "--out", d / "both.png", "--quiet"],
+    )
+    add(
+        "render: --camera-offset far away",
+        ["render", "--size", "64x64", "--camera-offset", "500,0,0", "--out", d / "far.png", "--quiet"],
+    )
+    add(
+        "render: --camera-offset not 3 numbers",
+        ["render", "--size", "64x64", "--camera-offset", "0.5,0", "--out", d / "two.png", "--quiet"],
+    )
+    for opt, val in (
+        ("--depth-noise", "-1"),
+        ("--depth-noise", "nan"),
+        ("--depth-step", "-0.001"),
+        ("--depth-step", "inf"),
+    ):
+        add(
+            f"render {opt} {val}",
+            ["render", "--size", "64x64", "--out", d / "dn.png", "--depth-out", d / "dn.npy", opt, val, "--quiet"],
+        )
+    add(
+        "render --depth-noise without --depth-out",
+        ["render", "--size", "64x64", "--out", d / "dn2.png", "--depth-noise", "0.01", "--quiet"],
+    )
+    add(
+        "render --depth-out .txt",
+        ["render", "--size", "64x64", "--out", d / "dt.png", "--depth-out", d / "d.txt", "--quiet"],
+    )
+    add(
+        "render --depth-out equals --out",
+        ["render", "--size", "64x64", "--out", d / "dd.png", "--depth-out", d / "dd.png", "--quiet"],
+    )
     add("validate --range-only without --camera-offset", ["validate", "--size", "64", "--range-only"])
     add("validate --depth-noise without --camera-offset", ["validate", "--size", "64", "--depth-noise", "0.01"])
 
     # --- 8. sweeps -------------------------------------------------------------------------
     good_sweep = d / "sweep.toml"
     good_sweep.write_text('[grid]\ncase = ["sphere:11"]\nsize = [64]\n')
-    for name, text in (("bad TOML", "[grid\n"), ("unknown factor", "[grid]\nspeed = [1]\n"),
-                       ("bad case", '[grid]\ncase = ["sphere:40"]\n'), ("negative psf", "[grid]\npsf = [-1]\n"),
-                       ("bad draw", "[monte_carlo]\npsf = {mean = 1}\n"), ("binary", None)):
+    for name, text in (
+        ("bad TOML", "[grid\n"),
+        ("unknown factor", "[grid]\nspeed = [1]\n"),
+        ("bad case", '[grid]\ncase = ["sphere:40"]\n'),
+        ("negative psf", "[grid]\npsf = [-1]\n"),
+        ("bad draw", "[monte_carlo]\npsf = {mean = 1}\n"),
+        ("binary", None),
+    ):
         f = d / f"sweep_{name.replace(' ', '_')}.toml"
         if text is None:
             f.write_bytes(bytes(range(256)))
@@ -323,8 +362,10 @@ def build(d: Path) -> list[tuple[str, list[str], int]]:
     add("sweep: --out onto the sweep file", ["sweep", good_sweep, "--out", good_sweep])
     add("sweep: --out in a missing folder", ["sweep", good_sweep, "--out", d / "nodir" / "sw.parquet"])
     add("sweep: --workers -1", ["sweep", good_sweep, "--out", d / "sw.parquet", "--workers", "-1"])
-    add("sweep: --scheduler with --workers", ["sweep", good_sweep, "--out", d / "sw.parquet", "--workers", "2",
-                                              "--scheduler", "tcp://127.0.0.1:1"])
+    add(
+        "sweep: --scheduler with --workers",
+        ["sweep", good_sweep, "--out", d / "sw.parquet", "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
+    )
     add("sweep: --plot equals --out", ["sweep", good_sweep, "--out", d / "sw.parquet", "--plot", d / "sw.parquet"])
 
     # --- 6. images that hold no answer: a warning (and status 3 for noise alone) ----------

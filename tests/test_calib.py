@@ -1,4 +1,5 @@
 """Calibration from synthetic chessboard views, and distortion end to end."""
+
 import json
 
 import numpy as np
@@ -6,14 +7,13 @@ import pytest
 
 from ibs_force.calib.board import Board, render_board_views
 from ibs_force.calib.calibrate import calibrate_images
-from ibs_force.estimator.camera import Camera, camera_from_fov, load_camera
-from ibs_force.estimator.estimate import estimate_force
-from ibs_force.study import get_case
-from ibs_force.tolerances import FORCE_REL_CALIBRATED
 from ibs_force.cli import main
-from ibs_force.study import rel_error
+from ibs_force.estimator.camera import Camera, camera_from_fov, load_camera
+from ibs_force.estimator.estimate import estimate
 from ibs_force.render.images import render_target
 from ibs_force.render.targets import method1, study_target
+from ibs_force.study import get_case, rel_error
+from ibs_force.tolerances import FORCE_REL_CALIBRATED
 
 #: a decentred lens with radial and tangential distortion
 TRUE = camera_from_fov(1280, 960, 40.0, principal_offset_px=(12.3, -8.7), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0]))
@@ -28,7 +28,7 @@ ON_THE_BOARDS_WORKER = pytest.mark.xdist_group("boards")
 @pytest.fixture(scope="module")
 def boards(tmp_path_factory):
     """20 views through TRUE as a real camera takes them (PSF 0.6 px, 0.5 % noise, 8 bits)."""
-    from ibs_force.estimator.io import write_png
+    from ibs_force.outputs import write_png
     from ibs_force.render.sensor import Sensor
 
     d = tmp_path_factory.mktemp("boards")
@@ -42,8 +42,23 @@ def boards(tmp_path_factory):
 def calibrated(boards, tmp_path_factory):
     d, _ = boards
     out = tmp_path_factory.mktemp("cal") / "cam.json"
-    assert main(["calibrate", *map(str, sorted(d.glob("*.png"))), "--board", "9x6", "--square", "0.03",
-                 "-o", str(out), "--plot", str(out.with_suffix(".png"))]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                *map(str, sorted(d.glob("*.png"))),
+                "--board",
+                "9x6",
+                "--square",
+                "0.03",
+                "-o",
+                str(out),
+                "--plot",
+                str(out.with_suffix(".png")),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -51,10 +66,8 @@ def calibrated(boards, tmp_path_factory):
 def test_calibration_meets_its_goals(calibrated):
     """20 blurred, noisy views of a decentred lens with tangential distortion: ``auto``
     picks the full model and the fitted corners; fx, fy within 0.02 %, k1 within 0.005, cx,
-    cy within 0.2 px (the goals; measured here 0.085 and 0.041 px, sigmas 0.057 and 0.037 px)
-    and within 3 of their own stated sigmas. (Over 14 such sets all 28 coordinates came
-    within 0.2 px, at most 0.112 px; with cornerSubPix's corners 25 of 28, one at 0.39 px:
-    see the README.) The camera file holds the uncertainty."""
+    cy within 0.2 px (the goals) and within 3 of their own stated sigmas. The camera file
+    holds the uncertainty."""
     cam = load_camera(calibrated)
     d = json.loads(calibrated.read_text())
     assert set(d) >= {"image_size", "K", "dist", "K_std", "dist_std", "intrinsics_cov"}
@@ -98,8 +111,22 @@ def test_the_printed_choice_and_sigmas(boards, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "model full" in text and "<- used" in text and "held-out" in text
     assert "cx" in text and "+-" in text
-    assert main(["calibrate", *map(str, sorted(d.glob("*.png"))), "-o", str(out), "--model", "radial",
-                 "--refinement", "plain", "--json"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                *map(str, sorted(d.glob("*.png"))),
+                "-o",
+                str(out),
+                "--model",
+                "radial",
+                "--refinement",
+                "plain",
+                "--json",
+            ]
+        )
+        == 0
+    )
     rep = json.loads(capsys.readouterr().out)
     assert rep["model"] == "radial" and rep["refinement"] == "plain" and rep["held_out_rms_px"] == []
     assert "p1" not in rep["std"] and rep["std"]["cx"] > 0
@@ -109,7 +136,7 @@ def _corner_rms_against_truth(views, poses, lens, refinement, board=Board()):
     """RMS (px) of the detected, refined corners against their true images."""
     import cv2
 
-    from ibs_force.calib.calibrate import detect_corners
+    from ibs_force.calib.corners import detect_corners
 
     d = []
     for v, (R, t) in zip(views, poses):
@@ -124,8 +151,7 @@ def _corner_rms_against_truth(views, poses, lens, refinement, board=Board()):
 def test_fitted_corners_against_the_truth(boards):
     """The fixture's 20 views (PSF 0.6 px, 0.5 % noise, 8 bits), against the corners' true
     images: the fitted X-junction within 0.008 px RMS and under 0.6 of the smoothed
-    cornerSubPix's error (measured 0.0063 against 0.0145 px; the principal point's sigma
-    scales with it)."""
+    cornerSubPix's error (the principal point's sigma scales with it)."""
     from ibs_force.calib.board import random_board_poses
 
     _, views = boards
@@ -139,9 +165,8 @@ def test_fitted_corners_against_the_truth(boards):
 @pytest.mark.parametrize("blur", [dict(defocus_px=2.0), dict(motion_px=2.0, motion_deg=20.0)])
 def test_fitted_corners_under_a_blur_it_does_not_model(blur):
     """A defocus disc of 2 px, or a 2 px smear, instead of the Gaussian the fit assumes:
-    the fitted corners stay closer to the truth than cornerSubPix's (measured on 4 views:
-    defocus 0.0050 against 0.0125 px, smear 0.0096 against 0.0145), for the model is
-    point-symmetric as these blurs are."""
+    the fitted corners stay closer to the truth than cornerSubPix's on 4 views, for the
+    model is point-symmetric as these blurs are."""
     from ibs_force.render.sensor import Sensor
 
     views, poses = render_board_views(Board(), TRUE, 4, seed=7, sensor=Sensor.real_camera(**blur))
@@ -154,9 +179,9 @@ def test_12_bit_views_in_16_bit_files(tmp_path, capsys):
     """A machine-vision camera's 12-bit views stored as 16-bit PNGs (values 0-4095): read at
     their own depth (an 8-bit reading kept 15 grey levels), found through a
     stretched 8-bit copy, refined on the data itself: the corners within 0.008 px RMS of
-    the truth (measured 0.0069; as the 8-bit fixture views' bound) and ``calibrate`` fits them to under
+    the truth (as the 8-bit fixture views' bound) and ``calibrate`` fits them to under
     0.01 px RMS."""
-    from ibs_force.estimator.io import write_png
+    from ibs_force.outputs import write_png
     from ibs_force.render.sensor import Sensor
 
     views, poses = render_board_views(Board(), TRUE, 4, seed=8, sensor=Sensor.real_camera(bits=16))
@@ -169,18 +194,33 @@ def test_12_bit_views_in_16_bit_files(tmp_path, capsys):
     for k, v in enumerate(views):
         write_png(tmp_path / f"b{k}.png", v)
     out = tmp_path / "c.json"
-    assert main(["calibrate", *map(str, sorted(tmp_path.glob("b*.png"))), "-o", str(out), "--model", "full",
-                 "--refinement", "fitted", "--json"]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                *map(str, sorted(tmp_path.glob("b*.png"))),
+                "-o",
+                str(out),
+                "--model",
+                "full",
+                "--refinement",
+                "fitted",
+                "--json",
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out)["rms_px"] < 0.01
 
 
 @ON_THE_BOARDS_WORKER
 def test_covariance_is_opencvs(boards):
     """The intrinsics' sigmas from our normal matrix (Schur complement over the poses) are
-    calibrateCameraExtended's, an independent computation, to 1e-4 (measured 3e-6)."""
+    calibrateCameraExtended's, an independent computation, to 1e-4."""
     import cv2
 
-    from ibs_force.calib.calibrate import _flags, detect_corners
+    from ibs_force.calib.corners import detect_corners
+    from ibs_force.calib.fit import _flags
 
     _, views = boards
     cal = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board(), model="full", refinement="smoothed")
@@ -196,13 +236,14 @@ def test_a_view_that_does_not_fit_is_left_out(boards, tmp_path, capsys):
     reprojection error on one line; the others calibrate as before."""
     import cv2
 
-    from ibs_force.estimator.io import write_png
+    from ibs_force.outputs import write_png
 
     d, views = boards
     h, w = views[0].shape
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    warped = cv2.remap(views[0], u + 2 * np.sin(v / 37).astype(np.float32), v + 2 * np.cos(u / 41).astype(np.float32),
-                       cv2.INTER_LINEAR)
+    warped = cv2.remap(
+        views[0], u + 2 * np.sin(v / 37).astype(np.float32), v + 2 * np.cos(u / 41).astype(np.float32), cv2.INTER_LINEAR
+    )
     write_png(tmp_path / "warped.png", warped)
     files = [*map(str, sorted(d.glob("*.png"))[1:8]), str(tmp_path / "warped.png")]
     assert main(["calibrate", *files, "-o", str(tmp_path / "c.json")]) == 0
@@ -217,13 +258,13 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     c = get_case("cylinder", 9)  # its outline crosses the cut circle (a target covering it feels no camera)
     img = render_target(study_target("cylinder"), c.pose, TRUE)
     cam = load_camera(calibrated)
-    est = estimate_force(img, cam)
+    est = estimate(img, cam)
     assert est.quality.force_err_calib_N > 0
     assert est.force_err_N >= est.quality.force_err_calib_N
     # the boundary's first-order shift against re-projecting the outline through each
     # sigma camera (an independent path: undistortion per camera, exact integration), for
     # the camera as calibrated and turned by 3 degrees at the apex; to 1e-2, enough for a
-    # 1-sigma error (measured 1.2e-3: finite 1-sigma steps against the first order)
+    # 1-sigma error (finite 1-sigma steps against the first order)
     from ibs_force.estimator.camera import intrinsics_sigma_deltas
     from ibs_force.estimator.estimate import _segments_to_f_plane
     from ibs_force.estimator.frames import R_T_from_M_krylov
@@ -231,17 +272,19 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
     from ibs_force.estimator.thruster import Thruster
 
     th = Thruster()
-    turned = Camera(cam.image_size, cam.K, cam.dist, R_T_from_M_krylov(3.0, -2.0, 10.0),
-                    intrinsics_cov=cam.intrinsics_cov)
+    turned = Camera(
+        cam.image_size, cam.K, cam.dist, R_T_from_M_krylov(3.0, -2.0, 10.0), intrinsics_cov=cam.intrinsics_cov
+    )
     for c_ in (cam, turned):
-        e_ = estimate_force(img, c_, th)
+        e_ = estimate(img, c_, thruster=th)
         var = np.zeros(3)
         for delta in intrinsics_sigma_deltas(c_):
-            xy_P, xy_Q, _ = _segments_to_f_plane(c_.with_intrinsics(c_.intrinsics + delta), e_.sil.P_px,
-                                                 e_.sil.Q_px, th, None, None)
+            xy_P, xy_Q, _ = _segments_to_f_plane(
+                c_.with_intrinsics(c_.intrinsics + delta), e_.sil.P_px, e_.sil.Q_px, th, None, None
+            )
             var += (force_from_segments(th, xy_P, xy_Q, cut=True, fast=True) - e_.force_N) ** 2
         assert e_.quality.force_err_calib_N == pytest.approx(float(np.sqrt(var.max())), rel=1e-2)
-    assert estimate_force(img, Camera(cam.image_size, cam.K, cam.dist)).quality.force_err_calib_N is None
+    assert estimate(img, Camera(cam.image_size, cam.K, cam.dist)).quality.force_err_calib_N is None
     d = json.loads(calibrated.read_text())
     del d["intrinsics_cov"]
     (tmp_path / "diag.json").write_text(json.dumps(d))
@@ -254,8 +297,8 @@ def test_force_err_calib_from_the_camera_file(calibrated, tmp_path):
 @pytest.mark.slow
 def test_distorted_image_end_to_end(calibrated):
     """Cylinder case 9 through the distorted camera: the calibrated file gives the force
-    within 3e-4 of |F| (the goal; measured 5.7e-5); ignoring the distortion errs more, with the
-    calibrated K and with the true K (4.0e-4: the distortion's own effect)."""
+    within 3e-4 of |F| (the goal); ignoring the distortion errs more, with the calibrated K
+    and with the true K (the distortion's own effect)."""
     from ibs_force.estimator.camera import Camera
     from ibs_force.estimator.thruster import Thruster
 
@@ -264,13 +307,13 @@ def test_distorted_image_end_to_end(calibrated):
     img = render_target(study_target("cylinder"), c.pose, TRUE)
     ref = method1(th, study_target("cylinder"), c.pose).force_N
     cam = load_camera(calibrated)
-    est = estimate_force(img, cam, th)
+    est = estimate(img, cam, thruster=th)
     e_cal = rel_error(est.force_N, ref, th)
     print(f"calibrated: {e_cal:.2e} of |F|, stated {est.quality.force_err_calib_N / np.linalg.norm(ref):.2e}")
     assert np.max(np.abs(est.force_N - ref)) < 3 * est.force_err_N  # honest
-    e_raw = rel_error(estimate_force(img, Camera(cam.image_size, cam.K), th).force_N, ref, th)
-    e_true_raw = rel_error(estimate_force(img, Camera(TRUE.image_size, TRUE.K), th).force_N, ref, th)
-    e_true = rel_error(estimate_force(img, TRUE, th).force_N, ref, th)
+    e_raw = rel_error(estimate(img, Camera(cam.image_size, cam.K), thruster=th).force_N, ref, th)
+    e_true_raw = rel_error(estimate(img, Camera(TRUE.image_size, TRUE.K), thruster=th).force_N, ref, th)
+    e_true = rel_error(estimate(img, TRUE, thruster=th).force_N, ref, th)
     assert e_cal < FORCE_REL_CALIBRATED
     assert e_raw > e_cal
     assert e_true_raw > 3e-4 > 10 * e_true  # the distortion alone matters; undone, it is gone
@@ -289,8 +332,12 @@ def test_calibrate_bad_input(boards, tmp_path, capsys):
     cv2.imwrite(str(small), views[0][:480, :640])
     junk = tmp_path / "junk.png"
     junk.write_bytes(b"nope")
-    for argv, msg in (([*few], "at least 3"), (blanks, "no 9 x 6 chessboard"),
-                      ([*few, small], "mixed sizes"), ([junk], "cannot read")):
+    for argv, msg in (
+        ([*few], "at least 3"),
+        (blanks, "no 9 x 6 chessboard"),
+        ([*few, small], "mixed sizes"),
+        ([junk], "cannot read"),
+    ):
         out = tmp_path / "cam.json"
         code = main(["calibrate", *map(str, argv), "-o", str(out)])
         err = capsys.readouterr().err
@@ -336,17 +383,19 @@ def test_force_err_calib_is_honest_over_20_board_sets():
     lens = camera_from_fov(640, 480, 40.0, principal_offset_px=(7.1, -5.2), dist=np.array([-0.2, 0.05, 4e-4, -3e-4, 0]))
     c = get_case("cylinder", 9)
     img = render_target(study_target("cylinder"), c.pose, lens)
-    F_true_cam = estimate_force(img, lens).force_N
+    F_true_cam = estimate(img, lens).force_N
     within, goal = 0, 0
     for s in range(20):
         views, _ = render_board_views(Board(), lens, 20, seed=100 + s, sensor=Sensor.real_camera())
         cam = calibrate_images({f"v{k}": v for k, v in enumerate(views)}, Board()).camera
-        est = estimate_force(img, cam)
+        est = estimate(img, cam)
         dF = est.force_N - F_true_cam
         within += float(np.max(np.abs(dF))) <= 3 * est.quality.force_err_calib_N
         goal += float(np.linalg.norm(dF)) <= 3e-4 * float(np.linalg.norm(F_true_cam))
-        print(f"set {s}: |dF|/|F| {np.linalg.norm(dF) / np.linalg.norm(F_true_cam):.2e}, stated "
-              f"{est.quality.force_err_calib_N / np.linalg.norm(F_true_cam):.2e}")
+        print(
+            f"set {s}: |dF|/|F| {np.linalg.norm(dF) / np.linalg.norm(F_true_cam):.2e}, stated "
+            f"{est.quality.force_err_calib_N / np.linalg.norm(F_true_cam):.2e}"
+        )
     print(f"within 3 sigma: {within}/20, within 3e-4: {goal}/20")
     assert within >= 19
 
@@ -354,7 +403,7 @@ def test_force_err_calib_is_honest_over_20_board_sets():
 def test_a_rational_lens_end_to_end(tmp_path):
     """A camera file with the rational model's 8 coefficients: rendered and estimated
     through it, the force is method 1's within FORCE_REL_CALIBRATED; dropping k4-k6 errs
-    20 times more (measured 200)."""
+    20 times more."""
     from ibs_force.estimator.camera import save_camera
     from ibs_force.estimator.thruster import Thruster
 
@@ -366,10 +415,10 @@ def test_a_rational_lens_end_to_end(tmp_path):
     img = render_target(study_target("cylinder"), c.pose, cam)
     th = Thruster()
     ref = method1(th, study_target("cylinder"), c.pose).force_N
-    e = rel_error(estimate_force(img, cam, th).force_N, ref, th)
-    e_trunc = rel_error(estimate_force(img, Camera(cam.image_size, cam.K, cam.dist[:5]), th).force_N, ref, th)
+    e = rel_error(estimate(img, cam, thruster=th).force_N, ref, th)
+    e_trunc = rel_error(estimate(img, Camera(cam.image_size, cam.K, cam.dist[:5]), thruster=th).force_N, ref, th)
     print(f"rational: {e:.2e}, without k4-k6: {e_trunc:.2e}")
-    assert e < FORCE_REL_CALIBRATED and e_trunc > 20 * e  # measured 2.3e-6 against 4.7e-4
+    assert e < FORCE_REL_CALIBRATED and e_trunc > 20 * e
 
 
 #: the decentred, tangentially distorted lens at 960 x 720 (the pattern tests)
@@ -385,8 +434,9 @@ def test_circle_grid_meets_the_principal_point_goal():
     true centres' images (an independent check of the correction)."""
     import cv2
 
-    from ibs_force.calib.calibrate import _Fit, circle_centroid_bias_px, find_board
     from ibs_force.calib.board import CIRCLE_RADIUS
+    from ibs_force.calib.corners import find_board
+    from ibs_force.calib.fit import _Fit, circle_centroid_bias_px
     from ibs_force.render.sensor import Sensor
 
     board = Board(4, 11, 0.02, pattern="acircles")
@@ -403,8 +453,9 @@ def test_circle_grid_meets_the_principal_point_goal():
             continue
         obj, uv = found
         fit = _Fit(LENS_960.K, LENS_960.dist, [cv2.Rodrigues(R)[0]], [t.reshape(3, 1)], 0.0)
-        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K,
-                                    LENS_960.dist)[0].reshape(-1, 2)
+        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K, LENS_960.dist)[
+            0
+        ].reshape(-1, 2)
         raw.append(uv - true_uv)
         pred.append(circle_centroid_bias_px([obj], fit, CIRCLE_RADIUS * board.square)[0])
     raw, pred = np.concatenate(raw), np.concatenate(pred)
@@ -419,7 +470,7 @@ def test_charuco_views_that_show_part_of_the_board():
     the others); the calibration lies within 3 sigma of the lens."""
     import cv2
 
-    from ibs_force.calib.calibrate import detect_corners
+    from ibs_force.calib.corners import detect_corners
     from ibs_force.render.sensor import Sensor
 
     board = Board(9, 6, 0.03, pattern="charuco")
@@ -431,8 +482,9 @@ def test_charuco_views_that_show_part_of_the_board():
             v[:, : v.shape[1] // 3] = 0  # the left third covered
         hidden[f"v{k}"] = v
         obj, uv = detect_corners(v, board)
-        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K,
-                                    LENS_960.dist)[0].reshape(-1, 2)
+        true_uv = cv2.projectPoints(obj.astype(float) @ R.T + t, np.zeros(3), np.zeros(3), LENS_960.K, LENS_960.dist)[
+            0
+        ].reshape(-1, 2)
         off_px[f"v{k}"] = float(np.sqrt(np.mean(np.sum((uv.reshape(-1, 2) - true_uv) ** 2, axis=1))))
     cal = calibrate_images(hidden, board)
     assert cal.refinement == "OpenCV's"

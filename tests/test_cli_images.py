@@ -1,25 +1,32 @@
 """render, estimate and validate as a user runs them; bad input is one line and status 2."""
+
 import json
 
 import numpy as np
 import pytest
-
 from conftest import rel_err
-from ibs_force.tolerances import FORCE_REL_IMAGE_1024
+
 from ibs_force.cli import main
-
-
-def run(capsys, *argv):
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
+from ibs_force.tolerances import ERR_HONEST_FACTOR, FORCE_REL_CONVERGED, FORCE_REL_IMAGE_1024
 
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory):
     d = tmp_path_factory.mktemp("r")
-    code = main(["render", "--target", "sphere", "--case", "10", "--out", str(d / "s10.png"),
-                 "--camera-out", str(d / "cam.json"), "--quiet"])
+    code = main(
+        [
+            "render",
+            "--target",
+            "sphere",
+            "--case",
+            "10",
+            "--out",
+            str(d / "s10.png"),
+            "--camera-out",
+            str(d / "cam.json"),
+            "--quiet",
+        ]
+    )
     assert code == 0
     return d
 
@@ -30,15 +37,29 @@ def test_render_writes_image_and_camera_file(rendered):
     img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
     cam = json.loads((rendered / "cam.json").read_text())
     assert img.shape == (1024, 1024) and img.dtype == np.uint8
-    assert cam["image_size"] == [1024, 1024] and len(cam["dist"]) == 5
+    # the default camera (render --help): at the apex, aligned with T, no distortion, its
+    # width the cut cone (alpha0 = 7 deg) with a 15 % margin, its principal point the centre
+    fx = 512 / (1.15 * np.tan(np.radians(7.0)))
+    assert cam["image_size"] == [1024, 1024] and cam["dist"] == [0.0] * 5
+    np.testing.assert_allclose(cam["K"], [[fx, 0, 511.5], [0, fx, 511.5], [0, 0, 1]], rtol=1e-12)
+    assert cam["R_T_from_cam"] == np.eye(3).tolist() and cam["t_T_cam"] == [0.0, 0.0, 0.0]
     assert img.max() > 150 and img.min() < 10
 
 
-def test_estimate_json_matches_truth(capsys, rendered, tmp_path):
-    code, out, _ = run(capsys, "truth", "--target", "sphere", "--case", "10", "--json")
+def test_estimate_json_matches_truth(cli, rendered, tmp_path):
+    code, out, _ = cli("truth", "--target", "sphere", "--case", "10", "--json")
     truth = json.loads(out)["force_N"]["method1"]
-    code, out, err = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json",
-                         "--com", "1.7,0,7", "--json", "--overlay", tmp_path / "ov.png")
+    code, out, err = cli(
+        "estimate",
+        rendered / "s10.png",
+        "--camera",
+        rendered / "cam.json",
+        "--com",
+        "1.7,0,7",
+        "--json",
+        "--overlay",
+        tmp_path / "ov.png",
+    )
     d = json.loads(out)
     assert code == 0 and set(d) == {"force_N", "torque_Nm", "force_err_N", "contours", "warnings", "quality"}
     q = d["quality"]
@@ -51,8 +72,8 @@ def test_estimate_json_matches_truth(capsys, rendered, tmp_path):
     assert (tmp_path / "ov.png").stat().st_size > 1000
 
 
-def test_estimate_human_output(capsys, rendered, monkeypatch):
-    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+def test_estimate_human_output(cli, rendered, monkeypatch):
+    code, out, _ = cli("estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "force" in out and "contours: 1" in out
     assert "compiling" not in out  # the kernels came from the cache
     # an estimate that compiled kernels says its times include it; kernels compiled before
@@ -63,37 +84,70 @@ def test_estimate_human_output(capsys, rendered, monkeypatch):
 
     counts = itertools.count(0, 5)
     monkeypatch.setattr(pre, "kernels_compiled", lambda: next(counts))
-    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+    code, out, _ = cli("estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "include compiling the kernels" in out and "ibs-force compile" in out
     monkeypatch.setattr(pre, "kernels_compiled", lambda: 12)
-    code, out, _ = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
+    code, out, _ = cli("estimate", rendered / "s10.png", "--camera", rendered / "cam.json")
     assert code == 0 and "compiling" not in out
 
 
-def test_render_16_bit_and_lit(capsys, tmp_path):
+def test_render_16_bit_and_lit(cli, tmp_path):
     import cv2
 
-    code, _, _ = run(capsys, "render", "--case", "9", "--size", "640x480", "--fov", "20", "--bits", "16",
-                     "--lighting", "sun", "--noise", "0.005", "--out", tmp_path / "c9.png",
-                     "--camera-out", tmp_path / "c.json", "--quiet")
+    code, _, _ = cli(
+        "render",
+        "--case",
+        "9",
+        "--size",
+        "640x480",
+        "--fov",
+        "20",
+        "--bits",
+        "16",
+        "--lighting",
+        "sun",
+        "--noise",
+        "0.005",
+        "--out",
+        tmp_path / "c9.png",
+        "--camera-out",
+        tmp_path / "c.json",
+        "--quiet",
+    )
     img = cv2.imread(str(tmp_path / "c9.png"), cv2.IMREAD_UNCHANGED)
     assert code == 0 and img.dtype == np.uint16 and img.shape == (480, 640)
-    code, out, _ = run(capsys, "estimate", tmp_path / "c9.png", "--camera", tmp_path / "c.json", "--json")
+    code, out, _ = cli("estimate", tmp_path / "c9.png", "--camera", tmp_path / "c.json", "--json")
     assert code == 0 and json.loads(out)["force_N"][2] > 0
 
 
-def test_real_camera_through_the_cli(capsys, tmp_path):
+def test_real_camera_through_the_cli(cli, tmp_path):
     """The issue's failing image: bright space (30 % of full scale, a 20 % glow) through a
-    real lens and sensor, as a user renders it and estimates it: within 2e-4 of method 1,
-    no warning, the blur measured, and the stated error honest (sphere case 11: a 0.01 px
-    dilation moves its force by 1.4e-4 of |F|)."""
-    code, out, _ = run(capsys, "truth", "--target", "sphere", "--case", "11", "--json")
+    real lens and sensor, as a user renders it and estimates it: within FORCE_REL_IMAGE_1024
+    of method 1, no warning, the blur measured, and the stated error honest."""
+    code, out, _ = cli("truth", "--target", "sphere", "--case", "11", "--json")
     truth = json.loads(out)["force_N"]["method1"]
-    code, _, _ = run(capsys, "render", "--target", "sphere", "--case", "11", "--psf", "0.8", "--noise", "0.005",
-                     "--background", "0.3", "--gradient", "0.2", "--out", tmp_path / "s.png",
-                     "--camera-out", tmp_path / "c.json", "--quiet")
+    code, _, _ = cli(
+        "render",
+        "--target",
+        "sphere",
+        "--case",
+        "11",
+        "--psf",
+        "0.8",
+        "--noise",
+        "0.005",
+        "--background",
+        "0.3",
+        "--gradient",
+        "0.2",
+        "--out",
+        tmp_path / "s.png",
+        "--camera-out",
+        tmp_path / "c.json",
+        "--quiet",
+    )
     assert code == 0
-    code, out, err = run(capsys, "estimate", tmp_path / "s.png", "--camera", tmp_path / "c.json", "--json")
+    code, out, err = cli("estimate", tmp_path / "s.png", "--camera", tmp_path / "c.json", "--json")
     d = json.loads(out)
     assert code == 0 and d["warnings"] == [] and err == ""
     assert rel_err(d["force_N"], truth) < FORCE_REL_IMAGE_1024
@@ -101,58 +155,78 @@ def test_real_camera_through_the_cli(capsys, tmp_path):
     assert np.max(np.abs(np.subtract(d["force_N"], truth))) < 3 * d["force_err_N"]
 
 
-def test_noise_without_a_target_exits_3_with_a_warning(capsys, rendered, tmp_path):
+def test_noise_without_a_target_exits_3_with_a_warning(cli, rendered, tmp_path):
     import cv2
 
     img = np.random.default_rng(0).normal(80, 30, (1024, 1024)).clip(0, 255).astype(np.uint8)
     cv2.imwrite(str(tmp_path / "noise.png"), img)
-    code, out, err = run(capsys, "estimate", tmp_path / "noise.png", "--camera", rendered / "cam.json", "--json")
+    code, out, err = cli("estimate", tmp_path / "noise.png", "--camera", rendered / "cam.json", "--json")
     assert code == 3 and json.loads(out)["quality"]["flags"] == ["noise_only"] and "warning: no target" in err
 
 
-def test_inverted_image_warns(capsys, rendered, tmp_path):
+def test_inverted_image_warns(cli, rendered, tmp_path):
     import cv2
 
     img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
     cv2.imwrite(str(tmp_path / "inv.png"), 255 - img)
-    code, out, err = run(capsys, "estimate", tmp_path / "inv.png", "--camera", rendered / "cam.json")
+    code, out, err = cli("estimate", tmp_path / "inv.png", "--camera", rendered / "cam.json")
     assert code == 0 and "may be inverted" in out
 
 
-@pytest.mark.parametrize("argv,msg", [
-    (["--threshold", "-1"], "--threshold must lie between 0"), (["--threshold", "300"], "full scale (255)"),
-    (["--set", "model=selfsimilar", "--set", "Te_eV=3"], "conical beam"),
-])
-def test_estimate_refuses_bad_options(capsys, rendered, argv, msg):
-    code, out, err = run(capsys, "estimate", rendered / "s10.png", "--camera", rendered / "cam.json", *argv)
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["--threshold", "-1"], "--threshold must lie between 0"),
+        (["--threshold", "300"], "full scale (255)"),
+        (["--set", "model=selfsimilar", "--set", "Te_eV=3"], "conical beam"),
+    ],
+)
+def test_estimate_refuses_bad_options(cli, rendered, argv, msg):
+    code, out, err = cli("estimate", rendered / "s10.png", "--camera", rendered / "cam.json", *argv)
     assert code == 2 and out == "" and msg in err and len(err.strip().splitlines()) == 1
 
 
-def test_overlay_onto_the_input_is_refused(capsys, rendered, tmp_path):
+def test_overlay_onto_the_input_is_refused(cli, rendered, tmp_path):
     import shutil
 
     img = tmp_path / "in.png"
     shutil.copy(rendered / "s10.png", img)
     before = img.read_bytes()
-    code, out, err = run(capsys, "estimate", img, "--camera", rendered / "cam.json", "--overlay", img)
+    code, out, err = cli("estimate", img, "--camera", rendered / "cam.json", "--overlay", img)
     assert code == 2 and "also an input" in err and img.read_bytes() == before
 
 
 @pytest.mark.slow
-def test_validate_json_small(capsys):
-    code, out, _ = run(capsys, "validate", "--size", "256", "--json")
+def test_validate_json_small(cli, th):
+    """validate at 256 px: the study's 27 cases at the apex, each image's force against
+    method 1 (itself against the exact method 3 of the analytic outline), the error it
+    reports recomputed, the stated error honest, the naive polygon worse."""
+    from ibs_force.estimator.method3 import force_exact
+    from ibs_force.study import get_case, study_silhouette_f
+
+    code, out, _ = cli("validate", "--size", "256", "--json")
     d = json.loads(out)
-    assert code == 0 and len(d["cases"]) == 27
-    c = d["cases"][0]
-    assert set(c) == {"target", "case", "size_px", "psf_sigma_px", "camera_offset_m", "mode", "force_N", "rel_error",
-                      "force_err_N", "naive_rel_error", "warnings"} and set(c["force_N"]) == {"image", "method1"}
-    assert c["camera_offset_m"] == [0.0, 0.0, 0.0] and c["mode"] == "apex"
-    assert c["size_px"] == 256
+    assert code == 0
+    assert [(c["target"], c["case"]) for c in d["cases"]] == [("cylinder", k) for k in range(1, 16)] + [
+        ("sphere", k) for k in range(1, 13)
+    ]
+    honest = 0
+    for c in d["cases"]:
+        name = (c["target"], c["case"])
+        assert (c["size_px"], c["psf_sigma_px"], c["camera_offset_m"], c["mode"]) == (256, 0.0, [0.0] * 3, "apex")
+        F, F1 = c["force_N"]["image"], c["force_N"]["method1"]
+        assert rel_err(F1, force_exact(th, [study_silhouette_f(get_case(*name), th.f)])) < FORCE_REL_CONVERGED, name
+        assert c["rel_error"] == pytest.approx(rel_err(F, F1), rel=1e-9, abs=1e-15), name
+        assert c["rel_error"] < FORCE_REL_IMAGE_1024, name
+        honest += np.max(np.abs(np.subtract(F, F1))) <= ERR_HONEST_FACTOR * c["force_err_N"]
+        if c["naive_rel_error"] > 1e-9:  # the outline cuts the beam: half a pixel inside costs
+            assert c["naive_rel_error"] > c["rel_error"], name
+        assert all(isinstance(w, str) and w for w in c["warnings"]), name
+    assert honest >= 0.95 * len(d["cases"])
 
 
 def _bad_camera(tmp_path, name, **change):
-    d = {"image_size": [1024, 1024], "K": [[3600.0, 0, 511.5], [0, 3600.0, 511.5], [0, 0, 1]],
-         "dist": [0, 0, 0, 0, 0]}
+    d = {"image_size": [1024, 1024], "K": [[3600.0, 0, 511.5], [0, 3600.0, 511.5], [0, 0, 1]], "dist": [0, 0, 0, 0, 0]}
     d.update(change)
     for k, v in list(d.items()):
         if v is None:
@@ -162,12 +236,21 @@ def _bad_camera(tmp_path, name, **change):
     return p
 
 
-@pytest.mark.parametrize("what,msg", [
-    ("corrupt", "cannot read image"), ("empty", "empty"), ("missing", "not found"), ("size", "camera file says"),
-    ("cam_noK", "missing K"), ("cam_nan", "finite"), ("cam_json", "not valid JSON"), ("cam_shape", "shape"),
-    ("cam_away", "away from the beam's apex"),
-])
-def test_estimate_bad_input(capsys, rendered, tmp_path, what, msg):
+@pytest.mark.parametrize(
+    "what,msg",
+    [
+        ("corrupt", "cannot read image"),
+        ("empty", "empty"),
+        ("missing", "not found"),
+        ("size", "camera file says"),
+        ("cam_noK", "missing K"),
+        ("cam_nan", "finite"),
+        ("cam_json", "not valid JSON"),
+        ("cam_shape", "shape"),
+        ("cam_away", "away from the beam's apex"),
+    ],
+)
+def test_estimate_bad_input(cli, rendered, tmp_path, what, msg):
     img, cam = rendered / "s10.png", rendered / "cam.json"
     if what == "corrupt":
         img = tmp_path / "bad.png"
@@ -190,23 +273,23 @@ def test_estimate_bad_input(capsys, rendered, tmp_path, what, msg):
         cam = _bad_camera(tmp_path, "c.json", dist=[0, 0, 0])
     elif what == "cam_away":
         cam = _bad_camera(tmp_path, "c.json", t_T_cam=[0.2, 0, 0])
-    code, out, err = run(capsys, "estimate", img, "--camera", cam, "--json")
+    code, out, err = cli("estimate", img, "--camera", cam, "--json")
     assert code == 2 and out == ""
     assert msg in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
-def test_render_bad_input_writes_nothing(capsys, tmp_path):
+def test_render_bad_input_writes_nothing(cli, tmp_path):
     out = tmp_path / "x.png"
-    code, _, err = run(capsys, "render", "--case", "9", "--size", "10x10", "--out", out)
+    code, _, err = cli("render", "--case", "9", "--size", "10x10", "--out", out)
     assert code == 2 and "--size" in err and not out.exists()
-    code, _, err = run(capsys, "render", "--com", "0,0,-3", "--out", out)
+    code, _, err = cli("render", "--com", "0,0,-3", "--out", out)
     assert code == 2 and "ahead of the beam" in err and not out.exists()
-    code, _, err = run(capsys, "render", "--case", "9", "--noise", "2", "--out", out)
+    code, _, err = cli("render", "--case", "9", "--noise", "2", "--out", out)
     assert code == 2 and "noise" in err and not out.exists()
     assert list(tmp_path.iterdir()) == []
 
 
-def test_estimate_on_a_stream_of_frames(capsys, rendered, tmp_path):
+def test_estimate_on_a_stream_of_frames(cli, rendered, tmp_path):
     """A folder of frames (one of them corrupt) and a lossless video, one process: a record
     per frame in order, each force equal to the one-image estimate of the same frame, the
     video's timestamps from its container, the corrupt frame an error record, CSV too."""
@@ -225,52 +308,54 @@ def test_estimate_on_a_stream_of_frames(capsys, rendered, tmp_path):
     for f in frames:
         w.write(f)
     w.release()
-    code, out, err = run(capsys, "estimate", folder, video, "--camera", rendered / "cam.json")
+    code, out, err = cli("estimate", folder, video, "--camera", rendered / "cam.json")
     recs = [json.loads(line) for line in out.splitlines()]
     assert code == 0 and [r["frame"] for r in recs] == list(range(7))
     assert recs[3]["error"].startswith("cannot read image") and recs[3]["force_N"] is None
     assert "1 of 7 frames refused" in err
-    for k, f in enumerate(frames):
-        code1, out1, _ = run(capsys, "estimate", folder / f"f{k}.png", "--camera", rendered / "cam.json", "--json")
+    for k in range(len(frames)):
+        code1, out1, _ = cli("estimate", folder / f"f{k}.png", "--camera", rendered / "cam.json", "--json")
         assert recs[k]["force_N"] == json.loads(out1)["force_N"]
         assert recs[4 + k]["force_N"] == recs[k]["force_N"]  # FFV1 is lossless
         assert recs[4 + k]["timestamp_s"] == pytest.approx(k / 5.0)
-    code, out, _ = run(capsys, "estimate", video, "--camera", rendered / "cam.json", "--format", "csv")
+    code, out, _ = cli("estimate", video, "--camera", rendered / "cam.json", "--format", "csv")
     rows = out.splitlines()
     assert code == 0 and rows[0].startswith("frame,source,timestamp_s,fx_N") and len(rows) == 4
 
 
-@pytest.mark.parametrize("argv,msg", [
-    (["EMPTY"], "holds no image files"), (["EMPTY", "--overlay", "o.png"], "one image"),
-    (["ONE", "--format", "csv"], "stream of frames"),
-])
-def test_stream_bad_input(capsys, rendered, tmp_path, argv, msg):
+@pytest.mark.parametrize(
+    "argv,msg",
+    [
+        (["EMPTY"], "holds no image files"),
+        (["EMPTY", "--overlay", "o.png"], "one image"),
+        (["ONE", "--format", "csv"], "stream of frames"),
+    ],
+)
+def test_stream_bad_input(cli, rendered, tmp_path, argv, msg):
     (tmp_path / "empty").mkdir()
     argv = [{"EMPTY": tmp_path / "empty", "ONE": rendered / "s10.png"}.get(a, a) for a in argv]
-    code, out, err = run(capsys, "estimate", *argv, "--camera", rendered / "cam.json")
+    code, out, err = cli("estimate", *argv, "--camera", rendered / "cam.json")
     assert code == 2 and out == "" and msg in err
 
 
-def test_a_legal_long_output_name_is_written(capsys, tmp_path):
+def test_a_legal_long_output_name_is_written(cli, tmp_path):
     """254 characters: legal, though the temporary name beside it would not be if it grew
     with the name."""
     out = tmp_path / ("n" * 250 + ".png")
-    code, _, err = run(capsys, "render", "--size", "64x64", "--out", out, "--quiet")
+    code, _, err = cli("render", "--size", "64x64", "--out", out, "--quiet")
     assert code == 0 and out.stat().st_size > 0 and err == ""
     assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]
 
 
-def test_distortion_that_cannot_be_inverted_warns(capsys, tmp_path):
+def test_distortion_that_cannot_be_inverted_warns(cli, tmp_path):
     """k1 = -0.6 over a 60-degree view folds the image's corners back: the camera command
     and every estimate through that camera say so."""
     import cv2
 
-    code, _, err = run(capsys, "camera", "--size", "256x256", "--fov", "60", "--dist=-0.6,0,0,0,0",
-                       "-o", tmp_path / "c.json")
+    code, _, err = cli("camera", "--size", "256x256", "--fov", "60", "--dist=-0.6,0,0,0,0", "-o", tmp_path / "c.json")
     assert code == 0 and "cannot be inverted" in err
     cv2.imwrite(str(tmp_path / "i.png"), np.full((256, 256), 5, np.uint8))
-    code, out, err = run(capsys, "estimate", tmp_path / "i.png", "--camera", tmp_path / "c.json", "--json")
+    code, out, err = cli("estimate", tmp_path / "i.png", "--camera", tmp_path / "c.json", "--json")
     assert code == 0 and "distortion" in json.loads(out)["quality"]["flags"] and "cannot be inverted" in err
-    code, _, err = run(capsys, "camera", "--size", "256x256", "--fov", "60", "--dist=-0.2,0,0,0,0",
-                       "-o", tmp_path / "ok.json")
+    code, _, err = cli("camera", "--size", "256x256", "--fov", "60", "--dist=-0.2,0,0,0,0", "-o", tmp_path / "ok.json")
     assert code == 0 and err == ""

@@ -1,19 +1,19 @@
 """Method 1 (mesh truth) and method 2 (spherical cap) against method 3 and the reference values;
 self-shadowing, mesh files, the self-similar beam."""
+
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import rel_err
+from test_method3 import REF_VALUES
+
 from ibs_force.estimator.frames import Rz
 from ibs_force.estimator.method2 import force_sphere_cap
 from ibs_force.estimator.method3 import force_exact, torque_from_force
-from ibs_force.study import CASES, SPHERE, Pose, get_case, study_silhouette_f
 from ibs_force.estimator.thruster import h_profile
-from ibs_force.tolerances import FORCE_REL_CONVERGED, FORCE_REL_METHOD2
-from ibs_force.study import rel_error
 from ibs_force.render.targets import Target, combine, load_target, mesh_silhouette_f, method1, study_target
-from test_method3 import REF_VALUES
+from ibs_force.study import CASES, SPHERE, Pose, get_case, rel_error, study_silhouette_f
+from ibs_force.tolerances import FORCE_REL_CONVERGED, FORCE_REL_METHOD2
 
 
 @pytest.mark.parametrize("key", list(REF_VALUES))
@@ -174,7 +174,7 @@ def test_method1_takes_the_first_surface_whatever_the_winding(th):
     pose = Pose((0.2, 0.1, 6.0), (20.0, 30.0, 10.0))
     ref = method1(th, Target("box", b.vertices, b.faces, convex=True), pose).force_N
     F = method1(th, Target("flipped", b.vertices, flipped, convex=False), pose).force_N
-    assert np.max(np.abs(F - ref)) < 1e-9 * np.linalg.norm(ref)  # the same faces, another path: 3e-12 measured
+    assert np.max(np.abs(F - ref)) < 1e-9 * np.linalg.norm(ref)  # the same faces, another path
     believed = method1(th, Target("flipped", b.vertices, flipped, convex=True), pose).force_N
     assert np.max(np.abs(believed - ref)) > 1e-2 * np.linalg.norm(ref)
 
@@ -204,17 +204,23 @@ def _scenes_for_the_union():
     F = np.asarray(torus.faces).copy()
     flip = np.random.default_rng(1).random(len(F)) < 0.33
     F[flip] = F[flip][:, ::-1]
-    bars = [trimesh.creation.box((2.0, 0.5, 0.1), trimesh.transformations.translation_matrix((0, y, 0)))
-            for y in (-0.75, 0.75)] + \
-           [trimesh.creation.box((0.5, 1.0, 0.1), trimesh.transformations.translation_matrix((x, 0, 0)))
-            for x in (-0.75, 0.75)]
+    bars = [
+        trimesh.creation.box((2.0, 0.5, 0.1), trimesh.transformations.translation_matrix((0, y, 0)))
+        for y in (-0.75, 0.75)
+    ] + [
+        trimesh.creation.box((0.5, 1.0, 0.1), trimesh.transformations.translation_matrix((x, 0, 0)))
+        for x in (-0.75, 0.75)
+    ]
     plate = trimesh.creation.box((3.0, 3.0, 0.1), trimesh.transformations.translation_matrix((0, 0, 1.0)))
     framed = trimesh.util.concatenate(bars + [plate])
     island = trimesh.util.concatenate([torus, trimesh.creation.box((0.3, 0.3, 0.3))])
     open_torus = trimesh.Trimesh(torus.vertices, np.asarray(torus.faces)[::3], process=False)
-    return {"torus, flipped faces": (torus.vertices, F), "frame before a plate": (framed.vertices, framed.faces),
-            "box in the torus's hole": (island.vertices, island.faces),
-            "open torus": (open_torus.vertices, open_torus.faces)}
+    return {
+        "torus, flipped faces": (torus.vertices, F),
+        "frame before a plate": (framed.vertices, framed.faces),
+        "box in the torus's hole": (island.vertices, island.faces),
+        "open torus": (open_torus.vertices, open_torus.faces),
+    }
 
 
 @pytest.mark.parametrize("name", list(_scenes_for_the_union()))
@@ -234,7 +240,7 @@ def test_the_silhouette_builder_is_the_union_of_all_faces(name):
     mine = projected_union(xy, F)
     ref = shapely.unary_union(shapely.polygons(xy[F]))
     assert mine.symmetric_difference(ref).area < 1e-9 * ref.area
-    if name == "torus, flipped faces":  # a smooth closed surface: few faces are needed (measured 5 %)
+    if name == "torus, flipped faces":  # a smooth closed surface: few faces are needed
         assert fold_faces(xy, F).mean() < 0.2
 
 
@@ -247,13 +253,19 @@ def test_a_fine_torus_is_not_convex():
 
     fine = trimesh.creation.torus(1.0, 0.3, major_sections=1000, minor_sections=500)
     assert fine.is_convex and not is_convex_closed(fine)  # the first: what we work around
-    for m in (trimesh.creation.icosphere(4), trimesh.creation.cylinder(1.0, 2.0, sections=64),
-              trimesh.creation.box()):
+    for m in (trimesh.creation.icosphere(4), trimesh.creation.cylinder(1.0, 2.0, sections=64), trimesh.creation.box()):
         assert is_convex_closed(m)
 
 
-@pytest.mark.parametrize("name, k, coarse, fine", [("cylinder", 9, (16, 32, 64), 512), ("cylinder", 3, (16, 32), 512),
-                                                   ("sphere", 11, (2, 3, 4), 7), ("sphere", 10, (2, 3, 4), 7)])
+@pytest.mark.parametrize(
+    "name, k, coarse, fine",
+    [
+        ("cylinder", 9, (16, 32, 64), 512),
+        ("cylinder", 3, (16, 32), 512),
+        ("sphere", 11, (2, 3, 4), 7),
+        ("sphere", 10, (2, 3, 4), 7),
+    ],
+)
 def test_a_faceted_outline_states_how_far_it_may_be_from_the_curved_body(th, name, k, coarse, fine):
     """``facet_error_N`` against the truth of the curved body (a much finer mesh of it):
     at every coarser resolution the force's true distance from the fine mesh's lies within
@@ -271,33 +283,31 @@ def test_a_faceted_outline_states_how_far_it_may_be_from_the_curved_body(th, nam
         assert np.all(np.abs(force_exact(th, sil) - F_fine) <= bound + 1e-12 * np.linalg.norm(F_fine)), res
         assert 0 < turn < 30
         bounds.append(float(np.max(bound)))
-    assert bounds[-1] < 0.5 * bounds[0]  # refined, the bound falls (sphere 11: 7.2e-2 -> 5.0e-3)
+    assert bounds[-1] < 0.5 * bounds[0]  # refined, the bound falls
     box = trimesh.creation.box((1.0, 1.0, 1.0))
     tgt = Target("box", box.vertices, box.faces, convex=True, outward=True)
     bpose = Pose((0.0, 0.3, 6.0), (30.0, 20.0, 0.0))
     assert np.all(facet_error_N(th, tgt, bpose, mesh_silhouette_f(th, tgt, bpose))[0] == 0)
 
 
-def test_truth_warns_of_a_coarse_mesh(tmp_path, capsys):
+def test_truth_warns_of_a_coarse_mesh(tmp_path, cli):
     """A 16-sided cylinder: one warning line with the bound; a box (sharp edges): none."""
-    from ibs_force.cli import main
+    import json
 
     trimesh.creation.cylinder(0.5, 1.5, sections=16).export(tmp_path / "c16.stl")
     trimesh.creation.box((1.0, 1.0, 1.0)).export(tmp_path / "box.stl")
-    assert main(["truth", "--target", str(tmp_path / "c16.stl"), "--com", "0,0.3,6", "--angles", "30,20,0"]) == 0
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "faceted" in err and "finer mesh" in err
-    assert main(["truth", "--target", str(tmp_path / "box.stl"), "--com", "0,0.3,6", "--angles", "30,20,0",
-                 "--json"]) == 0
-    cap = capsys.readouterr()
-    assert "faceted" not in cap.err and __import__("json").loads(cap.out)["facet_err_N"] == 0
+    pose = ["--com", "0,0.3,6", "--angles", "30,20,0"]
+    code, _, err = cli("truth", "--target", tmp_path / "c16.stl", *pose)
+    assert code == 0 and len(err.strip().splitlines()) == 1 and "faceted" in err and "finer mesh" in err
+    code, out, err = cli("truth", "--target", tmp_path / "box.stl", *pose, "--json")
+    assert code == 0 and "faceted" not in err and json.loads(out)["facet_err_N"] == 0
 
 
 def test_the_small_faces_polar_rule_is_as_accurate_as_the_full_one(th):
     """A fine torus that the cut circle crosses, its hole and shadows in view: its many
     small faces on the circle take the 3 x 3-node polar rule; with the full 6 x 8-node
-    rule on 3 pieces per interval the force agrees to 1e-8 of |F| (measured 5e-11 on a
-    10 k and a 160 k torus), with at least 5 times fewer nodes (3.6 k faces here)."""
+    rule on 3 pieces per interval the force agrees to 1e-8 of |F|, with at least 5 times
+    fewer nodes (3.6 k faces here)."""
     from ibs_force.estimator.method1 import Quadrature
 
     tm = trimesh.creation.torus(1.0, 0.3, major_sections=60, minor_sections=30)

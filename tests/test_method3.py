@@ -1,14 +1,14 @@
 """Method 3 (exact boundary integral and the study's grid) against the reference values and against
 independent closed forms."""
+
 import numpy as np
 import pytest
+from conftest import rel_err
 from scipy.integrate import quad
 from scipy.special import erf
 
-from conftest import rel_err
-from ibs_force.estimator.frames import Rz
-from ibs_force.estimator.frames import project_from_apex
-from ibs_force.estimator.method3 import force_exact, force_grid, gaussian_moments, orient
+from ibs_force.estimator.frames import Rz, project_from_apex
+from ibs_force.estimator.method3 import force_exact, force_grid, gaussian_moments, orient, winding_inside
 from ibs_force.study import get_case, study_silhouette_f
 from ibs_force.tolerances import FORCE_REL_CONVERGED, REF_PRINT_REL, STUDY_SPREAD_FZ
 
@@ -65,8 +65,11 @@ def test_rectangle_with_cut_against_adaptive_quadrature(th):
         bot = max(y0, -np.sqrt(max(0.0, 1 - x * x)))
         if top <= bot:
             return 0.0
-        fy = [lambda y: x * np.exp(-a * (x * x + y * y)), lambda y: y * np.exp(-a * (x * x + y * y)),
-              lambda y: np.exp(-a * (x * x + y * y))][k]
+        fy = [
+            lambda y: x * np.exp(-a * (x * x + y * y)),
+            lambda y: y * np.exp(-a * (x * x + y * y)),
+            lambda y: np.exp(-a * (x * x + y * y)),
+        ][k]
         return quad(fy, bot, top, epsabs=1e-14, epsrel=1e-13)[0]
 
     ref = [quad(inner, x0, 1.0, args=(k,), epsabs=1e-14, epsrel=1e-13, limit=200)[0] for k in range(3)]
@@ -147,3 +150,42 @@ def test_grid_without_cut_extends_beyond_alpha0(th):
 def test_projection_refuses_points_behind_apex(th):
     with pytest.raises(ValueError, match="behind"):
         project_from_apex(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]), th.f)
+
+
+def test_winding_inside_counts_holes_overlaps_and_edges():
+    """The grid's point-in-polygon test: an annulus (its hole clockwise) holds the points
+    between its radii; two overlapping counter-clockwise squares hold their union; a
+    clockwise square alone holds nothing; on a square's edges the ray's rule decides as
+    matplotlib's does (the bottom edge out, the others in); NaN and inf points lie in none."""
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-1.2, 1.2, (4000, 2))
+    r = np.hypot(p[:, 0], p[:, 1])
+    ring = [orient(circle(1.0, 4096)), orient(circle(0.4, 4096), hole=True)]
+    inside = winding_inside(p, ring)
+    clear = (np.abs(r - 1.0) > 1e-3) & (np.abs(r - 0.4) > 1e-3)  # the polygons' chords off the circles
+    np.testing.assert_array_equal(inside[clear], ((r > 0.4) & (r < 1.0))[clear])
+    sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    union = winding_inside(p, [sq, sq + 0.5])
+    in_sq = lambda q: np.all((q >= 0) & (q < 1), axis=1)  # noqa: E731
+    np.testing.assert_array_equal(union, in_sq(p) | in_sq(p - 0.5))
+    assert not winding_inside(p, [sq[::-1]]).any()
+    on_edges = np.array([[0.0, 0.5], [0.5, 0.0], [1.0, 0.5], [0.5, 1.0], [0.5, 0.5]])
+    np.testing.assert_array_equal(winding_inside(on_edges, [sq]), [True, False, True, True, True])
+    bad = np.array([[np.nan, 0.5], [0.5, np.inf], [0.5, 0.5]])
+    np.testing.assert_array_equal(winding_inside(bad, [sq]), [False, False, True])
+
+
+def test_the_study_grid_needs_no_matplotlib():
+    """The onboard core's method 3, grid included, runs without matplotlib imported."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from ibs_force.estimator.method3 import force_grid; from ibs_force.estimator.thruster import "
+        "Thruster; import numpy as np; t = 2 * np.pi * np.arange(64) / 64; "
+        "F = force_grid(Thruster(), [0.02 * np.c_[np.cos(t), np.sin(t)]]); "
+        "print(F[2] > 0, 'matplotlib' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "False"]

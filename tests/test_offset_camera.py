@@ -4,6 +4,7 @@ References: the study's analytic silhouettes (the sphere's tangent cone from the
 the cylinder's rims) and method 1 on the meshes; an exact ray-plane depth; a tangent
 circle computed here from the sphere's own geometry. Tolerances: ``ibs_force.tolerances``.
 """
+
 from __future__ import annotations
 
 import os
@@ -14,17 +15,23 @@ import numpy as np
 import pytest
 
 from ibs_force.estimator import offset
-from ibs_force.estimator.camera import camera_from_fov, offset_camera
-from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.camera import camera_from_fov
+from ibs_force.estimator.estimate import estimate
 from ibs_force.estimator.frames import look_at
 from ibs_force.estimator.method3 import force_from_segments
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.render.images import render_target
 from ibs_force.render.sensor import DepthSensor, Sensor
 from ibs_force.render.targets import study_target
-from ibs_force.study import SPHERE, Pose, StudyCase, get_case, rel_error, study_silhouette_f
-from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_APEX_SAME, FORCE_REL_OFFSET_DEPTH,
-                                  FORCE_REL_OFFSET_DEPTH_NOISE, FORCE_REL_OFFSET_WIDE)
+from ibs_force.study import SPHERE, Pose, StudyCase, get_case, offset_camera, rel_error, study_silhouette_f
+from ibs_force.tolerances import (
+    DILATION_MIN,
+    ERR_HONEST_FACTOR,
+    FORCE_REL_APEX_SAME,
+    FORCE_REL_OFFSET_DEPTH,
+    FORCE_REL_OFFSET_DEPTH_NOISE,
+    FORCE_REL_OFFSET_WIDE,
+)
 
 TH = Thruster()
 BESIDE = (0.5, 0.0, 0.0)  # the issue's camera 0.5 m beside the apex
@@ -86,7 +93,7 @@ def test_rim_slides_to_the_apex_tangent_exactly_on_a_sphere():
 
 def test_depth_is_rendered_at_the_pixel_centres():
     """The depth image of a tilted plane equals the exact ray-plane depth at every pixel
-    centre to 1e-5 of it (a 4-sample buffer's depth, from one sample, is off by about 1e-3)."""
+    centre to 1e-5 of it (a 4-sample buffer's depth, from one sample, is not)."""
     from ibs_force.render.images import render_image
 
     n = 96
@@ -103,7 +110,8 @@ def test_depth_is_rendered_at_the_pixel_centres():
 
 
 def test_depth_files_round_trip(tmp_path):
-    from ibs_force.estimator.io import depth_bytes, read_depth
+    from ibs_force.estimator.io import read_depth
+    from ibs_force.outputs import depth_bytes
 
     z = np.full((8, 9), np.nan, np.float32)
     z[2:6, 3:7] = 7.0 + 0.001 * np.arange(16).reshape(4, 4)
@@ -121,9 +129,9 @@ def test_a_camera_at_the_apex_gives_the_same_force_with_depth_or_range():
     case = get_case("sphere", 11)
     cam, img, depth_m = render(case, (0.0, 0.0, 0.0), size=512)
     assert np.array_equal(cam.R_T_from_cam, np.eye(3)) or np.allclose(cam.R_T_from_cam, np.eye(3), atol=1e-15)
-    F0 = estimate_force(img, cam, TH).force_N
-    for kw in ({"depth_m": depth_m}, {"range_m": 5.0}):
-        F = estimate_force(img, cam, TH, **kw).force_N
+    F0 = estimate(img, cam, thruster=TH).force_N
+    for kw in ({"depth": depth_m}, {"range_m": 5.0}):
+        F = estimate(img, cam, thruster=TH, **kw).force_N
         assert np.max(np.abs(F - F0)) <= FORCE_REL_APEX_SAME * np.linalg.norm(F0), kw
 
 
@@ -133,7 +141,7 @@ def _check_case(target, case_no, c_T, tol, depth=DepthSensor(), sensor=Sensor())
     and the rim's slide or the reach mattering (the unlifted camera outline would fail)."""
     case = get_case(target, case_no)
     cam, img, depth_m = render(case, c_T, depth=depth, sensor=sensor)
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
     F_ref = analytic_force(case)
     err = rel_error(est.force_N, F_ref, TH)
     normF = np.linalg.norm(F_ref)
@@ -151,8 +159,8 @@ def test_offset_camera_with_a_depth_image():
 
 
 #: the study's cases whose force moves by at least DILATION_MIN for a 0.01 px dilation seen
-#: from 0.5 m beside the apex and 0.6 m ahead (the others: 2e-6 to 4e-5; cylinder case 3,
-#: sensitive from beside only, has its own test)
+#: from 0.5 m beside the apex and 0.6 m ahead (cylinder case 3, sensitive from beside only,
+#: has its own test)
 SENSITIVE = [("sphere", 10), ("sphere", 11)]
 
 
@@ -175,17 +183,17 @@ def test_offset_camera_with_noisy_depth(target, case_no):
 def test_noisy_depth_over_eight_draws():
     """Sphere case 11 (the beam cuts the rim, which slides by 8 % of the force) with eight
     draws of 1 cm depth noise in 1 mm steps: each within FORCE_REL_OFFSET_DEPTH_NOISE and
-    its stated error. The rim's radius needs the long profiles: 1 % of it moves the force
-    by 1.9e-3; from 16-sample profiles two draws failed (1.05e-3 and 1.93e-3), from 96
-    the worst is 6.2e-4 (8.7e-4 over 16 further draws)."""
+    its stated error. The rim's radius needs the long profiles (``offset.DEPTH_SAMPLES``):
+    short ones leave too much of the depth's noise in it."""
     case = get_case("sphere", 11)
     cam, img, _ = render(case, BESIDE)
     F_ref = analytic_force(case)
     errs = []
     for seed in range(1, 9):
-        depth_m = render_target(study_target("sphere"), case.pose, cam,
-                                depth=DepthSensor(noise_m=0.01, step_m=0.001, seed=seed))[1]
-        est = estimate_force(img, cam, TH, depth_m=depth_m)
+        depth_m = render_target(
+            study_target("sphere"), case.pose, cam, depth=DepthSensor(noise_m=0.01, step_m=0.001, seed=seed)
+        )[1]
+        est = estimate(img, cam, thruster=TH, depth=depth_m)
         errs.append(rel_error(est.force_N, F_ref, TH))
         assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
     print("sphere 11, 8 depth-noise draws:", " ".join(f"{e:.1e}" for e in errs))
@@ -198,9 +206,8 @@ def test_the_long_rim_fit_states_its_bias(case_no):
     """Cylinder cases 4 and 9 moved to 10 m, 0.5 m beside, 1 cm depth noise: across the rim
     of a cylinder seen obliquely the surface is no circle, and a long fit's radius may
     carry a bias; the rim's stated error takes the long and the 16-sample radii's
-    disagreement, and the force stays within ERR_HONEST_FACTOR of it (without it case 4
-    is 3.5 times it) and within FORCE_REL_OFFSET_DEPTH_NOISE (case 9 at 1.1e-4 when the
-    long windows were accepted up to WINDOW_ACCEPT, 3.2e-5 now)."""
+    disagreement, and the force stays within ERR_HONEST_FACTOR of it and within
+    FORCE_REL_OFFSET_DEPTH_NOISE (``offset.LONG_WINDOW_SIGMAS``)."""
     from dataclasses import replace
 
     from ibs_force.render.targets import method1
@@ -209,9 +216,8 @@ def test_the_long_rim_fit_states_its_bias(case_no):
     pose = replace(c.pose, com_T=(c.pose.com_T[0], c.pose.com_T[1], 10.0))
     F_ref = method1(TH, study_target("cylinder"), pose).force_N
     cam = offset_camera(1024, TH.alpha0_deg, BESIDE, pose.com_T)
-    img, depth_m = render_target(study_target("cylinder"), pose, cam,
-                                 depth=DepthSensor(noise_m=0.01, step_m=0.001))
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    img, depth_m = render_target(study_target("cylinder"), pose, cam, depth=DepthSensor(noise_m=0.01, step_m=0.001))
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
     assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
     assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
 
@@ -224,7 +230,7 @@ def test_missing_returns_and_mixed_pixels():
     cam, img, depth_m = render(case, BESIDE, depth=DepthSensor(min_share=0.25))
     holes = np.random.default_rng(3).random(depth_m.shape) < 0.1
     depth_m = np.where(holes, np.nan, depth_m)
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
     F_ref = analytic_force(case)
     assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
     assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
@@ -237,7 +243,7 @@ def test_range_only_states_its_model_and_an_honest_error():
     case = get_case("sphere", 10)
     cam, img, _ = render(case, BESIDE, size=512)
     z = float(((np.asarray(case.pose.com_T) - cam.t_T_cam) @ cam.R_T_from_cam)[2])
-    est = estimate_force(img, cam, TH, range_m=z)
+    est = estimate(img, cam, thruster=TH, range_m=z)
     F_ref = analytic_force(case)
     assert "range_only" in est.quality.flags
     assert any("range only" in w for w in est.warnings)
@@ -249,8 +255,7 @@ def test_a_crease_inside_the_cameras_outline_is_reached_and_flagged():
     """Cylinder case 3 seen from 0.5 m beside: the camera's outline there is the back rim
     over a band of the side 2-4 px wide, the apex's the front rim (a crease inside the
     camera's outline). Reached from the depth inside the outline: within
-    FORCE_REL_OFFSET_DEPTH (2.4e-3 while the outline's spikes took their depth along their
-    tips' own normals), flagged hidden_parts, the stated error honest."""
+    FORCE_REL_OFFSET_DEPTH, flagged hidden_parts, the stated error honest."""
     est, _ = _check_case("cylinder", 3, BESIDE, FORCE_REL_OFFSET_DEPTH)
     assert "hidden_parts" in est.quality.flags
 
@@ -258,12 +263,11 @@ def test_a_crease_inside_the_cameras_outline_is_reached_and_flagged():
 def test_a_crease_too_close_to_the_edge_for_the_depth_is_in_the_stated_error():
     """Cylinder case 3 moved to 15 m, seen from 0.5 m beside: the band of the side beyond
     the front rim is narrower than the 2 px next to the edge that the depth fits leave out,
-    so the vertices stay on the camera's outline, 4.6e-4 of |F| off. The edge's own pixels
-    show the farther surface: the stated error covers it (the true error was 6 times the
-    stated one before it did)."""
+    so the vertices stay on the camera's outline, off the apex's. The edge's own pixels
+    show the farther surface: the stated error covers it."""
     case = StudyCase("cylinder", 3, Pose((0.0, 1.0, 15.0)))
     cam, img, depth_m = render(case, BESIDE, depth=DepthSensor(noise_m=0.01, step_m=0.001))
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
     F_ref = analytic_force(case)
     assert rel_error(est.force_N, F_ref, TH) > 1e-4, "the band no longer costs force: the test cannot fail"
     assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
@@ -276,7 +280,7 @@ def test_a_crease_beyond_the_fits_window_is_reached():
     out (to REACH_SPAN_PX): within FORCE_REL_OFFSET_WIDE, the stated error honest."""
     case = get_case("cylinder", 15)
     cam, img, depth_m = render(case, (1.5, 0.0, 0.0), depth=DepthSensor(noise_m=0.01, step_m=0.001))
-    est = estimate_force(img, cam, TH, depth_m=depth_m)
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
     F_ref = analytic_force(case)
     assert rel_error(est.force_N, F_ref, TH) <= FORCE_REL_OFFSET_WIDE
     assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
@@ -309,11 +313,32 @@ def test_cli_render_then_estimate_with_depth(tmp_path):
     import sys
 
     env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "ibs_force.cli", *map(str, a)], capture_output=True,  # noqa: E731
-                                    text=True, env=env)
-    r = run("render", "--target", "sphere", "--case", "11", "--size", "512x512", "--camera-offset", "0.5,0,0",
-            "--out", tmp_path / "s.png", "--camera-out", tmp_path / "cam.json", "--depth-out", tmp_path / "d.png",
-            "--depth-step", "0.001", "--quiet")
+
+    def run(*a):
+        return subprocess.run(
+            [sys.executable, "-m", "ibs_force.cli", *map(str, a)], capture_output=True, text=True, env=env
+        )
+
+    r = run(
+        "render",
+        "--target",
+        "sphere",
+        "--case",
+        "11",
+        "--size",
+        "512x512",
+        "--camera-offset",
+        "0.5,0,0",
+        "--out",
+        tmp_path / "s.png",
+        "--camera-out",
+        tmp_path / "cam.json",
+        "--depth-out",
+        tmp_path / "d.png",
+        "--depth-step",
+        "0.001",
+        "--quiet",
+    )
     assert r.returncode == 0, r.stderr
     cam = json.loads((tmp_path / "cam.json").read_text())
     assert cam["t_T_cam"] == [0.5, 0.0, 0.0]
@@ -330,7 +355,7 @@ def test_python_api_takes_a_depth_file(tmp_path):
     """``ibs_force.estimate(image, camera, depth=PATH)`` reads the depth file itself and gives
     the same force as the array (the .npy holds float32 metres, as render writes it)."""
     import ibs_force
-    from ibs_force.estimator.io import depth_bytes
+    from ibs_force.outputs import depth_bytes
 
     case = get_case("sphere", 11)
     cam, img, depth_m = render(case, BESIDE, size=256)
@@ -348,7 +373,7 @@ def test_calibration_uncertainty_from_a_camera_away_from_the_apex():
     principal point, 1e-4 in the focal lengths, 1e-3 in k1): ``force_err_calib_N``, the
     lifted points moved at their depth, agrees with lifting the outline again through
     each sigma camera (an independent path: the depth fits, the rim's slide) to 10 %,
-    enough for a 1-sigma error (measured 0.45 % and 0.3 %), in depth and in range mode."""
+    enough for a 1-sigma error, in depth and in range mode."""
     from ibs_force.estimator.camera import Camera, intrinsics_sigma_deltas
     from ibs_force.estimator.estimate import _segments_to_f_plane
 
@@ -357,12 +382,18 @@ def test_calibration_uncertainty_from_a_camera_away_from_the_apex():
     fx, fy = cam0.K[0, 0], cam0.K[1, 1]
     cov = np.diag([(1e-4 * fx) ** 2, (1e-4 * fy) ** 2, 0.3**2, 0.3**2, 1e-3**2, 0, 0, 0, 0])
     cam = Camera(cam0.image_size, cam0.K, cam0.dist, cam0.R_T_from_cam, cam0.t_T_cam, intrinsics_cov=cov)
-    for kw in ({"depth_m": depth_m}, {"range_m": float(np.linalg.norm(np.asarray(case.pose.com_T) - cam.t_T_cam))}):
-        est = estimate_force(img, cam, TH, **kw)
+    for kw in ({"depth": depth_m}, {"range_m": float(np.linalg.norm(np.asarray(case.pose.com_T) - cam.t_T_cam))}):
+        est = estimate(img, cam, thruster=TH, **kw)
         var = np.zeros(3)
         for delta in intrinsics_sigma_deltas(cam):
-            a, b, _ = _segments_to_f_plane(cam.with_intrinsics(cam.intrinsics + delta), est.sil.P_px, est.sil.Q_px,
-                                           TH, kw.get("depth_m"), kw.get("range_m"))
+            a, b, _ = _segments_to_f_plane(
+                cam.with_intrinsics(cam.intrinsics + delta),
+                est.sil.P_px,
+                est.sil.Q_px,
+                TH,
+                kw.get("depth"),
+                kw.get("range_m"),
+            )
             var += (force_from_segments(TH, a, b, cut=True, fast=True) - est.force_N) ** 2
         ref = float(np.sqrt(var.max()))
         assert ref > 1e-4 * np.linalg.norm(est.force_N)  # the uncertainty matters here

@@ -1,37 +1,34 @@
 """The package as a user installs and imports it: one namespace, visible layers, the API."""
+
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_process
 
 import ibs_force
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _run_py(code: str, env_extra=None, cwd=None) -> subprocess.CompletedProcess:
-    env = dict(os.environ, **(env_extra or {}))
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                          cwd=cwd, timeout=300)
-
-
 def test_onboard_core_imports_no_outer_layer():
     """Every module of ibs_force.estimator, imported alone, pulls in nothing of render,
     calib, cli, the study, the tolerances or the sweeps (nor pyrender, trimesh, Dask)."""
     mods = sorted(p.stem for p in (REPO / "ibs_force" / "estimator").glob("*.py") if p.stem != "__init__")
-    code = ("import sys, importlib\n"
-            f"for m in {mods!r}: importlib.import_module('ibs_force.estimator.' + m)\n"
-            "bad = [m for m in sys.modules if m.startswith(('ibs_force.render', 'ibs_force.calib', "
-            "'ibs_force.cli', 'ibs_force.study', 'ibs_force.tolerances', 'ibs_force.sweep', 'pyrender', 'trimesh', "
-            "'dask', 'distributed', 'pyarrow'))]\n"
-            "print(bad)")
-    out = _run_py(code)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
+    code = (
+        "import sys, importlib\n"
+        f"for m in {mods!r}: importlib.import_module('ibs_force.estimator.' + m)\n"
+        "bad = [m for m in sys.modules if m.startswith(('ibs_force.render', 'ibs_force.calib', "
+        "'ibs_force.cli', 'ibs_force.study', 'ibs_force.tolerances', 'ibs_force.sweep', 'pyrender', 'trimesh', "
+        "'dask', 'distributed', 'pyarrow'))]\n"
+        "print(bad)"
+    )
+    status, out, err = run_process("-c", code)
+    assert status == 0, err
+    assert out.strip() == "[]"
 
 
 def test_unrelated_top_level_packages_named_like_ours_break_nothing(tmp_path):
@@ -40,37 +37,65 @@ def test_unrelated_top_level_packages_named_like_ours_break_nothing(tmp_path):
     for name in ("estimator", "render", "calib", "cli"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "__init__.py").write_text("raise ImportError('an unrelated package')\n")
-    code = ("import ibs_force.estimator.estimate, ibs_force.render.images, ibs_force.calib.calibrate, "
-            "ibs_force.cli.main; import ibs_force; print(ibs_force.estimate.__module__)")
-    out = _run_py(code, {"PYTHONPATH": str(tmp_path) + os.pathsep + str(REPO)}, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "ibs_force.estimator.estimate"
+    code = (
+        "import ibs_force.estimator.estimate, ibs_force.render.images, ibs_force.calib.calibrate, "
+        "ibs_force.cli.main; import ibs_force; print(ibs_force.estimate.__module__)"
+    )
+    status, out, err = run_process("-c", code, env={"PYTHONPATH": str(tmp_path) + os.pathsep + str(REPO)}, cwd=tmp_path)
+    assert status == 0, err
+    assert out.strip() == "ibs_force.estimator.estimate"
 
 
 def test_import_is_light():
     """``import ibs_force`` defers numpy, numba and OpenCV until a name is used."""
-    out = _run_py("import sys, ibs_force; print([m for m in ('numpy', 'numba', 'cv2') if m in sys.modules])")
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "[]"
+    status, out, err = run_process(
+        "-c", "import sys, ibs_force; print([m for m in ('numpy', 'numba', 'cv2') if m in sys.modules])"
+    )
+    assert status == 0, err
+    assert out.strip() == "[]"
+
+
+#: what the onboard core must not need: the render, sweep and plot extras and the command line's
+HEAVY = ("pyrender", "dask", "distributed", "pyarrow", "matplotlib", "rich", "trimesh", "shapely")
+
+
+def test_an_estimate_imports_nothing_of_the_extras(tmp_path):
+    """``import ibs_force; ibs_force.estimate(...)`` on a synthetic image (a disc) and a
+    camera file loads none of the packages of the extras (the core installs without them)."""
+    (tmp_path / "cam.json").write_text(
+        json.dumps({"image_size": [128, 128], "K": [[450.0, 0, 63.5], [0, 450.0, 63.5], [0, 0, 1]], "dist": [0] * 5})
+    )
+    code = (
+        "import sys, numpy as np, ibs_force\n"
+        "yy, xx = np.mgrid[:128, :128]\n"
+        "img = np.where((xx - 60.3) ** 2 + (yy - 70.1) ** 2 < 30**2, 200, 10).astype(np.uint8)\n"
+        f"e = ibs_force.estimate(img, {str(tmp_path / 'cam.json')!r})\n"
+        f"print(e.force_N[2] > 0, e.warnings, sorted({{m.split('.')[0] for m in sys.modules}} & set({HEAVY!r})))"
+    )
+    status, out, err = run_process("-c", code)
+    assert status == 0, err
+    assert out.split(maxsplit=1) == ["True", "[] []\n"]
 
 
 def test_the_kernels_first_call_does_not_import_scipy_linalg_and_numba_linalg_still_works():
-    """Start-up: numba's BLAS probe (an import of scipy.linalg, 0.13-0.2 s) is skipped when
+    """Start-up: numba's BLAS probe (an import of scipy.linalg) is skipped when
     a compiled kernel's first call registers numba's numpy implementations; numba's own
     linear algebra still works afterwards (its probe restored, importing scipy.linalg), and
     gives numpy's answers. (An estimate may import scipy.linalg all the same where it needs
     Owen's T from scipy.special, which imports it from scipy 1.18 on.)"""
-    code = ("import sys, numpy as np; from ibs_force.estimator._kernels import threshold_plane; "
-            "g = np.zeros((8, 8), np.uint8); g[2:5, 2:5] = 200; m = np.empty((8, 8), np.uint8); "
-            "threshold_plane(g, 100.0, 0.0, 0.0, m); print(int(m.sum()), 'scipy.linalg' in sys.modules); "
-            "import numba\n"
-            "@numba.njit\n"
-            "def f(a, M): return np.dot(M, a)\n"
-            "a = np.array([1.0, 2.0, 3.0]); M = np.array([[2.0, 1, 0], [0, 3, 1], [1, 0, 4]]); "
-            "print(bool(np.array_equal(f(a, M), M @ a)), 'scipy.linalg' in sys.modules)")
-    out = _run_py(code)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["9", "False", "True", "True"]
+    code = (
+        "import sys, numpy as np; from ibs_force.estimator._contour_kernels import threshold_plane; "
+        "g = np.zeros((8, 8), np.uint8); g[2:5, 2:5] = 200; m = np.empty((8, 8), np.uint8); "
+        "threshold_plane(g, 100.0, 0.0, 0.0, m); print(int(m.sum()), 'scipy.linalg' in sys.modules); "
+        "import numba\n"
+        "@numba.njit\n"
+        "def f(a, M): return np.dot(M, a)\n"
+        "a = np.array([1.0, 2.0, 3.0]); M = np.array([[2.0, 1, 0], [0, 3, 1], [1, 0, 4]]); "
+        "print(bool(np.array_equal(f(a, M), M @ a)), 'scipy.linalg' in sys.modules)"
+    )
+    status, out, err = run_process("-c", code)
+    assert status == 0, err
+    assert out.split() == ["9", "False", "True", "True"]
 
 
 def test_api_is_documented():
@@ -79,7 +104,7 @@ def test_api_is_documented():
         assert word in doc
     assert "estimate" in dir(ibs_force) and "Thruster" in dir(ibs_force)
     with pytest.raises(AttributeError):
-        ibs_force.no_such_name
+        _ = ibs_force.no_such_name
 
 
 def test_version_matches_the_metadata():
@@ -99,11 +124,11 @@ def test_version_matches_the_metadata():
 def test_api_estimate_from_path_and_array_agree(tmp_path):
     """The README's example: a rendered image through the API, from a file and from an
     array, gives one force; to_dict is JSON; the torque is -B x F."""
-    from ibs_force.estimator.camera import save_camera, validation_camera
-    from ibs_force.estimator.io import write_png
+    from ibs_force.estimator.camera import save_camera
+    from ibs_force.outputs import write_png
     from ibs_force.render.images import render_target
     from ibs_force.render.targets import study_target
-    from ibs_force.study import get_case
+    from ibs_force.study import get_case, validation_camera
 
     cam = validation_camera(256)
     case = get_case("cylinder", 9)
@@ -126,8 +151,12 @@ def test_repository_is_self_contained():
     outside = ("../" + "shared", "SPEC" + ".md", "SPEC" + " section")  # spelt in pieces: this file is no pointer
     bad = []
     for p in REPO.rglob("*"):
-        if p.is_file() and p.suffix in (".py", ".md", ".toml") and ".git" not in p.parts \
-                and not any(part.startswith(".venv") for part in p.parts):
+        if (
+            p.is_file()
+            and p.suffix in (".py", ".md", ".toml")
+            and ".git" not in p.parts
+            and not any(part.startswith(".venv") for part in p.parts)
+        ):
             text = p.read_text(errors="ignore")
             if any(s in text for s in outside):
                 bad.append(str(p.relative_to(REPO)))
@@ -157,23 +186,24 @@ def test_the_docs_links_lead_to_files_of_the_repository():
 
 
 #: one kernel, quick to compile, called once (its cache statistics printed)
-_ONE_KERNEL = ("import numpy as np; from ibs_force.estimator._kernels import threshold_plane as k; "
-               "m = np.empty((8, 8), np.uint8); k(np.zeros((8, 8), np.uint8), 1.0, 0.0, 0.0, m); "
-               "from ibs_force.estimator.precompile import kernels_compiled as c; "
-    "print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()), k.stats.cache_path, c())")
+_ONE_KERNEL = (
+    "import numpy as np; from ibs_force.estimator._contour_kernels import threshold_plane as k; "
+    "m = np.empty((8, 8), np.uint8); k(np.zeros((8, 8), np.uint8), 1.0, 0.0, 0.0, m); "
+    "from ibs_force.estimator.precompile import kernels_compiled as c; "
+    "print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()), k.stats.cache_path, c())"
+)
 
 
 def _one_kernel(cache_home: Path, pythonpath=None) -> list:
     """(cache hits, misses, cache folder, kernel versions compiled) of ``_ONE_KERNEL`` run with
     XDG_CACHE_HOME=cache_home."""
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
-    env["XDG_CACHE_HOME"] = str(cache_home)
+    env = {"NUMBA_CACHE_DIR": None, "XDG_CACHE_HOME": cache_home}
     if pythonpath:
-        env["PYTHONPATH"] = str(pythonpath)
-    out = subprocess.run([sys.executable, "-c", _ONE_KERNEL], capture_output=True, text=True, env=env, timeout=600,
-                         cwd=pythonpath or cache_home)  # not the repository's folder: python -c looks there first
-    assert out.returncode == 0, out.stderr
-    return out.stdout.split()
+        env["PYTHONPATH"] = pythonpath
+    # not the repository's folder: python -c looks there first
+    status, out, err = run_process("-c", _ONE_KERNEL, env=env, cwd=pythonpath or cache_home)
+    assert status == 0, err
+    return out.split()
 
 
 def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
@@ -186,12 +216,11 @@ def test_kernels_are_cached_in_the_users_cache_folder(tmp_path):
 
 def test_two_copies_of_the_package_share_the_compiled_kernels(tmp_path):
     """The cache is keyed by the kernels' content, not their path: a new clone or virtual
-    environment of the same version compiles nothing (about 40 s saved)."""
+    environment of the same version compiles nothing."""
     import shutil
 
     for name in ("a", "b"):
-        shutil.copytree(REPO / "ibs_force", tmp_path / name / "ibs_force",
-                        ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(REPO / "ibs_force", tmp_path / name / "ibs_force", ignore=shutil.ignore_patterns("__pycache__"))
     first = _one_kernel(tmp_path / "cache", tmp_path / "a")
     second = _one_kernel(tmp_path / "cache", tmp_path / "b")
     assert first[:2] == ["0", "1"] and second[:2] == ["1", "0"] and first[2] == second[2]
@@ -206,10 +235,9 @@ def test_compile_covers_every_kernel_real_frames_run():
 import json
 from dataclasses import replace
 import numpy as np
-from ibs_force.estimator import _kernels
-from ibs_force.estimator.camera import offset_camera, validation_camera
-from ibs_force.estimator.estimate import estimate_force
-from ibs_force.estimator.precompile import compile_kernels
+from ibs_force.study import offset_camera, validation_camera
+from ibs_force.estimator.estimate import estimate
+from ibs_force.estimator.precompile import compile_kernels, kernel_dispatchers
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.render.images import render_target
 from ibs_force.render.sensor import DepthSensor, Sensor
@@ -217,7 +245,7 @@ from ibs_force.render.targets import study_target
 from ibs_force.study import get_case
 
 compile_kernels()
-disp = {n: f for n, f in vars(_kernels).items() if hasattr(f, "signatures")}
+disp = kernel_dispatchers()
 before = {n: len(f.signatures) for n, f in disp.items()}
 th, case = Thruster(), get_case("sphere", 11)
 cam = validation_camera(256, th.alpha0_deg)
@@ -227,32 +255,32 @@ glow16 = render_target(sph, case.pose, cam, sensor=Sensor(psf_sigma_px=0.8, nois
 frames = [(real8, cam), (glow16, cam), (glow16.astype(np.float32) / 4095, cam),
           (np.dstack([real8] * 3), cam), (real8, replace(cam, dist=np.array([-0.05, 0.01, 0.0, 0.0, 0.0])))]
 for img, c in frames:
-    estimate_force(img, c, th)
+    estimate(img, c, thruster=th)
 cam_off = offset_camera(256, th.alpha0_deg, (0.5, 0.0, 0.0), case.pose.com_T)
 img, depth_m = render_target(sph, case.pose, cam_off, sensor=Sensor.real_camera(),
                              depth=DepthSensor(noise_m=0.01, step_m=0.001))
-estimate_force(img, cam_off, th, depth_m=depth_m)
+estimate(img, cam_off, thruster=th, depth=depth_m)
 print(json.dumps({n: len(f.signatures) - before[n] for n, f in disp.items() if len(f.signatures) > before[n]}))
 """
-    r = _run_py(code, {"PYOPENGL_PLATFORM": "egl"})
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert json.loads(r.stdout.strip().splitlines()[-1]) == {}
+    status, out, err = run_process("-c", code)
+    assert status == 0, err[-2000:]
+    assert json.loads(out.strip().splitlines()[-1]) == {}
 
 
 def test_concurrent_saves_into_the_kernels_cache_keep_every_entry(tmp_path):
     """Two processes saving one kernel's versions at once (the test controller's two
     compile steps, a Dask cluster's workers on a new machine) each keep their entry under
     its own data file: numba reads the index, takes the first free number and writes both
-    back, and without the lock (``_kernels._serialise_cache_saves``) both took number 1.
+    back, and without the lock (``_jit._serialise_cache_saves``) both took number 1.
     The window between reading and writing is widened here to make the race certain."""
     import threading
     import time
 
     from numba.core import caching
 
-    from ibs_force.estimator import _kernels
+    from ibs_force.estimator import _jit
 
-    folder = tmp_path / (_kernels.CACHE_FOLDER_PREFIX + "test")
+    folder = tmp_path / (_jit.CACHE_FOLDER_PREFIX + "test")
     folder.mkdir()
 
     class Slow(caching.IndexDataCacheFile):

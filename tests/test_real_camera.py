@@ -2,20 +2,19 @@
 and data type, edge-sensitive scenes, bad images. Each accuracy test states how much a
 0.01 px dilation of the silhouette moves its force (the quality's ``dilation_0.01px_N``),
 so that a test that could not fail is seen to be one."""
+
 import numpy as np
 import pytest
+from scenes import CAM, scene_image, scenes, study_image
 
 from ibs_force.cli.validate import naive_force
-from ibs_force.estimator.camera import validation_camera
-from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.estimate import estimate
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.render.images import render_target
 from ibs_force.render.sensor import Sensor
 from ibs_force.render.targets import method1, study_target
-from ibs_force.study import get_case, rel_error
-from ibs_force.tolerances import (DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15,
-                                  FORCE_REL_SCENE)
-from scenes import CAM, scene_image, scenes, study_image
+from ibs_force.study import get_case, rel_error, validation_camera
+from ibs_force.tolerances import DILATION_MIN, ERR_HONEST_FACTOR, FORCE_REL_IMAGE_1024, FORCE_REL_PSF15, FORCE_REL_SCENE
 
 TH = Thruster()
 #: the study's cases whose force moves most with the edges, the only two above 5e-5 of |F|
@@ -37,8 +36,10 @@ SENSORS = {
     "psf0.6": (Sensor.real_camera(seed=1), FORCE_REL_IMAGE_1024),
     "psf1.0": (Sensor(psf_sigma_px=1.0, noise=0.005, seed=2), FORCE_REL_IMAGE_1024),
     "psf1.5": (Sensor(psf_sigma_px=1.5, noise=0.005, seed=3), FORCE_REL_PSF15),
-    "bright_glow": (Sensor(psf_sigma_px=0.6, noise=0.005, background=0.3, gradient=0.2, gradient_deg=35, seed=4),
-                    FORCE_REL_IMAGE_1024),
+    "bright_glow": (
+        Sensor(psf_sigma_px=0.6, noise=0.005, background=0.3, gradient=0.2, gradient_deg=35, seed=4),
+        FORCE_REL_IMAGE_1024,
+    ),
     "motion3px": (Sensor(psf_sigma_px=0.6, noise=0.005, motion_px=3.0, motion_deg=30.0, seed=5), FORCE_REL_PSF15),
     "defocus2px": (Sensor(defocus_px=2.0, noise=0.005, seed=6), FORCE_REL_PSF15),
 }
@@ -53,7 +54,7 @@ def test_sensitive_cases_through_the_sensor(truth, name, key):
     3x its own stated 1-sigma error."""
     sensor, tol = SENSORS[name]
     img = study_image(key, sensor)
-    est = estimate_force(img, CAM, TH)
+    est = estimate(img, CAM, thruster=TH)
     ref = truth[key]
     assert _sensitivity(est, ref) >= DILATION_MIN
     err = rel_error(est.force_N, ref, TH)
@@ -71,10 +72,16 @@ def test_bit_depths_and_float_images_give_the_same_force(truth):
     is read as its 16 bits, bit for bit, and float64 as float32."""
     key = ("sphere", 11)
     hi = study_image(key, Sensor(psf_sigma_px=0.8, noise=0.005, bits=16, seed=7))
-    forms = {"16": hi, "12-in-16": (hi >> 4).astype(np.uint16), "8": (hi >> 8).astype(np.uint8),
-             "float01": hi.astype(np.float32) / 65535, "float255": hi.astype(np.float32) * (255 / 65535),
-             "int32": hi.astype(np.int32), "float64": hi.astype(np.float64) / 65535}
-    F = {k: estimate_force(v, CAM, TH) for k, v in forms.items()}
+    forms = {
+        "16": hi,
+        "12-in-16": (hi >> 4).astype(np.uint16),
+        "8": (hi >> 8).astype(np.uint8),
+        "float01": hi.astype(np.float32) / 65535,
+        "float255": hi.astype(np.float32) * (255 / 65535),
+        "int32": hi.astype(np.int32),
+        "float64": hi.astype(np.float64) / 65535,
+    }
+    F = {k: estimate(v, CAM, thruster=TH) for k, v in forms.items()}
     for k, est in F.items():
         assert rel_error(est.force_N, truth[key], TH) < FORCE_REL_IMAGE_1024, k
         assert est.warnings == [], k
@@ -92,11 +99,24 @@ def test_the_kernels_read_three_image_types_and_c_order():
 
     rng = np.random.default_rng(3)
     base = rng.integers(0, 4096, (6, 8))
-    cases = {"uint8": base.astype(np.uint8), "int32 in 0-65535": base.astype(np.int32),
-             "int64 negative": base - 2048, "uint32 beyond 16 bits": base.astype(np.uint32) << 8,
-             "float64": base / 4095.0, "bool": base > 2000, "float16": base.astype(np.float16)}
-    want = {"uint8": np.uint8, "int32 in 0-65535": np.uint16, "int64 negative": np.float32,
-            "uint32 beyond 16 bits": np.float32, "float64": np.float32, "bool": np.float32, "float16": np.float32}
+    cases = {
+        "uint8": base.astype(np.uint8),
+        "int32 in 0-65535": base.astype(np.int32),
+        "int64 negative": base - 2048,
+        "uint32 beyond 16 bits": base.astype(np.uint32) << 8,
+        "float64": base / 4095.0,
+        "bool": base > 2000,
+        "float16": base.astype(np.float16),
+    }
+    want = {
+        "uint8": np.uint8,
+        "int32 in 0-65535": np.uint16,
+        "int64 negative": np.float32,
+        "uint32 beyond 16 bits": np.float32,
+        "float64": np.float32,
+        "bool": np.float32,
+        "float16": np.float32,
+    }
     for name, img in cases.items():
         g = as_gray(img)
         assert g.dtype == want[name] and g.dtype in KERNEL_IMAGE_TYPES, name
@@ -112,11 +132,10 @@ def test_edge_sensitive_scenes(scene, psf):
     with the beam through its hole, two fragments, a back-lit face at 30 noise deviations,
     three faces of different brightness meeting the silhouette), through a real camera
     (PSF 0.6-1.2 px, 0.5 % noise, 3 % black level, 8 bits): <= 3e-4 of |F| against
-    the mesh's own projection, where a 0.01 px dilation moves the force by >= 5e-5
-    (measured 7.7e-5 to 1.5e-4); Otsu + findContours errs 5x more at least (measured
-    1.2e-3 to 6.7e-3)."""
+    the mesh's own projection, where a 0.01 px dilation moves the force by >= 5e-5;
+    Otsu + findContours errs 5x more at least."""
     img = scene_image(scene, Sensor(psf_sigma_px=psf, noise=0.005, black_level=0.03, seed=11))
-    est = estimate_force(img, CAM, TH)
+    est = estimate(img, CAM, thruster=TH)
     ref = scene.truth(TH)
     assert _sensitivity(est, ref) >= DILATION_MIN
     err = rel_error(est.force_N, ref, TH)
@@ -140,7 +159,7 @@ def test_the_stated_error_is_honest_on_noise_realisations():
             ref = method1(TH, tgt, pose).force_N
         kw = {"lighting": light} if light is not None else {}
         sensor = Sensor(psf_sigma_px=float(rng.uniform(0.6, 1.2)), noise=float(rng.uniform(0.005, 0.01)), seed=100 + i)
-        est = estimate_force(render_target(tgt, pose, CAM, sensor=sensor, face_levels=fl, **kw), CAM, TH)
+        est = estimate(render_target(tgt, pose, CAM, sensor=sensor, face_levels=fl, **kw), CAM, thruster=TH)
         ratios.append(np.max(np.abs(est.force_N - ref)) / est.force_err_N)
     assert np.mean(np.array(ratios) <= ERR_HONEST_FACTOR) >= 0.95
     # and not uselessly large: the median error is at least a tenth of the stated one
@@ -155,25 +174,25 @@ def test_27_cases_through_the_sensor(name):
     sensor, tol = SENSORS[name]
     for c in CASES:
         ref = method1(TH, study_target(c.target), c.pose).force_N
-        est = estimate_force(study_image((c.target, c.case), sensor), CAM, TH)
+        est = estimate(study_image((c.target, c.case), sensor), CAM, thruster=TH)
         assert rel_error(est.force_N, ref, TH) < tol, (c.target, c.case)
 
 
 # --- bad images: a warning or an error, never a confident wrong force --------------------
 def _flags(img):
-    return estimate_force(img, CAM, TH).quality.flags
+    return estimate(img, CAM, thruster=TH).quality.flags
 
 
 def test_uniform_white_and_grey_images_say_no_space_is_visible():
     noisy = np.random.default_rng(2).normal(200, 1.3, (1024, 1024)).clip(0, 255).astype(np.uint8)
     for img in (np.full((1024, 1024), 255, np.uint8), np.full((1024, 1024), 128, np.uint8), noisy):
-        est = estimate_force(img, CAM, TH)
+        est = estimate(img, CAM, thruster=TH)
         assert est.quality.flags == ["no_space_visible"] and len(est.warnings) == 1
 
 
 def test_pure_noise_is_not_a_target():
     img = np.random.default_rng(1).normal(60, 25, (1024, 1024)).clip(0, 255).astype(np.uint8)
-    est = estimate_force(img, CAM, TH)
+    est = estimate(img, CAM, thruster=TH)
     assert "noise_only" in est.quality.flags and not np.any(est.force_N)
 
 
@@ -197,18 +216,21 @@ def test_thin_parts_inside_the_cut_are_flagged():
 
     box = trimesh.creation.box((0.6, 0.6, 0.6))
     boom = trimesh.creation.box((2.0, 0.004, 0.004))
-    tgt = combine(Target("box", box.vertices + [0.7, 0.4, 0], box.faces, True),
-                  Target("boom", boom.vertices, boom.faces, True), name="boom")
+    tgt = combine(
+        Target("box", box.vertices + [0.7, 0.4, 0], box.faces, True),
+        Target("boom", boom.vertices, boom.faces, True),
+        name="boom",
+    )
     from ibs_force.study import Pose
 
-    est = estimate_force(render_target(tgt, Pose((0.0, 0.0, 6.0)), CAM, sensor=Sensor.real_camera()), CAM, TH)
+    est = estimate(render_target(tgt, Pose((0.0, 0.0, 6.0)), CAM, sensor=Sensor.real_camera()), CAM, thruster=TH)
     assert "thin_parts" in est.quality.flags and est.quality.thin_share > 1e-3
 
 
 def test_non_conical_beam_is_refused():
     img = np.zeros((1024, 1024), np.uint8)
     with pytest.raises(ValueError, match="conical"):
-        estimate_force(img, CAM, TH.with_(model="selfsimilar", Te_eV=3.0))
+        estimate(img, CAM, thruster=TH.with_(model="selfsimilar", Te_eV=3.0))
 
 
 def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
@@ -229,14 +251,15 @@ def test_one_render_exposed_through_several_sensors_is_each_sensors_own_image():
     assert not np.array_equal(many[0].astype(np.int64) << 8, many[1].astype(np.int64))  # two sensors, two images
     a = np.random.default_rng(0).random((60, 80, 3), dtype=np.float32)
     np.testing.assert_allclose(box_downsample(a, 4), a.reshape(15, 4, 20, 4, 3).mean(axis=(1, 3)), rtol=0, atol=3e-7)
-    np.testing.assert_allclose(box_downsample(a[..., 0], 2), a[..., 0].reshape(30, 2, 40, 2).mean(axis=(1, 3)),
-                               rtol=0, atol=3e-7)
+    np.testing.assert_allclose(
+        box_downsample(a[..., 0], 2), a[..., 0].reshape(30, 2, 40, 2).mean(axis=(1, 3)), rtol=0, atol=3e-7
+    )
     # the 8-bit colour buffer's blocks, summed in integers: interleaved, strided (R and A
     # of RGBA, flipped as the buffer is read), and at a factor whose sums exceed 16 bits
     u8 = np.random.default_rng(1).integers(0, 256, (68, 85, 4), dtype=np.uint8)
     for img, f in ((u8[:64, :80], 4), (u8[::-1, :80][:64, :, 0::3], 4), (u8[:51, :85], 17), (u8[:5, :7], 1)):
         h, w = img.shape[0] // f, img.shape[1] // f
-        mean = img[:h * f, :w * f].reshape(h, f, w, f, -1).mean(axis=(1, 3)) / 255
+        mean = img[: h * f, : w * f].reshape(h, f, w, f, -1).mean(axis=(1, 3)) / 255
         np.testing.assert_allclose(box_mean_u8(img, f), mean, rtol=0, atol=2e-7)
 
 
@@ -254,8 +277,10 @@ def test_a_colour_render_without_its_depth_is_pyrenders_own_colour():
     def scene():
         sc = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
         sc.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
-        sc.add(pyrender.IntrinsicsCamera(300.0, 300.0, 127.5, 95.5, znear=1.0, zfar=20.0),
-               pose=images.pose_gl_from_cv(np.eye(3), np.zeros(3)))
+        sc.add(
+            pyrender.IntrinsicsCamera(300.0, 300.0, 127.5, 95.5, znear=1.0, zfar=20.0),
+            pose=images.pose_gl_from_cv(np.eye(3), np.zeros(3)),
+        )
         return sc
 
     flags = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA

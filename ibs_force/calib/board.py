@@ -1,5 +1,6 @@
 """Calibration boards (chessboard, asymmetric circle grid, ChArUco): geometry, and synthetic views
 through a camera file (with its distortion)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,15 +13,13 @@ from ibs_force.estimator.frames import R_T_from_M_krylov
 TILT = 50.0  # degrees: the largest tilt of a synthetic board view about x and y
 #: share of the image width a synthetic board view (margin included) fills, and the span of
 #: its centre as a share of the image: views near the corners, and boards that fill the
-#: view, are what separate the tangential terms from the principal point (9 x 6 corners,
-#: 20 views at 1280 x 960: the principal point's sigma 0.29-0.35 px with 40-80 % of the
-#: width and the centre in the middle 70 %, 0.12-0.17 px with these)
+#: view, are what separate the tangential terms from the principal point (the wider the
+#: spread, the smaller the principal point's sigma)
 FILL = (0.6, 0.95)
 CENTRE_SPAN = (0.1, 0.9)
 #: views are rendered at this many times the resolution: a real sensor integrates the
-#: light over each pixel's area, and 2 x 2 samples per pixel quantise an edge's coverage
-#: in quarters (chessboard corners against the truth, PSF 0.6 px, 0.5 % noise, 8 bits:
-#: 0.019 px RMS at 2, 0.014 at 4, 0.013 at 8)
+#: light over each pixel's area, and N x N samples per pixel quantise an edge's coverage
+#: in steps of 1 / N^2, which biases the corners; more samples cost render time
 BOARD_SUPERSAMPLE = 4
 
 
@@ -55,8 +54,10 @@ class Board:
 
     def __post_init__(self):
         if self.cols < 2 or self.rows < 2 or not (self.square > 0 and np.isfinite(self.square)):
-            raise ValueError(f"board needs at least 2 x 2 inner corners and a positive square, "
-                             f"got {self.cols} x {self.rows}, {self.square}")
+            raise ValueError(
+                f"board needs at least 2 x 2 inner corners and a positive square, "
+                f"got {self.cols} x {self.rows}, {self.square}"
+            )
         if self.pattern not in PATTERNS:
             raise ValueError(f"board pattern must be one of {PATTERNS}, got {self.pattern!r}")
 
@@ -137,9 +138,9 @@ class Board:
 
 
 def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
-    """n poses (R_cam_from_B (3, 3), t_cam_B (3,)) that show the whole board inside the
-    image: tilted up to TILT degrees, filling 40-80 % of the width, centred anywhere in the
-    middle 70 % of the image (what a careful calibration session does)."""
+    """n poses (R_cam_from_B (3, 3), t_cam_B (3,) metres) that show the whole board inside
+    the image: tilted up to TILT degrees, filling a share FILL of the width, centred anywhere
+    in the span CENTRE_SPAN of the image (what a careful calibration session does)."""
     import cv2
 
     rng = np.random.default_rng(seed)
@@ -163,7 +164,7 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
         uv_c = np.array([rng.uniform(*CENTRE_SPAN) * w, rng.uniform(*CENTRE_SPAN) * h])
         ray = np.linalg.solve(cam.K, np.r_[uv_c, 1.0])
         t = ray / np.linalg.norm(ray) * dist - R @ centre_B
-        pts = (outline_B @ R.T + t)
+        pts = outline_B @ R.T + t
         if np.any(pts[:, 2] <= 0.05):
             continue
         uv, _ = cv2.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
@@ -173,8 +174,9 @@ def random_board_poses(board: Board, cam: Camera, n: int, seed: int = 0):
     return poses
 
 
-def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = BOARD_SUPERSAMPLE,
-                       sensor=None):
+def render_board_views(
+    board: Board, cam: Camera, n: int, seed: int = 0, supersample: int = BOARD_SUPERSAMPLE, sensor=None
+):
     """n grey views (h, w) of the board through ``cam`` (distortion included) and a
     sensor (``ibs_force.render.sensor.Sensor``; default sharp, 8 bits, black level 8 %),
     and their poses. Each view's noise has its own seed drawn from ``seed``."""
@@ -192,9 +194,14 @@ def render_board_views(board: Board, cam: Camera, n: int, seed: int = 0, supersa
     rng = np.random.default_rng(seed + 1)
     for R, t in poses:
         V = V_B @ R.T + t
-        img = render_image(V, F, cam0, supersample=supersample,
-                           lighting=Lighting(level=0.85),
-                           sensor=replace(sensor, seed=int(rng.integers(1 << 30))),
-                           face_levels=L)
+        img = render_image(
+            V,
+            F,
+            cam0,
+            supersample=supersample,
+            lighting=Lighting(level=0.85),
+            sensor=replace(sensor, seed=int(rng.integers(1 << 30))),
+            face_levels=L,
+        )
         views.append(img)
     return views, poses

@@ -1,4 +1,5 @@
 """``ibs-force bench``: timings, each set against a baseline measured in the same run."""
+
 from __future__ import annotations
 
 import time
@@ -28,13 +29,85 @@ def resample_closed(xy: np.ndarray, n: int) -> np.ndarray:
 #: the bench's distorted lens: k1, k2, p1, p2, k3
 LENS_DIST = (-0.2, 0.05, 4e-4, -3e-4, 0.0)
 
+#: each ratio the bench reports: its key -> (the figure measured, the same run's baseline)
+RATIOS = {
+    "method3_exact_over_grid": ("method3_exact_us", "method3_grid_I20_us"),
+    "estimate_over_naive": ("estimate_1024_ms", "naive_contour_1024_ms"),
+    "offset_over_apex": ("estimate_offset_depth_ms", "estimate_1024_ms"),
+    "startup_over_numpy": ("startup_s", "python_numpy_startup_s"),
+    "silhouette_90k_over_all_faces": ("silhouette_90k_s", "silhouette_90k_all_faces_s"),
+    "sweep_speedup": ("sweep_1_workers_s", "sweep_2_workers_s"),
+}
+
+#: the human table's rows of ``bench --sweep``: (key, what, unit, note)
+SWEEP_ROWS = [
+    ("sweep_1_workers_s", "a 200-task sweep (27 cases, 512 px), 1 Dask worker", "s", "baseline"),
+    ("sweep_2_workers_s", "  the same on 2 workers", "s", ""),
+    ("sweep_speedup", "  1 worker / 2 workers", "", "must be >= 1.7"),
+    ("sweep_rows_identical", "  the same rows (1: yes)", "", "must be 1"),
+]
+
+
+def ratio(out: dict, key: str) -> float:
+    """The ratio ``key`` of ``RATIOS`` from the figures in ``out``."""
+    num, den = RATIOS[key]
+    return out[num] / out[den]
+
+
+#: the human table's rows: (key, what, unit, note); a figure --quick leaves out is skipped
+ROWS = [
+    ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
+    ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
+    ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
+    ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
+    ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
+    ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
+    ("estimate_1024_segmentation_ms", "  segmentation (levels)", "ms", ""),
+    ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
+    ("estimate_1024_projection_ms", "  onto the f-plane, method 3 and the edge sensitivities (one pass)", "ms", ""),
+    ("estimate_1024_integration_ms", "  the exact formula for segments near the beam's axis", "ms", ""),
+    (
+        "estimate_1024_real_ms",
+        "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)",
+        "ms",
+        "must be <= 2 ms",
+    ),
+    ("estimate_1024_lens_ms", "  and through a distorted lens (k1 -0.2, tangential 4e-4)", "ms", ""),
+    ("estimate_page_faults_per_frame", "  page faults per frame (glibc keeps the buffers)", "", ""),
+    ("estimate_offset_depth_ms", "a camera 0.5 m beside the apex with its depth image (sphere case 11)", "ms", ""),
+    ("estimate_offset_range_ms", "  the same with one range", "ms", ""),
+    ("offset_over_apex", "  depth image / image at the apex", "", ""),
+    ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
+    (
+        "stream_ms_per_frame",
+        "a stream of real-camera frames in one process, per frame beyond decoding",
+        "ms",
+        "goal <= 3 ms",
+    ),
+    ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
+    ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
+    ("startup_over_numpy", "  estimate / baseline", "", ""),
+    ("estimate_over_naive", "estimate / baseline", "", ""),
+    (
+        "silhouette_90k_s",
+        "truth's silhouette of a 90 k-face torus (faces at fold edges; 7 k with --quick)",
+        "s",
+        "",
+    ),
+    ("silhouette_90k_all_faces_s", "  baseline: the union of every projected face", "s", "baseline"),
+    ("silhouette_90k_over_all_faces", "  silhouette / baseline", "", "must be < 1"),
+    ("silhouette_1M_s", "truth's silhouette of a 1 M-face torus", "s", "goal <= 20 s"),
+    ("silhouette_1M_peak_GB", "  peak memory of its process (after the 90 k runs)", "GB", "goal <= 4 GB"),
+    ("truth_1M_s", "truth (methods 1 and 3) on the 1 M-face torus", "s", "goal <= 20 s"),
+    ("truth_1M_peak_GB", "  peak memory of the process so far", "GB", "goal <= 4 GB"),
+]
+
 
 def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     from ibs_force.estimator.method3 import force_exact, force_grid
-    from ibs_force.study import get_case, study_silhouette_f
     from ibs_force.estimator.thruster import Thruster
-    from ibs_force.study import rel_error
     from ibs_force.render.targets import method1, study_target
+    from ibs_force.study import get_case, rel_error, study_silhouette_f
 
     if quick:
         repeat = max(5, repeat // 20)
@@ -44,7 +117,7 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     out: dict = {}
     out["method3_exact_us"] = 1e6 * _median_time(lambda: force_exact(th, [contour]), repeat)
     out["method3_grid_I20_us"] = 1e6 * _median_time(lambda: force_grid(th, [contour], 20), repeat)
-    out["method3_exact_over_grid"] = out["method3_exact_us"] / out["method3_grid_I20_us"]
+    out["method3_exact_over_grid"] = ratio(out, "method3_exact_over_grid")
 
     def m1():
         return method1(th, study_target("cylinder"), case.pose)
@@ -54,40 +127,7 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
     out.update(bench_estimate(th, repeat))
     out.update(bench_silhouette(th, quick))
-    out["_rows"] = [
-        ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
-        ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
-        ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
-        ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
-        ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
-        ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
-        ("estimate_1024_segmentation_ms", "  segmentation (levels)", "ms", ""),
-        ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
-        ("estimate_1024_projection_ms", "  onto the f-plane, method 3 and the edge sensitivities (one pass)", "ms", ""),
-        ("estimate_1024_integration_ms", "  the exact formula for segments near the beam's axis", "ms", ""),
-        ("estimate_1024_real_ms", "  the same frame through a real camera (PSF 0.6 px, 0.5 % noise)", "ms",
-         "must be <= 2 ms"),
-        ("estimate_1024_lens_ms", "  and through a distorted lens (k1 -0.2, tangential 4e-4)", "ms", ""),
-        ("estimate_page_faults_per_frame", "  page faults per frame (glibc keeps the buffers)", "", ""),
-        ("estimate_offset_depth_ms", "a camera 0.5 m beside the apex with its depth image (sphere case 11)", "ms", ""),
-        ("estimate_offset_range_ms", "  the same with one range", "ms", ""),
-        ("offset_over_apex", "  depth image / image at the apex", "", ""),
-        ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
-        ("stream_ms_per_frame", "a stream of real-camera frames in one process, per frame beyond decoding", "ms",
-         "goal <= 3 ms"),
-        ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
-        ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
-        ("startup_over_numpy", "  estimate / baseline", "", ""),
-        ("estimate_over_naive", "estimate / baseline", "", ""),
-        ("silhouette_90k_s", "truth's silhouette of a 90 k-face torus (faces at fold edges; 7 k with --quick)", "s",
-         ""),
-        ("silhouette_90k_all_faces_s", "  baseline: the union of every projected face", "s", "baseline"),
-        ("silhouette_90k_over_all_faces", "  silhouette / baseline", "", "must be < 1"),
-        ("silhouette_1M_s", "truth's silhouette of a 1 M-face torus", "s", "goal <= 20 s"),
-        ("silhouette_1M_peak_GB", "  peak memory of its process (after the 90 k runs)", "GB", "goal <= 4 GB"),
-        ("truth_1M_s", "truth (methods 1 and 3) on the 1 M-face torus", "s", "goal <= 20 s"),
-        ("truth_1M_peak_GB", "  peak memory of the process so far", "GB", "goal <= 4 GB"),
-    ]
+    out["_rows"] = list(ROWS)
     return out
 
 
@@ -113,7 +153,7 @@ def bench_silhouette(th, quick: bool = False) -> dict:
     xy, F = projected(120 if quick else 300)  # 7 k faces with --quick, else 90 k
     out["silhouette_90k_s"] = _median_time(lambda: projected_union(xy, F), 1 if quick else 3)
     out["silhouette_90k_all_faces_s"] = _median_time(lambda: shapely.unary_union(shapely.polygons(xy[F])), 1)
-    out["silhouette_90k_over_all_faces"] = out["silhouette_90k_s"] / out["silhouette_90k_all_faces_s"]
+    out["silhouette_90k_over_all_faces"] = ratio(out, "silhouette_90k_over_all_faces")
     if not quick:
         xy, F = projected(1000)
         out["silhouette_1M_s"] = _median_time(lambda: projected_union(xy, F), 1)
@@ -133,34 +173,38 @@ def bench_estimate(th, repeat: int) -> dict:
     OpenCV contour on the same frame as the baseline."""
     import cv2
 
-    from ibs_force.estimator.camera import validation_camera
-    from ibs_force.estimator.estimate import estimate_force
-    from ibs_force.study import get_case
+    from ibs_force.estimator.estimate import estimate
     from ibs_force.render.images import render_exposures, render_target
     from ibs_force.render.sensor import Sensor
     from ibs_force.render.targets import study_target
+    from ibs_force.study import get_case, validation_camera
 
     cam = validation_camera(1024)
     case = get_case("cylinder", 9)
     n_stream = 8 if repeat >= 100 else 2  # the stream's noise draws
     # one render: sharp, through a real camera, and the stream's frames
-    img, real, *frames = render_exposures(study_target("cylinder"), case.pose, cam,
-                                          [Sensor(), Sensor.real_camera(),
-                                           *(Sensor.real_camera(seed=k) for k in range(n_stream))])
+    img, real, *frames = render_exposures(
+        study_target("cylinder"),
+        case.pose,
+        cam,
+        [Sensor(), Sensor.real_camera(), *(Sensor.real_camera(seed=k) for k in range(n_stream))],
+    )
     import resource
 
-    estimate_force(img, cam, th)  # compile / load the kernels
+    estimate(img, cam, thruster=th)  # compile / load the kernels
     stages: dict = {}
     totals = []
     faults0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(repeat):
         t0 = time.perf_counter()
-        est = estimate_force(img, cam, th)
+        est = estimate(img, cam, thruster=th)
         totals.append(time.perf_counter() - t0)
         for k, v in est.timings_ms.items():
             stages.setdefault(k, []).append(v)
-    out = {"estimate_1024_ms": 1e3 * float(np.median(totals)),
-           "estimate_page_faults_per_frame": (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / repeat}
+    out = {
+        "estimate_1024_ms": 1e3 * float(np.median(totals)),
+        "estimate_page_faults_per_frame": (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults0) / repeat,
+    }
     for k, v in stages.items():
         out[f"estimate_1024_{k}_ms"] = float(np.median(v))
     thr = est.sil.levels.threshold
@@ -170,15 +214,15 @@ def bench_estimate(th, repeat: int) -> dict:
         cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
 
     out["naive_contour_1024_ms"] = 1e3 * _median_time(naive, repeat)
-    out["estimate_over_naive"] = out["estimate_1024_ms"] / out["naive_contour_1024_ms"]
-    out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate_force(real, cam, th), repeat)
+    out["estimate_over_naive"] = ratio(out, "estimate_over_naive")
+    out["estimate_1024_real_ms"] = 1e3 * _median_time(lambda: estimate(real, cam, thruster=th), repeat)
     from dataclasses import replace
 
     lens = replace(cam, dist=np.array(LENS_DIST))
     seen = render_target(study_target("cylinder"), case.pose, lens, sensor=Sensor.real_camera())
-    out["estimate_1024_lens_ms"] = 1e3 * _median_time(lambda: estimate_force(seen, lens, th), repeat)
+    out["estimate_1024_lens_ms"] = 1e3 * _median_time(lambda: estimate(seen, lens, thruster=th), repeat)
     out.update(bench_offset(th, max(5, repeat // 10)))
-    out["offset_over_apex"] = out["estimate_offset_depth_ms"] / out["estimate_1024_ms"]
+    out["offset_over_apex"] = ratio(out, "offset_over_apex")
     out.update(bench_stream(th, cam, frames, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
 
@@ -186,18 +230,19 @@ def bench_estimate(th, repeat: int) -> dict:
 def bench_offset(th, repeat: int) -> dict:
     """A camera 0.5 m beside the apex (sphere case 11, 1024 px) with its depth image, and
     with one range: image to force, ms."""
-    from ibs_force.estimator.camera import offset_camera
-    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.estimator.estimate import estimate
     from ibs_force.render.images import render_target
     from ibs_force.render.sensor import DepthSensor
     from ibs_force.render.targets import study_target
-    from ibs_force.study import get_case
+    from ibs_force.study import get_case, offset_camera
 
     case = get_case("sphere", 11)
     cam = offset_camera(1024, th.alpha0_deg, (0.5, 0.0, 0.0), case.pose.com_T)
     img, depth_m = render_target(study_target("sphere"), case.pose, cam, depth=DepthSensor())
-    return {"estimate_offset_depth_ms": 1e3 * _median_time(lambda: estimate_force(img, cam, th, depth_m=depth_m), repeat),
-            "estimate_offset_range_ms": 1e3 * _median_time(lambda: estimate_force(img, cam, th, range_m=5.0), repeat)}
+    return {
+        "estimate_offset_depth_ms": 1e3 * _median_time(lambda: estimate(img, cam, thruster=th, depth=depth_m), repeat),
+        "estimate_offset_range_ms": 1e3 * _median_time(lambda: estimate(img, cam, thruster=th, range_m=5.0), repeat),
+    }
 
 
 def bench_stream(th, cam, frames: list, n_frames: int, quick: bool = False) -> dict:
@@ -213,7 +258,7 @@ def bench_stream(th, cam, frames: list, n_frames: int, quick: bool = False) -> d
 
     from ibs_force.cli import stream
     from ibs_force.estimator.camera import save_camera
-    from ibs_force.estimator.io import write_png
+    from ibs_force.outputs import write_png
 
     feed = ((k, "memory", None, frames[k % len(frames)]) for k in range(n_frames))
     t0 = time.perf_counter()
@@ -232,10 +277,11 @@ def bench_stream(th, cam, frames: list, n_frames: int, quick: bool = False) -> d
                 ts.append(time.perf_counter() - t0)
             return float(np.median(ts))
 
-        out["startup_s"] = wall([sys.executable, "-m", "ibs_force.cli", "estimate", str(img), "--camera", str(cam_file),
-                                 "--json"])
+        out["startup_s"] = wall(
+            [sys.executable, "-m", "ibs_force.cli", "estimate", str(img), "--camera", str(cam_file), "--json"]
+        )
         out["python_numpy_startup_s"] = wall([sys.executable, "-c", "import numpy"])
-    out["startup_over_numpy"] = out["startup_s"] / out["python_numpy_startup_s"]
+    out["startup_over_numpy"] = ratio(out, "startup_over_numpy")
     return out
 
 
@@ -261,10 +307,11 @@ def bench_sweep(n_tasks: int = 200) -> dict:
     from pathlib import Path
 
     from ibs_force import sweep
+    from ibs_force.outputs import atomic_write
 
     with tempfile.TemporaryDirectory() as d:
         spec_file = Path(d) / "bench.toml"
-        spec_file.write_text(SWEEP_BENCH)
+        atomic_write(spec_file, SWEEP_BENCH.encode())
         tasks = sweep.expand_tasks(sweep.load_sweep(spec_file))[:n_tasks]
         out, rows = {"sweep_tasks": len(tasks)}, {}
         for n in (1, 2):
@@ -274,7 +321,8 @@ def bench_sweep(n_tasks: int = 200) -> dict:
                 out[f"sweep_{n}_workers_s"] = info["seconds"]
                 rows[n] = sweep.collect(parts, tasks).to_pylist()
         keep = lambda r: {k: v for k, v in r.items() if not k.endswith("_s") and k != "estimate_ms"}  # noqa: E731
-        out["sweep_speedup"] = out["sweep_1_workers_s"] / out["sweep_2_workers_s"]
-        out["sweep_rows_identical"] = float(all(keep(a) == keep(b) for a, b in zip(rows[1], rows[2]))
-                                            and len(rows[1]) == len(rows[2]) == len(tasks))
+        out["sweep_speedup"] = ratio(out, "sweep_speedup")
+        out["sweep_rows_identical"] = float(
+            all(keep(a) == keep(b) for a, b in zip(rows[1], rows[2])) and len(rows[1]) == len(rows[2]) == len(tasks)
+        )
     return out

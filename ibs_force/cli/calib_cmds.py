@@ -1,4 +1,5 @@
 """Subcommands of the camera: calibrate, render-board, camera."""
+
 from __future__ import annotations
 
 import os
@@ -27,11 +28,14 @@ def _board(args):
 def cmd_calibrate(args) -> int:
     from rich.progress import Progress
 
-    from ibs_force.calib.calibrate import TANGENTIAL_CHI2, calibrate_images, residuals_png
+    from ibs_force.calib.calibrate import calibrate_images
+    from ibs_force.calib.plot import residuals_png
+    from ibs_force.calib.selection import TANGENTIAL_CHI2
+    from ibs_force.cli.common import console
     from ibs_force.estimator.camera import INTRINSIC_NAMES, camera_bytes
     from ibs_force.estimator.contour import as_gray
-    from ibs_force.estimator.io import check_output_path, read_image, write_all
-    from ibs_force.cli.common import console
+    from ibs_force.estimator.io import read_image
+    from ibs_force.outputs import check_output_path, write_all
 
     board = _board(args)
     check_output_path(args.output, "-o", args.images)
@@ -47,12 +51,13 @@ def cmd_calibrate(args) -> int:
             unreadable[p] = str(exc)
     if len(images) < 3:
         why = "; ".join(unreadable.values()) if unreadable else "give at least 3 views of the board"
-        raise UserError(f"only {len(images)} readable image(s) of {len(args.images)}; calibration needs at least 3 "
-                        f"({why})")
+        raise UserError(
+            f"only {len(images)} readable image(s) of {len(args.images)}; calibration needs at least 3 ({why})"
+        )
     with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("finding corners", total=len(images))
         cal = calibrate_images(images, board, args.model, args.refinement, progress=lambda: prog.advance(task))
-    for p, why in unreadable.items():
+    for why in unreadable.values():
         print(f"warning: not used: {why}", file=sys.stderr)
     outputs = {args.output: camera_bytes(cal.camera)}
     if args.plot is not None:
@@ -62,16 +67,20 @@ def cmd_calibrate(args) -> int:
         print_json(cal.to_json())
         return 0
     con = console()
-    con.print(f"wrote {args.output}: {len(cal.per_image_px)} views, RMS reprojection error {cal.rms_px:.4f} px "
-              f"(model {cal.model}, corners {cal.refinement})")
+    con.print(
+        f"wrote {args.output}: {len(cal.per_image_px)} views, RMS reprojection error {cal.rms_px:.4f} px "
+        f"(model {cal.model}, corners {cal.refinement})"
+    )
     if cal.evidence:
         con.print("  held-out RMS reprojection error (px), the choice's evidence:")
         for (m, r), v in cal.evidence.items():
             mark = "  <- used" if (m, r) == (cal.model, cal.refinement) else ""
             con.print(f"    {m:8s} {r:8s} {v:.4f}{mark}")
     if cal.tangential_chi2 is not None:
-        con.print(f"  tangential terms in a full fit: chi-square {cal.tangential_chi2:.1f} (2 dof; kept beyond "
-                  f"{TANGENTIAL_CHI2:g})")
+        con.print(
+            f"  tangential terms in a full fit: chi-square {cal.tangential_chi2:.1f} (2 dof; kept beyond "
+            f"{TANGENTIAL_CHI2:g})"
+        )
     std = cal.std()
     for n, v in zip(INTRINSIC_NAMES, cal.camera.intrinsics):
         if n in std:
@@ -89,9 +98,9 @@ def cmd_render_board(args) -> int:
     from pathlib import Path
 
     from ibs_force.calib.board import render_board_views
-    from ibs_force.estimator.camera import load_camera
     from ibs_force.cli.common import _check_int, sensor_from_args
-    from ibs_force.estimator.io import check_output_path, png_bytes, write_all
+    from ibs_force.estimator.camera import load_camera
+    from ibs_force.outputs import check_output_path, png_bytes, write_all
 
     _check_int(args.n, 1, 500, "-n")
     _check_int(args.supersample, 1, 8, "--supersample")
@@ -124,10 +133,10 @@ def cmd_render_board(args) -> int:
 
 
 def cmd_camera(args) -> int:
-    from ibs_force.estimator.camera import camera_from_fov, save_camera
-    from ibs_force.estimator.io import check_output_path
     from ibs_force.cli.common import _floats
     from ibs_force.cli.image_cmds import _size
+    from ibs_force.estimator.camera import camera_from_fov, save_camera
+    from ibs_force.outputs import check_output_path
 
     check_output_path(args.output, "-o")
     w, h = _size(args.size)
@@ -145,30 +154,48 @@ def cmd_camera(args) -> int:
 
 
 def add_pattern_options(p) -> None:
-    p.add_argument("--pattern", choices=("chessboard", "acircles", "charuco"), default="chessboard",
-                   help="chessboard (default); acircles: OpenCV's asymmetric circle grid (most accurate principal "
-                        "point); charuco: a chessboard with ArUco markers (views showing part of it count)")
-    p.add_argument("--board", default="9x6",
-                   help="COLSxROWS: inner corners (chessboard, charuco) or circles (acircles, e.g. 4x11), default 9x6")
-    p.add_argument("--square", type=float, default=0.03,
-                   help="square side, metres (acircles: the row spacing; along a row circles are 2 apart), "
-                        "default 0.03")
+    p.add_argument(
+        "--pattern",
+        choices=("chessboard", "acircles", "charuco"),
+        default="chessboard",
+        help="chessboard (default); acircles: OpenCV's asymmetric circle grid (most accurate principal "
+        "point); charuco: a chessboard with ArUco markers (views showing part of it count)",
+    )
+    p.add_argument(
+        "--board",
+        default="9x6",
+        help="COLSxROWS: inner corners (chessboard, charuco) or circles (acircles, e.g. 4x11), default 9x6",
+    )
+    p.add_argument(
+        "--square",
+        type=float,
+        default=0.03,
+        help="square side, metres (acircles: the row spacing; along a row circles are 2 apart), default 0.03",
+    )
 
 
 def add_parsers(sub) -> None:
     from ibs_force.calib.board import BOARD_SUPERSAMPLE
-    from ibs_force.calib.calibrate import REFINEMENTS
+    from ibs_force.calib.corners import REFINEMENTS
     from ibs_force.cli.common import add_sensor_options
 
     p = sub.add_parser("calibrate", help="camera file from views of a calibration board")
     p.add_argument("images", nargs="+", help="board photos or renders (at least 3 usable views)")
     add_pattern_options(p)
-    p.add_argument("--model", choices=("auto", "radial", "full", "rational"), default="auto",
-                   help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
-                        "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)")
-    p.add_argument("--refinement", choices=("auto", *REFINEMENTS), default="auto",
-                   help="corner refinement: auto (default) picks by held-out error; fitted: a blurred corner "
-                        "fitted to the pixels; smoothed: cornerSubPix on a smoothed copy; plain: on the image itself")
+    p.add_argument(
+        "--model",
+        choices=("auto", "radial", "full", "rational"),
+        default="auto",
+        help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
+        "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)",
+    )
+    p.add_argument(
+        "--refinement",
+        choices=("auto", *REFINEMENTS),
+        default="auto",
+        help="corner refinement: auto (default) picks by held-out error; fitted: a blurred corner "
+        "fitted to the pixels; smoothed: cornerSubPix on a smoothed copy; plain: on the image itself",
+    )
     p.add_argument("-o", "--output", required=True, help="camera file (JSON) to write")
     p.add_argument("--plot", default=None, help="PNG of the reprojection residuals")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -179,8 +206,12 @@ def add_parsers(sub) -> None:
     p.add_argument("-n", type=int, default=20, help="number of views (default 20)")
     p.add_argument("--out", required=True, help="folder for board_NN.png")
     add_pattern_options(p)
-    p.add_argument("--supersample", type=int, default=BOARD_SUPERSAMPLE,
-                   help=f"render at N times the resolution (default {BOARD_SUPERSAMPLE})")
+    p.add_argument(
+        "--supersample",
+        type=int,
+        default=BOARD_SUPERSAMPLE,
+        help=f"render at N times the resolution (default {BOARD_SUPERSAMPLE})",
+    )
     add_sensor_options(p)
     p.set_defaults(func=cmd_render_board)
 

@@ -1,9 +1,11 @@
-"""Helpers shared by the subcommands: option parsing into the library's types, the console."""
+"""Helpers shared by the subcommands: option parsing into the library's types; the console
+(``cli.console``)."""
+
 from __future__ import annotations
 
 import math
-import sys
 
+from ibs_force.cli.console import console  # noqa: F401 (the subcommands' console, here for their imports)
 from ibs_force.cli.errors import UserError
 
 
@@ -36,8 +38,10 @@ def print_json(obj) -> None:
     try:
         text = json.dumps(obj, allow_nan=False)
     except ValueError:
-        raise UserError("the result is not finite (NaN or infinity): a parameter or the camera file is out of "
-                        "the range the models hold for") from None
+        raise UserError(
+            "the result is not finite (NaN or infinity): a parameter or the camera file is out of "
+            "the range the models hold for"
+        ) from None
     print(text)
 
 
@@ -64,16 +68,12 @@ def thruster_from_args(args, **overrides):
 
 
 def add_beam_options(p):
-    p.add_argument("--set", action="append", metavar="NAME=VALUE",
-                   help="change a thruster parameter (R0, m_ion, n0, u0, alpha0_deg, C, Te_eV, f)")
-
-
-def console(stderr: bool = False):
-    from rich.console import Console
-
-    stream = sys.stderr if stderr else sys.stdout
-    return Console(stderr=stderr, highlight=False, soft_wrap=True,
-                   width=None if stream.isatty() else 140)
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="change a thruster parameter (R0, m_ion, n0, u0, alpha0_deg, C, Te_eV, f)",
+    )
 
 
 def add_target_options(p) -> None:
@@ -81,11 +81,22 @@ def add_target_options(p) -> None:
     p.add_argument("--case", type=int, default=None, help="the study's case number (cylinder 1-15, sphere 1-12)")
     p.add_argument("--com", default=None, help="CoM in T, metres: x,y,z")
     p.add_argument("--angles", default=None, help="Krylov angles theta,phi,psi in degrees")
-    p.add_argument("--com-mesh", default=None, help="the CoM in the mesh file's coordinates (default: its centre of mass)")
-    p.add_argument("--units", choices=("m", "cm", "mm", "in", "ft"), default="m",
-                   help="length unit of the mesh file's coordinates (default m)")
-    p.add_argument("--scale", type=float, default=None, metavar="M_PER_UNIT",
-                   help="metres per unit of the mesh file, instead of --units")
+    p.add_argument(
+        "--com-mesh", default=None, help="the CoM in the mesh file's coordinates (default: its centre of mass)"
+    )
+    p.add_argument(
+        "--units",
+        choices=("m", "cm", "mm", "in", "ft"),
+        default="m",
+        help="length unit of the mesh file's coordinates (default m)",
+    )
+    p.add_argument(
+        "--scale",
+        type=float,
+        default=None,
+        metavar="M_PER_UNIT",
+        help="metres per unit of the mesh file, instead of --units",
+    )
 
 
 def target_from_args(args):
@@ -111,21 +122,47 @@ def target_from_args(args):
 def add_sensor_options(p, default_bits: int = 8) -> None:
     """The sensor model's options (``ibs_force.render.sensor.Sensor``), shared by render,
     render-board and validate. The defaults are sharp and dark."""
-    g = p.add_argument_group("camera sensor and optics (defaults: sharp, dark, noise-free; "
-                             "a real camera: --psf 0.6 --noise 0.005 --black-level 0.03)")
+    g = p.add_argument_group(
+        "camera sensor and optics (defaults: sharp, dark, noise-free; "
+        "a real camera: --psf 0.6 --noise 0.005 --black-level 0.03)"
+    )
     g.add_argument("--psf", type=float, default=0.0, metavar="SIGMA", help="Gaussian optics blur, sigma in pixels")
     g.add_argument("--defocus", type=float, default=0.0, metavar="RADIUS", help="defocus disc, radius in pixels")
-    g.add_argument("--motion", default=None, metavar="LENGTH,ANGLE",
-                   help="linear motion smear: length in pixels, direction in degrees from +u towards +v")
-    g.add_argument("--background", type=float, default=0.0, metavar="LEVEL",
-                   help="space's level behind the target, fraction of full scale (stray light, Earth glow)")
-    g.add_argument("--gradient", type=float, default=0.0, metavar="G",
-                   help="linear glow across the frame: the space level changes by G (fraction of full scale) corner to corner")
+    g.add_argument(
+        "--motion",
+        default=None,
+        metavar="LENGTH,ANGLE",
+        help="linear motion smear: length in pixels, direction in degrees from +u towards +v",
+    )
+    g.add_argument(
+        "--background",
+        type=float,
+        default=0.0,
+        metavar="LEVEL",
+        help="space's level behind the target, fraction of full scale (stray light, Earth glow)",
+    )
+    g.add_argument(
+        "--gradient",
+        type=float,
+        default=0.0,
+        metavar="G",
+        help="linear glow across the frame: the space level changes by G (fraction of full scale) corner to corner",
+    )
     g.add_argument("--noise", type=float, default=0.0, help="read noise sigma, fraction of full scale")
-    g.add_argument("--black-level", type=float, default=None, metavar="LEVEL",
-                   help="sensor offset, fraction of full scale (default max(0.02, 4 x noise))")
-    g.add_argument("--bits", type=int, choices=(8, 12, 16), default=default_bits,
-                   help=f"8 (uint8 PNG), 12 (12-bit data in a 16-bit PNG) or 16 (default {default_bits})")
+    g.add_argument(
+        "--black-level",
+        type=float,
+        default=None,
+        metavar="LEVEL",
+        help="sensor offset, fraction of full scale (default max(0.02, 4 x noise))",
+    )
+    g.add_argument(
+        "--bits",
+        type=int,
+        choices=(8, 12, 16),
+        default=default_bits,
+        help=f"8 (uint8 PNG), 12 (12-bit data in a 16-bit PNG) or 16 (default {default_bits})",
+    )
     g.add_argument("--seed", type=int, default=0, help="noise seed")
 
 
@@ -133,9 +170,16 @@ def sensor_from_args(args, **overrides):
     """A ``Sensor`` from the options of ``add_sensor_options``."""
     from ibs_force.render.sensor import Sensor
 
-    kw = {"psf_sigma_px": args.psf, "defocus_px": args.defocus, "background": args.background,
-          "gradient": args.gradient, "noise": args.noise, "black_level": args.black_level,
-          "bits": args.bits, "seed": args.seed}
+    kw = {
+        "psf_sigma_px": args.psf,
+        "defocus_px": args.defocus,
+        "background": args.background,
+        "gradient": args.gradient,
+        "noise": args.noise,
+        "black_level": args.black_level,
+        "bits": args.bits,
+        "seed": args.seed,
+    }
     if args.motion:
         kw["motion_px"], kw["motion_deg"] = _floats(args.motion, 2, "--motion")
     kw.update(overrides)
@@ -148,12 +192,22 @@ def sensor_from_args(args, **overrides):
 def add_depth_options(p) -> None:
     """The depth camera's options (``ibs_force.render.sensor.DepthSensor``): render, validate."""
     g = p.add_argument_group("a camera away from the apex and its depth")
-    g.add_argument("--camera-offset", default=None, metavar="X,Y,Z",
-                   help="camera centre in T, metres, turned to look at the beam's axis at the target's depth")
-    g.add_argument("--depth-noise", type=float, default=0.0, metavar="SIGMA_M",
-                   help="the depth image's noise sigma, metres")
-    g.add_argument("--depth-step", type=float, default=0.0, metavar="M",
-                   help="the depth image's quantisation step, metres (0.001: millimetres)")
+    g.add_argument(
+        "--camera-offset",
+        default=None,
+        metavar="X,Y,Z",
+        help="camera centre in T, metres, turned to look at the beam's axis at the target's depth",
+    )
+    g.add_argument(
+        "--depth-noise", type=float, default=0.0, metavar="SIGMA_M", help="the depth image's noise sigma, metres"
+    )
+    g.add_argument(
+        "--depth-step",
+        type=float,
+        default=0.0,
+        metavar="M",
+        help="the depth image's quantisation step, metres (0.001: millimetres)",
+    )
 
 
 def depth_sensor_from_args(args):
@@ -172,6 +226,7 @@ def camera_offset_from_args(args):
         return None
     c = _floats(args.camera_offset, 3, "--camera-offset")
     if math.hypot(*c) > 100:
-        raise UserError(f"--camera-offset places the camera {math.hypot(*c):.0f} m from the apex; "
-                        "it rides on the shepherd (metres)")
+        raise UserError(
+            f"--camera-offset places the camera {math.hypot(*c):.0f} m from the apex; it rides on the shepherd (metres)"
+        )
     return c

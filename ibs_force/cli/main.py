@@ -1,10 +1,17 @@
 """The ``ibs-force`` command. Each subcommand imports what it needs when it runs."""
+
 from __future__ import annotations
 
 import sys
 
-from ibs_force.cli.common import (add_beam_options, add_target_options, console, print_json, target_from_args,
-                                  thruster_from_args)
+from ibs_force.cli.common import (
+    add_beam_options,
+    add_target_options,
+    console,
+    print_json,
+    target_from_args,
+    thruster_from_args,
+)
 from ibs_force.cli.errors import UserError
 
 
@@ -28,20 +35,30 @@ def cmd_paper(args) -> int:
         case = paper.default_convergence_case()
         ref, rows = paper.convergence(th, case, cut=cut)
         if args.json:
-            print_json({"target": case.target, "case": case.case, "method3_exact": ref.tolist(),
-                        "rows": [{"rings": I, "sectors": 2 * I, "force_N": F.tolist(), "rel_error": e}
-                                 for I, F, e in rows]})
+            print_json(
+                {
+                    "target": case.target,
+                    "case": case.case,
+                    "method3_exact": ref.tolist(),
+                    "rows": [{"rings": I, "sectors": 2 * I, "force_N": F.tolist(), "rel_error": e} for I, F, e in rows],
+                }
+            )
         else:
             from ibs_force.cli.report import convergence_tables
 
             convergence_tables(console(), case, ref, rows)
         return 0
-    from rich.progress import Progress
+    from ibs_force.cli.console import progress
 
-    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
-        task = prog.add_task("27 cases", total=27)
-        results = paper.compute_all(th, progress=lambda: prog.advance(task), rings=args.rings,
-                                    sectors=args.sectors, cut=cut, method1_thruster=m1_th)
+    with progress("27 cases", 27) as advance:
+        results = paper.compute_all(
+            th,
+            progress=advance,
+            rings=args.rings,
+            sectors=args.sectors,
+            cut=cut,
+            method1_thruster=m1_th,
+        )
     if args.json:
         print_json({"cases": [r.to_json() for r in results]})
     else:
@@ -64,12 +81,16 @@ def cmd_truth(args) -> int:
         print_json(out)
     else:
         con = console()
-        con.print(f"{out['target']} at B = {out['com_m']} m, angles {out['angles_deg']} deg "
-                  f"({out['model']} beam, {'cut at alpha0' if out['cut'] else 'no cut'})")
+        con.print(
+            f"{out['target']} at B = {out['com_m']} m, angles {out['angles_deg']} deg "
+            f"({out['model']} beam, {'cut at alpha0' if out['cut'] else 'no cut'})"
+        )
         for k in ("method1", "method3_exact"):
             f, t = out["force_N"][k], out["torque_Nm"][k]
-            con.print(f"  {k:14s} F = [{f[0]: .6e}, {f[1]: .6e}, {f[2]: .6e}] N   "
-                      f"T = [{t[0]: .6e}, {t[1]: .6e}, {t[2]: .6e}] N m")
+            con.print(
+                f"  {k:14s} F = [{f[0]: .6e}, {f[1]: .6e}, {f[2]: .6e}] N   "
+                f"T = [{t[0]: .6e}, {t[1]: .6e}, {t[2]: .6e}] N m"
+            )
     warn = facet_warning(out)
     if warn:
         print(f"warning: {warn}", file=sys.stderr)
@@ -86,34 +107,41 @@ def facet_warning(out: dict):
     normF = float(np.linalg.norm(out["force_N"]["method1"]))
     if normF == 0 or out["facet_err_N"] <= FORCE_REL_CONVERGED * normF:
         return None
-    return (f"the mesh's outline is faceted (its faces turn by up to {out['facet_max_turn_deg']:.1f} degrees there): "
-            f"if it stands for a curved body, the force may be off by up to {100 * out['facet_err_N'] / normF:.2g} % "
-            f"of |F| (more than method 1's {FORCE_REL_CONVERGED:g}); give a finer mesh")
+    return (
+        f"the mesh's outline is faceted (its faces turn by up to {out['facet_max_turn_deg']:.1f} degrees there): "
+        f"if it stands for a curved body, the force may be off by up to {100 * out['facet_err_N'] / normF:.2g} % "
+        f"of |F| (more than method 1's {FORCE_REL_CONVERGED:g}); give a finer mesh"
+    )
 
 
 # --- bench ----------------------------------------------------------------------------
 def cmd_bench(args) -> int:
-    from ibs_force.cli.bench import run_bench
+    from ibs_force.cli import bench
 
     if not 1 <= args.repeat <= 100000:
         raise UserError(f"--repeat must lie between 1 and 100000, got {args.repeat}")
-    out = run_bench(repeat=args.repeat, quick=args.quick)
-    if args.sweep:
-        from ibs_force.cli.bench import bench_sweep
+    if args.report is not None:
+        from ibs_force.outputs import check_output_path
 
-        out.update(bench_sweep())
-        out["_rows"] = out["_rows"] + [
-            ("sweep_1_workers_s", "a 200-task sweep (27 cases, 512 px), 1 Dask worker", "s", "baseline"),
-            ("sweep_2_workers_s", "  the same on 2 workers", "s", ""),
-            ("sweep_speedup", "  1 worker / 2 workers", "", "must be >= 1.7"),
-            ("sweep_rows_identical", "  the same rows (1: yes)", "", "must be 1"),
-        ]
+        check_output_path(args.report, "--report")
+    out = bench.run_bench(repeat=args.repeat, quick=args.quick)
+    if args.sweep:
+        out.update(bench.bench_sweep())
+        out["_rows"] = out["_rows"] + bench.SWEEP_ROWS
+    if args.report is not None:
+        from ibs_force.cli.pages import performance_page
+        from ibs_force.cli.stamp import provenance
+        from ibs_force.outputs import atomic_write
+
+        atomic_write(args.report, performance_page(provenance(args.argv), out, bench.RATIOS).encode())
     if args.json:
         print_json({k: v for k, v in out.items() if not k.startswith("_")})
     else:
         from ibs_force.cli.report import bench_report
 
         bench_report(console(), out)
+        if args.report is not None:
+            console().print(f"wrote {args.report}")
     return 0
 
 
@@ -138,9 +166,13 @@ def cmd_compile(args) -> int:
 def build_parser():
     from ibs_force.cli.errors import OneLineParser
 
-    ap = OneLineParser(prog="ibs-force", description=(
-        "Force of an ion beam shepherd's plume on a space-debris target, from its central "
-        "projection (Fokov & Khoroshylov, 2016)."))
+    ap = OneLineParser(
+        prog="ibs-force",
+        description=(
+            "Force of an ion beam shepherd's plume on a space-debris target, from its central "
+            "projection (Fokov & Khoroshylov, 2016)."
+        ),
+    )
     from ibs_force import __version__
 
     ap.add_argument("--version", action="version", version=f"ibs-force {__version__}")
@@ -149,8 +181,13 @@ def build_parser():
     p = sub.add_parser("paper", help="reproduce the study's tables (methods 1, 2, 3)")
     p.add_argument("--rings", type=int, default=20, help="I, rings of the grid method 3 (default 20)")
     p.add_argument("--sectors", type=int, default=None, help="J, sectors (default 2I)")
-    p.add_argument("--te", type=float, default=None, metavar="EV",
-                   help="electron temperature: methods 1 and 2 then use the self-similar beam (Table 8)")
+    p.add_argument(
+        "--te",
+        type=float,
+        default=None,
+        metavar="EV",
+        help="electron temperature: methods 1 and 2 then use the self-similar beam (Table 8)",
+    )
     p.add_argument("--no-cut", action="store_true", help="count ions outside the cone at alpha0 too")
     p.add_argument("--convergence", action="store_true", help="Tables 7 and 9: error against I, sphere case 11")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -170,12 +207,26 @@ def build_parser():
     p.add_argument("--repeat", type=int, default=200, help="repetitions of the fast timings")
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.add_argument("--sweep", action="store_true", help="also a 200-task sweep on 1 and on 2 Dask workers (3 min)")
+    p.add_argument(
+        "--report",
+        default=None,
+        metavar="MD",
+        help="Markdown page of this run (e.g. docs/performance.md): its date, commit, machine and command, "
+        "every figure with its unit, and the ratios against this run's baselines",
+    )
     p.set_defaults(func=cmd_bench)
 
-    p = sub.add_parser("compile", help="compile the image kernels into the user's cache ahead of the first frame "
-                       "(about 15 s for the first image type, 7 s for each further one; instant once cached)")
-    p.add_argument("--types", default=None, metavar="T1,T2",
-                   help="image types to compile for: uint8, uint16, float32 (default: all three)")
+    p = sub.add_parser(
+        "compile",
+        help="compile the image kernels into the user's cache ahead of the first frame "
+        "(about 15 s for the first image type, 7 s for each further one; instant once cached)",
+    )
+    p.add_argument(
+        "--types",
+        default=None,
+        metavar="T1,T2",
+        help="image types to compile for: uint8, uint16, float32 (default: all three)",
+    )
     p.add_argument("--no-offset", action="store_true", help="leave out the kernels of a camera away from the apex")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout: seconds per image type")
     p.set_defaults(func=cmd_compile)
@@ -186,8 +237,9 @@ def build_parser():
     calib_cmds.add_parsers(sub)
     sweep_cmd.add_parsers(sub)
     for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
-        sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help[0].upper() + \
-            choice.help[1:] + "."
+        sub.choices[choice.dest].description = (
+            sub.choices[choice.dest].description or choice.help[0].upper() + choice.help[1:] + "."
+        )
     return ap
 
 
@@ -195,10 +247,14 @@ def main(argv=None) -> int:
     import os
 
     from ibs_force.cli.errors import report
+    from ibs_force.cli.extras import needed_extras, require
 
+    argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
     args = ap.parse_args(argv)
+    args.argv = argv  # the exact command, for the reports' stamp
     try:
+        require(args.command, needed_extras(args))
         return args.func(args)
     except KeyboardInterrupt:
         print("ibs-force: interrupted", file=sys.stderr)

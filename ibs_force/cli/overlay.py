@@ -1,4 +1,5 @@
 """Overlay for a person to check an estimate by eye: the contour and the beam's rings."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -11,7 +12,7 @@ def overlay_png(img: np.ndarray, est, cam, th) -> bytes:
     import cv2
 
     from ibs_force.estimator.estimate import cut_circle_px
-    from ibs_force.estimator.io import png_bytes
+    from ibs_force.outputs import png_bytes
 
     g = img.astype(np.float32)
     if g.ndim == 3:
@@ -30,9 +31,18 @@ def overlay_png(img: np.ndarray, est, cam, th) -> bytes:
     axis = np.rint(cut_circle_px(cam, th, 1e-9, 1, z_T=est.cut_depth_m)[0]).astype(int)
     cv2.drawMarker(out, tuple(int(v) for v in axis), (0, 0, 255), cv2.MARKER_CROSS, 15, 1)
     F = est.force_N
-    cv2.putText(out, f"F = [{F[0]:.3e}, {F[1]:.3e}, {F[2]:.3e}] N", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        out,
+        f"F = [{F[0]:.3e}, {F[1]:.3e}, {F[2]:.3e}] N",
+        (8, 20),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.5,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     for k, w in enumerate(est.warnings):
-        cv2.putText(out, "warning: " + w[:90], (8, 40 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            out, "warning: " + w[:90], (8, 40 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1, cv2.LINE_AA
+        )
     return png_bytes(out, "overlay")

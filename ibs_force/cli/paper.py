@@ -1,4 +1,5 @@
 """``ibs-force paper``: the study's tables, with our exact method 3 and method 1 beside them."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,8 +8,8 @@ import numpy as np
 
 from ibs_force.estimator.method2 import force_sphere_cap
 from ibs_force.estimator.method3 import force_exact, force_grid, torque_from_force
-from ibs_force.study import CASES, SPHERE, StudyCase, get_case, rel_error, study_silhouette_f
 from ibs_force.estimator.thruster import Thruster
+from ibs_force.study import CASES, SPHERE, StudyCase, get_case, rel_error, study_silhouette_f
 
 #: the study's grid-method-3 cylinder fz at I = 20 (physics notes §5, its Table 3)
 STUDY_GRID_FZ = {3: 1.766e-2, 9: 2.745e-2}
@@ -21,15 +22,24 @@ class CaseResult:
     torque: dict  # method name -> (3,) N m
 
     def to_json(self) -> dict:
-        return {"target": self.case.target, "case": self.case.case,
-                "com_m": list(map(float, self.case.pose.com_T)),
-                "angles_deg": list(map(float, self.case.pose.angles_deg)),
-                "force_N": {k: v.tolist() for k, v in self.force.items()},
-                "torque_Nm": {k: v.tolist() for k, v in self.torque.items()}}
+        return {
+            "target": self.case.target,
+            "case": self.case.case,
+            "com_m": list(map(float, self.case.pose.com_T)),
+            "angles_deg": list(map(float, self.case.pose.angles_deg)),
+            "force_N": {k: v.tolist() for k, v in self.force.items()},
+            "torque_Nm": {k: v.tolist() for k, v in self.torque.items()},
+        }
 
 
-def compute_case(case: StudyCase, th: Thruster, rings: int = 20, sectors: int | None = None,
-                 cut: bool = True, method1_thruster: Thruster | None = None) -> CaseResult:
+def compute_case(
+    case: StudyCase,
+    th: Thruster,
+    rings: int = 20,
+    sectors: int | None = None,
+    cut: bool = True,
+    method1_thruster: Thruster | None = None,
+) -> CaseResult:
     """All methods on one study case. Methods 1 and 3 cut at alpha0 unless ``cut`` is
     False; method 2 never cuts (the study's conventions). Method 1 uses
     ``method1_thruster`` (e.g. the self-similar beam) when given."""

@@ -1,12 +1,13 @@
 """``ibs-force estimate`` on a stream of frames: many images, a folder, or a video, in one
 process; one record per frame as JSON lines or CSV."""
+
 from __future__ import annotations
 
 import csv
 import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -14,8 +15,20 @@ from ibs_force.cli.errors import UserError
 
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".pnm", ".exr", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv"}
-CSV_FIELDS = ("frame", "source", "timestamp_s", "fx_N", "fy_N", "fz_N", "force_err_N", "tx_Nm", "ty_Nm", "tz_Nm",
-              "flags", "error")
+CSV_FIELDS = (
+    "frame",
+    "source",
+    "timestamp_s",
+    "fx_N",
+    "fy_N",
+    "fz_N",
+    "force_err_N",
+    "tx_Nm",
+    "ty_Nm",
+    "tz_Nm",
+    "flags",
+    "error",
+)
 
 
 def is_stream(paths: list[str]) -> bool:
@@ -106,9 +119,14 @@ def record(k: int, src: str, t: float | None, est=None, error: str | None = None
     if est is None:
         rec.update(force_N=None, force_err_N=None, torque_Nm=None, flags=[], warnings=[], error=error)
     else:
-        rec.update(force_N=est.force_N.tolist(), force_err_N=float(est.force_err_N),
-                   torque_Nm=None if est.torque_Nm is None else est.torque_Nm.tolist(),
-                   flags=list(est.quality.flags), warnings=list(est.warnings), error=None)
+        rec.update(
+            force_N=est.force_N.tolist(),
+            force_err_N=float(est.force_err_N),
+            torque_Nm=None if est.torque_Nm is None else est.torque_Nm.tolist(),
+            flags=list(est.quality.flags),
+            warnings=list(est.warnings),
+            error=None,
+        )
     return rec
 
 
@@ -127,16 +145,27 @@ class Writer:
         else:
             F = rec["force_N"] or [None] * 3
             T = rec["torque_Nm"] or [None] * 3
-            self.csv.writerow([rec["frame"], rec["source"], rec["timestamp_s"], *F, rec["force_err_N"], *T,
-                               " ".join(rec["flags"]), rec["error"] or ""])
+            self.csv.writerow(
+                [
+                    rec["frame"],
+                    rec["source"],
+                    rec["timestamp_s"],
+                    *F,
+                    rec["force_err_N"],
+                    *T,
+                    " ".join(rec["flags"]),
+                    rec["error"] or "",
+                ]
+            )
         self.out.flush()
 
 
-def run_stream(frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None,
-               range_m: float | None = None) -> tuple[int, int]:
+def run_stream(
+    frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None, range_m: float | None = None
+) -> tuple[int, int]:
     """Estimate every frame; (frames done, frames refused). A refused frame (unreadable,
     the wrong size) is a record with its error, and the stream goes on."""
-    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.estimator.estimate import estimate
 
     done = bad = 0
     for k, src, t, img in frames:
@@ -145,7 +174,7 @@ def run_stream(frames, cam, th, com, cut: bool, threshold, writer: Writer, progr
             bad += 1
         else:
             try:
-                est = estimate_force(img, cam, th, com_T=com, threshold=threshold, cut=cut, range_m=range_m)
+                est = estimate(img, cam, thruster=th, com=com, threshold=threshold, cut=cut, range_m=range_m)
                 writer.write(record(k, src, t, est))
                 done += 1
             except ValueError as exc:

@@ -1,4 +1,5 @@
 """``ibs-force truth``: methods 1 and 3 for any target (study shape or mesh file) at any pose."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,8 +32,7 @@ def resolve_target(spec: str, case: int | None, com, angles, com_M=None, scale: 
         check_ahead_of_apex(pose.to_T(target.V_M))
     except ValueError as exc:
         size = float(np.ptp(target.V_M, axis=0).max())
-        hint = (f"; the mesh is {size:.3g} m across: is the file in millimetres (--units mm)?"
-                if size > 50 else "")
+        hint = f"; the mesh is {size:.3g} m across: is the file in millimetres (--units mm)?" if size > 50 else ""
         raise ValueError(f"{exc} at --com {','.join(map(str, pose.com_T))}" + hint) from None
     return target, pose
 
@@ -47,9 +47,16 @@ def truth(th, target, pose, cut: bool = True) -> dict:
     F3 = force_exact(th, sil, cut=cut)
     facet_N, turn_deg = facet_error_N(th, target, pose, sil, cut=cut)
     com = np.asarray(pose.com_T, float)
-    return {"target": target.name, "com_m": list(map(float, pose.com_T)),
-            "angles_deg": list(map(float, pose.angles_deg)), "cut": cut, "model": th.model,
-            "force_N": {"method1": r1.force_N.tolist(), "method3_exact": F3.tolist()},
-            "torque_Nm": {"method1": r1.torque_Nm.tolist(), "method3_exact": torque_from_force(com, F3).tolist()},
-            "contours": len(sil), "front_faces": r1.n_front_faces,
-            "facet_err_N": float(np.max(facet_N)), "facet_max_turn_deg": turn_deg}
+    return {
+        "target": target.name,
+        "com_m": list(map(float, pose.com_T)),
+        "angles_deg": list(map(float, pose.angles_deg)),
+        "cut": cut,
+        "model": th.model,
+        "force_N": {"method1": r1.force_N.tolist(), "method3_exact": F3.tolist()},
+        "torque_Nm": {"method1": r1.torque_Nm.tolist(), "method3_exact": torque_from_force(com, F3).tolist()},
+        "contours": len(sil),
+        "front_faces": r1.n_front_faces,
+        "facet_err_N": float(np.max(facet_N)),
+        "facet_max_turn_deg": turn_deg,
+    }

@@ -1,14 +1,15 @@
 """``ibs-force validate``: the study's 27 cases rendered, estimated and compared with mesh truth."""
+
 from __future__ import annotations
 
 from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator.camera import Camera, validation_camera
-from ibs_force.estimator.estimate import estimate_force
+from ibs_force.estimator.camera import Camera
+from ibs_force.estimator.estimate import estimate
 from ibs_force.estimator.thruster import Thruster
-from ibs_force.study import CASES, rel_error
+from ibs_force.study import CASES, rel_error, validation_camera
 
 
 @lru_cache(maxsize=64)
@@ -33,24 +34,38 @@ def naive_force(img: np.ndarray, cam: Camera, th: Thruster) -> np.ndarray:
     cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     if not cs:
         return np.zeros(3)
-    polys = [orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
-             for c, h in zip(cs, hier[0]) if len(c) >= 3]
+    polys = [
+        orient(pixels_to_f_plane(cam, c.reshape(-1, 2).astype(float), th.f), hole=h[3] >= 0)
+        for c, h in zip(cs, hier[0])
+        if len(c) >= 3
+    ]
     return force_exact(th, polys)
 
 
-def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, sensor=None, progress=None,
-             camera_for_size=validation_camera, psf_sigma_px=None, camera_offset=None, depth=None,
-             modes=("depth",)) -> list[dict]:
+def validate(
+    th: Thruster,
+    sizes=(1024,),
+    supersample: int = 4,
+    lighting=None,
+    sensor=None,
+    progress=None,
+    camera_for_size=validation_camera,
+    psf_sigma_px=None,
+    camera_offset=None,
+    depth=None,
+    modes=("depth",),
+) -> list[dict]:
     """For each case and image size: image force, method 1, their relative error, the
-    stated 1-sigma error and the warnings (``psf_sigma_px``: a tag for the rows).
+    stated 1-sigma error, the warnings and the quality flags (``psf_sigma_px``: a tag for
+    the rows).
 
     camera_offset : (3,) metres in T: the camera there (``offset_camera``), its depth
     image through ``depth`` (a ``DepthSensor``), estimated in each of ``modes``: "depth"
     (the depth image) and "range" (the CoM's distance along the optical axis)."""
-    from ibs_force.estimator.camera import offset_camera
     from ibs_force.render.images import Lighting, render_target
     from ibs_force.render.sensor import DepthSensor, Sensor
     from ibs_force.render.targets import study_target
+    from ibs_force.study import offset_camera
 
     lighting = lighting or Lighting()
     sensor = sensor or Sensor()
@@ -60,25 +75,50 @@ def validate(th: Thruster, sizes=(1024,), supersample: int = 4, lighting=None, s
             ref = _truth(th, c.target, c.case)
             if camera_offset is None:
                 cam: Camera = camera_for_size(size)
-                img = render_target(study_target(c.target), c.pose, cam, supersample=supersample, lighting=lighting,
-                                    sensor=sensor)
-                runs = [("apex", estimate_force(img, cam, th))]
+                img = render_target(
+                    study_target(c.target), c.pose, cam, supersample=supersample, lighting=lighting, sensor=sensor
+                )
+                runs = [("apex", estimate(img, cam, thruster=th))]
             else:
                 cam = offset_camera(size, th.alpha0_deg, camera_offset, c.pose.com_T)
-                img, depth_m = render_target(study_target(c.target), c.pose, cam, supersample=supersample,
-                                             lighting=lighting, sensor=sensor, depth=depth or DepthSensor())
+                img, depth_m = render_target(
+                    study_target(c.target),
+                    c.pose,
+                    cam,
+                    supersample=supersample,
+                    lighting=lighting,
+                    sensor=sensor,
+                    depth=depth or DepthSensor(),
+                )
                 range_m = float(((np.asarray(c.pose.com_T) - cam.t_T_cam) @ cam.R_T_from_cam)[2])
-                runs = [(m, estimate_force(img, cam, th, depth_m=depth_m) if m == "depth"
-                         else estimate_force(img, cam, th, range_m=range_m)) for m in modes]
+                runs = [
+                    (
+                        m,
+                        estimate(img, cam, thruster=th, depth=depth_m)
+                        if m == "depth"
+                        else estimate(img, cam, thruster=th, range_m=range_m),
+                    )
+                    for m in modes
+                ]
             for mode, est in runs:
-                rows.append({"target": c.target, "case": c.case, "size_px": int(size),
-                             "psf_sigma_px": sensor.psf_sigma_px if psf_sigma_px is None else psf_sigma_px,
-                             "camera_offset_m": [0.0, 0.0, 0.0] if camera_offset is None else list(map(float, camera_offset)),
-                             "mode": mode,
-                             "force_N": {"image": est.force_N.tolist(), "method1": ref.tolist()},
-                             "rel_error": rel_error(est.force_N, ref, th),
-                             "naive_rel_error": rel_error(naive_force(img, cam, th), ref, th) if mode == "apex" else None,
-                             "force_err_N": est.force_err_N, "warnings": est.warnings})
+                rows.append(
+                    {
+                        "target": c.target,
+                        "case": c.case,
+                        "size_px": int(size),
+                        "psf_sigma_px": sensor.psf_sigma_px if psf_sigma_px is None else psf_sigma_px,
+                        "camera_offset_m": [0.0, 0.0, 0.0]
+                        if camera_offset is None
+                        else list(map(float, camera_offset)),
+                        "mode": mode,
+                        "force_N": {"image": est.force_N.tolist(), "method1": ref.tolist()},
+                        "rel_error": rel_error(est.force_N, ref, th),
+                        "naive_rel_error": rel_error(naive_force(img, cam, th), ref, th) if mode == "apex" else None,
+                        "force_err_N": est.force_err_N,
+                        "warnings": est.warnings,
+                        "flags": list(est.quality.flags),
+                    }
+                )
             if progress:
                 progress()
     return rows
@@ -96,7 +136,7 @@ def offsets_png(rows: list[dict], limit_depth: float) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ibs_force.estimator.io import figure_png
+    from ibs_force.outputs import figure_png
 
     floor = 1e-9
     rows = [r for r in rows if r["camera_offset_m"][1] == 0 and r["camera_offset_m"][2] == 0]  # lateral only
@@ -104,10 +144,19 @@ def offsets_png(rows: list[dict], limit_depth: float) -> bytes:
     for ax, mode in zip(axes, ("depth", "range")):
         for target, marker, colour in (("cylinder", "o", "C0"), ("sphere", "s", "C1")):
             for case in sorted({r["case"] for r in rows if r["target"] == target}):
-                rr = sorted((r for r in rows if r["target"] == target and r["case"] == case and r["mode"] == mode),
-                            key=lambda r: r["camera_offset_m"][0])
-                ax.plot([r["camera_offset_m"][0] for r in rr], [max(r["rel_error"], floor) for r in rr],
-                        marker=marker, lw=0.8, ms=3, alpha=0.7, color=colour)
+                rr = sorted(
+                    (r for r in rows if r["target"] == target and r["case"] == case and r["mode"] == mode),
+                    key=lambda r: r["camera_offset_m"][0],
+                )
+                ax.plot(
+                    [r["camera_offset_m"][0] for r in rr],
+                    [max(r["rel_error"], floor) for r in rr],
+                    marker=marker,
+                    lw=0.8,
+                    ms=3,
+                    alpha=0.7,
+                    color=colour,
+                )
             ax.plot([], [], marker + "-", color=colour, label=f"{target} cases")
         if mode == "depth":
             ax.axhline(limit_depth, ls="--", color="k", lw=1, label=f"goal {limit_depth:g}")
@@ -129,7 +178,7 @@ def errors_png(rows: list[dict], psf_rows: list[dict], limit: float, limit_psf15
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ibs_force.estimator.io import figure_png
+    from ibs_force.outputs import figure_png
 
     floor = 1e-9
     fig, axes = plt.subplots(1, 2 if psf_rows else 1, figsize=(12 if psf_rows else 7, 4.5), dpi=120, squeeze=False)
@@ -138,8 +187,15 @@ def errors_png(rows: list[dict], psf_rows: list[dict], limit: float, limit_psf15
         for target, marker in (("cylinder", "o"), ("sphere", "s")):
             for case in sorted({r["case"] for r in rr_all if r["target"] == target}):
                 rr = sorted((r for r in rr_all if r["target"] == target and r["case"] == case), key=lambda r: r[key])
-                ax.plot([r[key] for r in rr], [max(r["rel_error"], floor) for r in rr], marker=marker,
-                        lw=0.8, ms=3, alpha=0.7, color="C0" if target == "cylinder" else "C1")
+                ax.plot(
+                    [r[key] for r in rr],
+                    [max(r["rel_error"], floor) for r in rr],
+                    marker=marker,
+                    lw=0.8,
+                    ms=3,
+                    alpha=0.7,
+                    color="C0" if target == "cylinder" else "C1",
+                )
         ax.plot([], [], "o-", color="C0", label="cylinder cases")
         ax.plot([], [], "s-", color="C1", label="sphere cases")
         ax.set_yscale("log")

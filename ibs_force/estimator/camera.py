@@ -4,6 +4,7 @@ OpenCV pinhole: pixel (u, v) with integer values at pixel centres, K = [[fx, 0, 
 [0, fy, cy], [0, 0, 1]], distortion (k1, k2, p1, p2, k3). Camera frame "cam": x right,
 y down, z forward. ``R_T_from_cam`` and ``t_T_cam`` place it in T.
 """
+
 from __future__ import annotations
 
 import json
@@ -15,8 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ibs_force.estimator.frames import check_ahead_of_apex, project_from_apex
-from ibs_force.estimator.io import atomic_write, check_input_path
-
+from ibs_force.estimator.io import check_input_path
 
 #: what a camera file may hold: fields of view (degrees), distortion coefficients
 FOV_MIN_DEG = 0.01
@@ -97,7 +97,7 @@ class Camera:
         s = self.intrinsics_std
         return None if s is None else s[4:]
 
-    def with_intrinsics(self, p: np.ndarray) -> "Camera":
+    def with_intrinsics(self, p: np.ndarray) -> Camera:
         """The same camera with intrinsics p = (fx, fy, cx, cy, *dist) (its pose kept)."""
         K = np.array([[p[0], 0.0, p[2]], [0.0, p[1], p[3]], [0.0, 0.0, 1.0]])
         return Camera(self.image_size, K, np.asarray(p[4:], float), self.R_T_from_cam, self.t_T_cam)
@@ -108,11 +108,17 @@ class Camera:
         return np.r_[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2], self.dist]
 
     def to_json(self) -> dict:
-        d = {"image_size": list(self.image_size), "K": self.K.tolist(), "dist": self.dist.tolist(),
-             "R_T_from_cam": self.R_T_from_cam.tolist(), "t_T_cam": self.t_T_cam.tolist()}
+        d = {
+            "image_size": list(self.image_size),
+            "K": self.K.tolist(),
+            "dist": self.dist.tolist(),
+            "R_T_from_cam": self.R_T_from_cam.tolist(),
+            "t_T_cam": self.t_T_cam.tolist(),
+        }
         if self.intrinsics_cov is not None:
-            d.update(K_std=self.K_std.tolist(), dist_std=self.dist_std.tolist(),
-                     intrinsics_cov=self.intrinsics_cov.tolist())
+            d.update(
+                K_std=self.K_std.tolist(), dist_std=self.dist_std.tolist(), intrinsics_cov=self.intrinsics_cov.tolist()
+            )
         return d
 
 
@@ -128,19 +134,27 @@ def _check_camera(cam: Camera) -> None:
     for name, f, n in (("fx", fx, w), ("fy", fy, h)):  # a field of view between FOV_MIN and FOV_MAX
         fov = 2 * math.degrees(math.atan(n / (2 * f)))
         if not FOV_MIN_DEG <= fov <= FOV_MAX_DEG:
-            raise ValueError(f"camera {name} = {f:g} px gives a field of view of {fov:.3g} degrees over "
-                             f"{n} pixels; it must lie between {FOV_MIN_DEG:g} and {FOV_MAX_DEG:g}")
+            raise ValueError(
+                f"camera {name} = {f:g} px gives a field of view of {fov:.3g} degrees over "
+                f"{n} pixels; it must lie between {FOV_MIN_DEG:g} and {FOV_MAX_DEG:g}"
+            )
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     if not (-w <= cx <= 2 * w and -h <= cy <= 2 * h):
-        raise ValueError(f"camera principal point ({cx:g}, {cy:g}) lies more than an image width or height "
-                         f"outside the {w} x {h} image")
+        raise ValueError(
+            f"camera principal point ({cx:g}, {cy:g}) lies more than an image width or height "
+            f"outside the {w} x {h} image"
+        )
     if cam.dist.ndim != 1 or len(cam.dist) not in DIST_LENGTHS or not np.all(np.isfinite(cam.dist)):
         raise ValueError("camera dist must hold 5 finite numbers (k1, k2, p1, p2, k3) or 8 (with k4, k5, k6)")
     if np.any(np.abs(cam.dist) > DIST_MAX):
         raise ValueError(f"camera dist coefficients must lie within +-{DIST_MAX:g}, got {cam.dist.tolist()}")
     R = cam.R_T_from_cam
-    if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
-            or np.linalg.det(R) < 0:
+    if (
+        R.shape != (3, 3)
+        or not np.all(np.isfinite(R))
+        or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+        or np.linalg.det(R) < 0
+    ):
         raise ValueError("camera R_T_from_cam must be a 3 x 3 rotation matrix")
     if cam.t_T_cam.shape != (3,) or not np.all(np.isfinite(cam.t_T_cam)):
         raise ValueError("camera t_T_cam must hold 3 finite numbers (metres)")
@@ -153,8 +167,10 @@ def check_intrinsics_cov(cov: np.ndarray, n_dist: int) -> None:
     symmetric, positive semi-definite. Raises ValueError."""
     m = 4 + n_dist
     if cov.shape != (m, m) or not np.all(np.isfinite(cov)):
-        raise ValueError(f"camera intrinsics_cov must be a finite {m} x {m} matrix (fx, fy, cx, cy and the "
-                         f"{n_dist} distortion coefficients)")
+        raise ValueError(
+            f"camera intrinsics_cov must be a finite {m} x {m} matrix (fx, fy, cx, cy and the "
+            f"{n_dist} distortion coefficients)"
+        )
     scale = float(np.max(np.abs(cov))) or 1.0
     if not np.allclose(cov, cov.T, rtol=1e-9, atol=1e-12 * scale):
         raise ValueError("camera intrinsics_cov must be symmetric")
@@ -186,21 +202,33 @@ def distortion_warning(cam: Camera, n: int = 33) -> str | None:
     w, h = cam.image_size
     u, v = np.meshgrid(np.linspace(-0.5, w - 0.5, n), np.linspace(-0.5, h - 0.5, n))
     uv = np.c_[u.ravel(), v.ravel()]
-    xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), cam.K, cam.dist,
-                             criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)).reshape(-1, 2)
-    back, _ = cv2.projectPoints(np.c_[xy, np.ones(len(xy))].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K,
-                                cam.dist)
+    xy = cv2.undistortPoints(
+        uv.reshape(-1, 1, 2), cam.K, cam.dist, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
+    ).reshape(-1, 2)
+    back, _ = cv2.projectPoints(
+        np.c_[xy, np.ones(len(xy))].reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist
+    )
     miss = np.linalg.norm(back.reshape(-1, 2) - uv, axis=1)
     miss = np.where(np.isfinite(miss), miss, np.inf)
     k = int(np.argmax(miss))
     if miss[k] <= DIST_ROUND_TRIP_PX:
         return None
-    return (f"the camera's distortion cannot be inverted across the image: at pixel ({uv[k, 0]:.0f}, {uv[k, 1]:.0f}) "
-            f"undistorting and distorting again misses by {miss[k]:.3g} px; edges there are placed wrongly")
+    return (
+        f"the camera's distortion cannot be inverted across the image: at pixel ({uv[k, 0]:.0f}, {uv[k, 1]:.0f}) "
+        f"undistorting and distorting again misses by {miss[k]:.3g} px; edges there are placed wrongly"
+    )
 
 
-def camera_from_fov(width: int, height: int, fov_deg: float, R_T_from_cam=None, t_T_cam=None,
-                    aspect: float = 1.0, principal_offset_px=(0.0, 0.0), dist=None) -> Camera:
+def camera_from_fov(
+    width: int,
+    height: int,
+    fov_deg: float,
+    R_T_from_cam=None,
+    t_T_cam=None,
+    aspect: float = 1.0,
+    principal_offset_px=(0.0, 0.0),
+    dist=None,
+) -> Camera:
     """Pinhole camera whose horizontal field of view is ``fov_deg`` (full angle).
 
     aspect: fy / fx (non-square pixels). principal_offset_px: (cx, cy) offset from the
@@ -212,42 +240,13 @@ def camera_from_fov(width: int, height: int, fov_deg: float, R_T_from_cam=None, 
     cx = (width - 1) / 2 + principal_offset_px[0]
     cy = (height - 1) / 2 + principal_offset_px[1]
     K = np.array([[fx, 0.0, cx], [0.0, fx * aspect, cy], [0.0, 0.0, 1.0]])
-    return Camera((width, height), K, np.zeros(5) if dist is None else dist,
-                  np.eye(3) if R_T_from_cam is None else R_T_from_cam,
-                  np.zeros(3) if t_T_cam is None else t_T_cam)
-
-
-def validation_camera(size: int, alpha0_deg: float = 7.0, margin: float = 1.15) -> Camera:
-    """The default validation camera: at the apex, aligned with T, its field of view
-    holding the beam's cut cone (half-angle alpha0) with ``margin``."""
-    fov = 2 * math.degrees(math.atan(margin * math.tan(math.radians(alpha0_deg))))
-    return camera_from_fov(size, size, fov)
-
-
-def offset_camera(size: int, alpha0_deg: float, c_T, target_T, depth_span_m: float = 2.0,
-                  margin: float = 1.1) -> Camera:
-    """A validation camera away from the apex: at c_T (3,) metres in T, looking at the beam
-    axis where the target is (``(0, 0, target_T z)``); its field of view holds the cut
-    cone from ``depth_span_m`` nearer (at most to 0.4 of the depth: the study's sphere at
-    3 m reaches 1.3 m) to as much farther, with ``margin``. Square, ``size`` px."""
-    from ibs_force.estimator.frames import look_at
-
-    c_T = np.asarray(c_T, float)
-    zc = float(np.asarray(target_T, float)[2])
-    if c_T[2] >= 0.4 * zc:
-        raise ValueError(f"the camera (z_T = {c_T[2]:g} m) sits at or beyond the target (its CoM at z_T = {zc:g} m): "
-                         "place it behind the target, near the shepherd")
-    R = look_at(c_T, np.array([0.0, 0.0, zc]))
-    t = np.linspace(0.0, 2 * np.pi, 64)
-    tan_a0 = math.tan(math.radians(alpha0_deg))
-    half = 0.0
-    for z in (max(0.4 * zc, zc - depth_span_m), zc + depth_span_m):
-        ring_T = np.c_[z * tan_a0 * np.cos(t), z * tan_a0 * np.sin(t), np.full(len(t), z)]
-        p_cam = (ring_T - c_T) @ R
-        if np.any(p_cam[:, 2] <= 0):
-            raise ValueError("the beam's cut cone passes behind the camera: place it behind the target")
-        half = max(half, float(np.max(np.abs(np.arctan2(p_cam[:, :2], p_cam[:, 2:3])))))
-    return camera_from_fov(size, size, min(2 * math.degrees(half) * margin, 170.0), R_T_from_cam=R, t_T_cam=c_T)
+    return Camera(
+        (width, height),
+        K,
+        np.zeros(5) if dist is None else dist,
+        np.eye(3) if R_T_from_cam is None else R_T_from_cam,
+        np.zeros(3) if t_T_cam is None else t_T_cam,
+    )
 
 
 def load_camera(path: str | Path) -> Camera:
@@ -274,8 +273,15 @@ def load_camera(path: str | Path) -> Camera:
             raise ValueError
         arrays = {}
         n_dist = len(d["dist"]) if isinstance(d.get("dist"), list) and len(d["dist"]) in DIST_LENGTHS else 5
-        for k, shape in (("K", (3, 3)), ("dist", (n_dist,)), ("R_T_from_cam", (3, 3)), ("t_T_cam", (3,)),
-                         ("K_std", (3, 3)), ("dist_std", (n_dist,)), ("intrinsics_cov", (4 + n_dist,) * 2)):
+        for k, shape in (
+            ("K", (3, 3)),
+            ("dist", (n_dist,)),
+            ("R_T_from_cam", (3, 3)),
+            ("t_T_cam", (3,)),
+            ("K_std", (3, 3)),
+            ("dist_std", (n_dist,)),
+            ("intrinsics_cov", (4 + n_dist,) * 2),
+        ):
             if k in d:
                 try:
                     a = np.asarray(d[k], dtype=float)
@@ -308,8 +314,7 @@ def _covariance_from_file(arrays: dict, n_dist: int) -> None:
         return
     if K_std is None:
         raise ValueError("dist_std without K_std: give both (the calibration's standard deviations)")
-    s = np.r_[K_std[0, 0], K_std[1, 1], K_std[0, 2], K_std[1, 2],
-              np.zeros(n_dist) if dist_std is None else dist_std]
+    s = np.r_[K_std[0, 0], K_std[1, 1], K_std[0, 2], K_std[1, 2], np.zeros(n_dist) if dist_std is None else dist_std]
     if "intrinsics_cov" not in arrays:
         arrays["intrinsics_cov"] = np.diag(s**2)
         return
@@ -325,6 +330,8 @@ def camera_bytes(cam: Camera) -> bytes:
 
 def save_camera(cam: Camera, path: str | Path) -> None:
     """Write a camera file whole or not at all."""
+    from ibs_force.outputs import atomic_write
+
     atomic_write(path, camera_bytes(cam))
 
 
@@ -338,11 +345,10 @@ def pixels_to_normalised(cam: Camera, uv_px: np.ndarray) -> np.ndarray:
     the ray (x_n, y_n, 1) in the camera frame, z-depth 1."""
     uv = np.asarray(uv_px, float).reshape(-1, 2)
     K = cam.K
-    if cam.distorted:  # Newton on OpenCV's model: to 1e-12 px, 4 x faster than cv2.undistortPoints
-        from ibs_force.estimator._kernels import undistort_points
+    if cam.distorted:  # Newton on OpenCV's model (UNDISTORT_TOL), faster than cv2.undistortPoints
+        from ibs_force.estimator._camera_kernels import undistort_points
 
-        return undistort_points(uv, K[0, 0], K[1, 1], K[0, 2], K[1, 2], cam.dist, UNDISTORT_ITERATIONS,
-                                UNDISTORT_TOL)
+        return undistort_points(uv, K[0, 0], K[1, 1], K[0, 2], K[1, 2], cam.dist, UNDISTORT_ITERATIONS, UNDISTORT_TOL)
     return (uv - K[:2, 2]) * (1.0 / np.diag(K)[:2])
 
 
@@ -355,8 +361,10 @@ def pixels_to_f_plane(cam: Camera, uv_px: np.ndarray, f: float) -> np.ndarray:
     elsewhere needs the points' depths (``estimator.offset``).
     """
     if not cam.at_apex:
-        raise ValueError("a camera away from the beam's apex (t_T_cam != 0) needs the target's depth: "
-                         "give a depth image (--depth) or a range (--range)")
+        raise ValueError(
+            "a camera away from the beam's apex (t_T_cam != 0) needs the target's depth: "
+            "give a depth image (--depth) or a range (--range)"
+        )
     return normalised_to_f_plane(cam, pixels_to_normalised(cam, uv_px), f)
 
 
@@ -401,10 +409,15 @@ def normalised_sensitivity(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
     _, J = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam.K, cam.dist)
     J = J.reshape(len(xy_n), 2, -1)
     a, b, c, d = J[:, 0, 3], J[:, 0, 4], J[:, 1, 3], J[:, 1, 4]  # du/dx_n: a translation moves
-    det = a * d - b * c                                            # a point at z = 1 as x_n does
+    det = a * d - b * c  # a point at z = 1 as x_n does
     du_dp = J[:, :, 6:]
-    return -np.stack([d[:, None] * du_dp[:, 0] - b[:, None] * du_dp[:, 1],
-                      a[:, None] * du_dp[:, 1] - c[:, None] * du_dp[:, 0]], axis=1) / det[:, None, None]
+    return (
+        -np.stack(
+            [d[:, None] * du_dp[:, 0] - b[:, None] * du_dp[:, 1], a[:, None] * du_dp[:, 1] - c[:, None] * du_dp[:, 0]],
+            axis=1,
+        )
+        / det[:, None, None]
+    )
 
 
 def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:

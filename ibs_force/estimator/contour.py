@@ -2,16 +2,18 @@
 
 The silhouette's boundary comes out as oriented straight segments (target on their
 left, in (u, v) taken as (x, y)), from marching squares over the cells of four pixel
-centres (the loops are compiled: ``estimator._kernels``). Each crossing of the boundary
-with a row or column of pixel centres is placed by the *area* of the target along that
-line: for a straight edge the sum of the pixels' coverage across the edge is the edge's
-position on the line through their centres, exactly, whatever the edge's slope; the
+centres (the loops are compiled: ``estimator._contour_kernels``,
+``estimator._levels_kernels``). Each crossing of the boundary with a row or column of
+pixel centres is placed by the *area* of the target along that line: for a straight
+edge the sum of the pixels' coverage across the edge is the edge's position on the line
+through their centres, exactly, whatever the edge's slope; the
 target's level is modelled as linear along the line (shading). Where the line runs nearly
 parallel to the edge, that sum is ill-conditioned: the crossing is then put where the line
 meets the edge through the two area sums across it, so that it lies on the edge (sliding
 along an edge changes no area). The segments need not be chained: Green's theorem sums
 them as they come, holes and several blobs included.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,8 +21,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator._kernels import (ACROSS_BLURRED, FINE_SHIFT, block_samples, boundary_segments, fit_plane,
-                                         refine_space, threshold_plane)
+from ibs_force.estimator._contour_kernels import ACROSS_BLURRED, FINE_SHIFT, boundary_segments, threshold_plane
+from ibs_force.estimator._levels_kernels import block_samples, fit_plane, refine_space
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
 SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
@@ -34,7 +36,9 @@ SAMPLES = 64  # the statistics use about this many samples per image side
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
 EDGE_DIR_MIN = 30  # edges a direction's median needs (and an eighth of all)
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
-PIXEL_VAR = 0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
+PIXEL_VAR = (
+    0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
+)
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ def as_gray(img: np.ndarray) -> np.ndarray:
 
 def _fit_plane(u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Least-squares plane z = a + b u + c v, (3,); a constant (the median) where the
-    points do not span a plane (compiled: ``_kernels.fit_plane``)."""
+    points do not span a plane (compiled: ``_levels_kernels.fit_plane``)."""
     z = np.asarray(z, np.float64)
     return fit_plane(np.asarray(u, np.float64), np.asarray(v, np.float64), z, np.ones(len(z), np.bool_))
 
@@ -157,10 +161,19 @@ def _refine_space(u, v, z, plane, noise, quantum, tilt_max, size):
     change by more than ``tilt_max`` over the frame of ``size`` (w, h): a few samples in a
     corner span no glow); the noise is their spread (MAD; within a few grey steps, where
     the MAD moves in whole steps, the RMS, less the grey step's own below one step).
-    Returns (plane, noise). Compiled: ``_kernels.refine_space``."""
-    return refine_space(np.asarray(u, np.float64), np.asarray(v, np.float64), np.asarray(z, np.float64),
-                        np.asarray(plane, np.float64), float(noise), float(quantum), float(tilt_max),
-                        float(size[0]), float(size[1]), float(MAD_QUANTA))
+    Returns (plane, noise). Compiled: ``_levels_kernels.refine_space``."""
+    return refine_space(
+        np.asarray(u, np.float64),
+        np.asarray(v, np.float64),
+        np.asarray(z, np.float64),
+        np.asarray(plane, np.float64),
+        float(noise),
+        float(quantum),
+        float(tilt_max),
+        float(size[0]),
+        float(size[1]),
+        float(MAD_QUANTA),
+    )
 
 
 def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
@@ -184,9 +197,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     uu, vv = _sample_grid(h, w, step)
     quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
     centre = ((w - 1) / 2.0, (h - 1) / 2.0)
-    if threshold is not None:
-        if not np.isfinite(threshold):
-            raise ValueError("threshold must be a finite grey level")
+    if threshold is not None:  # (checked by ``validators.check_threshold``)
         below = z[z < threshold]
         bg = float(np.median(below)) if below.size else float(lo)
         return Levels(bg, float(threshold), 0.0, 0.0, 0.0, centre, top, quantum)
@@ -209,9 +220,16 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
         sub2 = gray[::st, ::st].astype(np.float32)
         v2, u2 = np.mgrid[0:h:st, 0:w:st].astype(np.float32)
         dark = sub2 < 0.5 * (darkest + level_c)
-        plane, noise = _refine_space(u2[dark], v2[dark], sub2[dark],
-                                     np.array([float(np.median(sub2[dark])), 0.0, 0.0]), noise0, quantum,
-                                     tilt_max, (w, h))
+        plane, noise = _refine_space(
+            u2[dark],
+            v2[dark],
+            sub2[dark],
+            np.array([float(np.median(sub2[dark])), 0.0, 0.0]),
+            noise0,
+            quantum,
+            tilt_max,
+            (w, h),
+        )
     bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
     offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
     return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
@@ -239,8 +257,8 @@ def _case_table():
         s = next(k for k in range(4) if lit[k] and not lit[(k - 1) % 4])
         e = next(k for k in range(4) if lit[k] and not lit[(k + 1) % 4])
         table[code, 0] = (e, (s - 1) % 4)
-    table[5] = [(0, 3), (2, 1)]    # c0, c2 lit, dark centre: two corners cut off
-    table[10] = [(1, 0), (3, 2)]   # c1, c3 lit, dark centre
+    table[5] = [(0, 3), (2, 1)]  # c0, c2 lit, dark centre: two corners cut off
+    table[10] = [(1, 0), (3, 2)]  # c1, c3 lit, dark centre
     saddle = table.copy()  # lit centre: the dark corners are cut off
     saddle[5] = [(0, 1), (2, 3)]
     saddle[10] = [(3, 0), (1, 2)]
@@ -286,7 +304,7 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[fl
     (a symmetric PSF's half is enough, and the target's shading lies on the other side),
     times cos^2 of the angle between the line and the normal, is the edge's variance
     across it, less the pixel's own (``PIXEL_VAR``)."""
-    from ibs_force.estimator._kernels import edge_psf
+    from ibs_force.estimator._levels_kernels import edge_psf
 
     med, hi = edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN)
     return float(med), float(hi)
@@ -295,7 +313,7 @@ def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[fl
 def half_window(psf_sigma_px: float) -> int:
     """Half-width of the area sums for edges blurred by ``psf_sigma_px``: HALF_MIN on
     sharp images; on blurred ones the window must hold the whole transition and keep the
-    plateau's pixels, averaged across the line (``_kernels.ACROSS_BLURRED``), clear of it:
+    plateau's pixels, averaged across the line (``_contour_kernels.ACROSS_BLURRED``), clear of it:
     on a 45-degree edge the outermost of them lies ACROSS_BLURRED pixels nearer the edge,
     plus half a pixel of its own and half a pixel of the edge's offset."""
     if psf_sigma_px <= SHARP_SIGMA_PX:
@@ -318,8 +336,9 @@ def _all_fine(shape: tuple) -> np.ndarray:
     return np.ones(shape, np.uint8)
 
 
-def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None,
-               fine: np.ndarray | None = None) -> Silhouette:
+def silhouette(
+    gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None, fine: np.ndarray | None = None
+) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
     Outside the image counts as space, so a target cut by the border is closed along the
@@ -357,6 +376,7 @@ def silhouette(gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = No
         fine = _all_fine(fine_blocks_shape(w, h))
     elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
         raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
-    P, Q, fb, X, ends = boundary_segments(gray, mask, bpix, table, saddle, half, j0, levels.plane,
-                                          float(levels.offset), fine, *scratch)
+    P, Q, fb, X, ends = boundary_segments(
+        gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset), fine, *scratch
+    )
     return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half, X, ends)

@@ -4,6 +4,7 @@ T: thruster frame (origin at the beam apex, z_T along the beam axis). M: target 
 (origin at the CoM, principal axes). cam: OpenCV camera frame (x right, y down, z
 forward). gl: OpenGL camera frame (x right, y up, looking down -z).
 """
+
 from __future__ import annotations
 
 import numpy as np

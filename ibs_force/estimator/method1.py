@@ -13,11 +13,12 @@ Quadrature: faces wholly inside the cut (or all faces without cut) take a degree
 circle crosses take a polar product rule whose breakpoints are the vertices' angles and
 the circle's crossings, so that the kink of the cut is integrated exactly.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable, Optional
 
 import numpy as np
 
@@ -28,8 +29,17 @@ from ibs_force.estimator.thruster import Thruster, beam_at
 _A1, _B1, _W1 = 0.059715871789770, 0.470142064105115, 0.132394152788506
 _A2, _B2, _W2 = 0.797426985353087, 0.101286507323456, 0.125939180544827
 _DUNAVANT = (
-    np.array([[1 / 3, 1 / 3, 1 / 3], [_A1, _B1, _B1], [_B1, _A1, _B1], [_B1, _B1, _A1],
-              [_A2, _B2, _B2], [_B2, _A2, _B2], [_B2, _B2, _A2]]),
+    np.array(
+        [
+            [1 / 3, 1 / 3, 1 / 3],
+            [_A1, _B1, _B1],
+            [_B1, _A1, _B1],
+            [_B1, _B1, _A1],
+            [_A2, _B2, _B2],
+            [_B2, _A2, _B2],
+            [_B2, _B2, _A2],
+        ]
+    ),
     np.array([0.225, _W1, _W1, _W1, _W2, _W2, _W2]),
 )
 MAX_LEVEL = 7
@@ -139,7 +149,7 @@ def _polar_rule(tri: np.ndarray, n_theta: int, n_r: int, n_split: int):
 @dataclass(frozen=True)
 class Method1Result:
     force_N: np.ndarray  # (3,), frame T
-    torque_Nm: Optional[np.ndarray]  # (3,), about the CoM, frame T; None without a CoM
+    torque_Nm: np.ndarray | None  # (3,), about the CoM, frame T; None without a CoM
     n_front_faces: int
     n_nodes: int
 
@@ -147,9 +157,16 @@ class Method1Result:
 FirstHit = Callable[[np.ndarray], np.ndarray]
 
 
-def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut: bool = True,
-               first_hit: Optional[FirstHit] = None, quad: Quadrature = Quadrature(),
-               outward: bool = False) -> Method1Result:
+def force_mesh(
+    th: Thruster,
+    V_T: np.ndarray,
+    faces: np.ndarray,
+    com_T=None,
+    cut: bool = True,
+    first_hit: FirstHit | None = None,
+    quad: Quadrature = Quadrature(),
+    outward: bool = False,
+) -> Method1Result:
     """Method 1 on a triangle mesh placed in T.
 
     V_T : (nv, 3) float, vertices in T, metres. faces : (nf, 3) int; counter-clockwise
@@ -189,7 +206,7 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
     F, T, n_nodes = np.zeros(3), np.zeros(3), 0
     seen_lit = np.zeros(len(faces), bool)  # faces that some ray hits first (non-convex meshes)
     for start in range(0, len(idx_all), FACES_PER_CHUNK):  # bounded memory on large meshes
-        idx = idx_all[start:start + FACES_PER_CHUNK]
+        idx = idx_all[start : start + FACES_PER_CHUNK]
         dF_sum, dT_sum, n = _force_faces(th, tri3, nu, d, idx, com, cut, first_hit, quad, seen_lit)
         F, T, n_nodes = F + dF_sum, T + dT_sum, n_nodes + n
     n_front = len(idx_all) if first_hit is None else int(seen_lit.sum())
@@ -200,8 +217,18 @@ def force_mesh(th: Thruster, V_T: np.ndarray, faces: np.ndarray, com_T=None, cut
 FACES_PER_CHUNK = 50_000
 
 
-def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, d: np.ndarray, idx: np.ndarray, com, cut: bool,
-                 first_hit, quad: Quadrature, seen_lit: np.ndarray):
+def _force_faces(
+    th: Thruster,
+    tri3: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    idx: np.ndarray,
+    com,
+    cut: bool,
+    first_hit,
+    quad: Quadrature,
+    seen_lit: np.ndarray,
+):
     """Method 1's force (3,), torque (3,) and node count over the faces idx of the mesh
     tri3 (m, 3, 3) with normals nu (m, 3), planes nu . p = d (m,); marks seen_lit (m,)
     where a ray hits first."""
@@ -226,7 +253,7 @@ def _force_faces(th: Thruster, tri3: np.ndarray, nu: np.ndarray, d: np.ndarray, 
             mixed = (n_lit > 0) & (n_lit < n_all)
             # a mixed piece is split until its edges reach the finest shadow cell
             size = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2).max(axis=1)
-            mixed &= size > quad.cell * 2.0 ** -quad.max_shadow_depth
+            mixed &= size > quad.cell * 2.0**-quad.max_shadow_depth
             w = w * lit
             if not last:  # pieces wholly lit or dark (or as small as the finest cell) are done; mixed ones split
                 done = ~mixed[piece]
@@ -269,8 +296,10 @@ def _nodes(tri: np.ndarray, cut: bool, quad: Quadrature):
     edge = np.linalg.norm(np.roll(tri, -1, axis=1) - tri, axis=2).max(axis=1)
     if cut and straddle.any():
         small = edge <= quad.cell
-        for sel, rule in ((straddle & ~small, (quad.n_theta, quad.n_r, quad.n_split)),
-                          (straddle & small, (quad.small_n_theta, quad.small_n_r, quad.small_n_split))):
+        for sel, rule in (
+            (straddle & ~small, (quad.n_theta, quad.n_r, quad.n_split)),
+            (straddle & small, (quad.small_n_theta, quad.small_n_r, quad.small_n_split)),
+        ):
             if sel.any():
                 p, w = _polar_rule(tri[sel], *rule)
                 pts_list.append(p.reshape(-1, 2))
@@ -304,13 +333,19 @@ def _force_at_nodes(th: Thruster, nu: np.ndarray, d: np.ndarray, xi: np.ndarray,
     x, y = z * wx, z * wy
     n, s = beam_at(th, x, y, z)
     a, b = x * s, y * s  # U / u0 = (a, b, 1)
-    q = (th.m_ion * th.u0**2 * th.tan_a0**2) * n * np.maximum(0.0, -(nu[:, 0] * a + nu[:, 1] * b + nu[:, 2])) \
+    q = (
+        (th.m_ion * th.u0**2 * th.tan_a0**2)
+        * n
+        * np.maximum(0.0, -(nu[:, 0] * a + nu[:, 1] * b + nu[:, 2]))
         * (z * z / np.abs(nd) * w)
+    )
     F = np.array([_dot(q, a), _dot(q, b), q.sum()])
     if com is None:
         return F, None
     qa, qb = q * a, q * b  # sum of p x dF, less com x F
-    return F, np.array([_dot(y, q) - _dot(z, qb), _dot(z, qa) - _dot(x, q), _dot(x, qb) - _dot(y, qa)]) - np.cross(com, F)
+    return F, np.array([_dot(y, q) - _dot(z, qb), _dot(z, qa) - _dot(x, q), _dot(x, qb) - _dot(y, qa)]) - np.cross(
+        com, F
+    )
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> float:

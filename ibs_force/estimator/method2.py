@@ -1,5 +1,6 @@
 """Method 2: the spherical-cap integrals of Bombardelli et al. (2012), as physics notes §4
 states them (sphere only, no cut)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -7,8 +8,7 @@ import numpy as np
 from ibs_force.estimator.thruster import Thruster, h_profile
 
 
-def force_sphere_cap(th: Thruster, centre_T: np.ndarray, radius: float,
-                     n_a: int = 96, n_l: int = 192) -> np.ndarray:
+def force_sphere_cap(th: Thruster, centre_T: np.ndarray, radius: float, n_a: int = 96, n_l: int = 192) -> np.ndarray:
     """Force (3,) in N, frame T, on a sphere of ``radius`` (m) centred at ``centre_T`` (m).
 
     The sphere's centre must lie in the x_T-z_T plane (the study's sphere cases); the cap

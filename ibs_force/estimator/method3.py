@@ -10,9 +10,10 @@ In normalised plane coordinates xi = xy_f / (f tan a0) this is
 F = K * Int exp(-(C/2) r^2) [tan a0 xi, tan a0 eta, 1] dA,  K = m n0 u0^2 R0^2,
 and the cut at alpha0 is the unit disc r <= 1.
 """
+
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
@@ -64,8 +65,7 @@ def _split_at_unit_circle(P: np.ndarray, Q: np.ndarray):
     mid = 0.5 * (P2 + Q2)
     out2 = np.einsum("ij,ij->i", mid, mid) > 1.0
     keep = ~crosses
-    return (np.concatenate([P[keep], P2]), np.concatenate([Q[keep], Q2]),
-            np.concatenate([whole_out[keep], out2]))
+    return (np.concatenate([P[keep], P2]), np.concatenate([Q[keep], Q2]), np.concatenate([whole_out[keep], out2]))
 
 
 def _erf_diff(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
@@ -121,8 +121,7 @@ def _outside_integrals(P: np.ndarray, Q: np.ndarray, a: float) -> np.ndarray:
     """As _inside_integrals, for pieces outside the cut circle: G and Gt frozen at r = 1."""
     ea = np.exp(-a)
     d = Q - P
-    return np.stack([-ea / (2 * a) * d[:, 1], ea / (2 * a) * d[:, 0],
-                     (1.0 - ea) / (2 * a) * _dtheta(P, Q)], axis=1)
+    return np.stack([-ea / (2 * a) * d[:, 1], ea / (2 * a) * d[:, 0], (1.0 - ea) / (2 * a) * _dtheta(P, Q)], axis=1)
 
 
 def gaussian_moments(xi_contours: Iterable[np.ndarray], a: float, cut: bool) -> np.ndarray:
@@ -157,7 +156,7 @@ def segment_moments(P: np.ndarray, Q: np.ndarray, a: float, cut: bool, fast: boo
     if len(P) == 0:
         return np.zeros(3)
     if fast:
-        from ibs_force.estimator._kernels import segment_moments_fast
+        from ibs_force.estimator._method3_kernels import segment_moments_fast
 
         P = np.ascontiguousarray(P, dtype=np.float64)
         Q = np.ascontiguousarray(Q, dtype=np.float64)
@@ -189,26 +188,34 @@ def force_from_moments(th: Thruster, moments: np.ndarray) -> np.ndarray:
     return th.K * np.array([th.tan_a0 * Mx, th.tan_a0 * My, M0])
 
 
-def force_from_segments(th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True,
-                        fast: bool = False) -> np.ndarray:
+def force_from_segments(
+    th: Thruster, P_f: np.ndarray, Q_f: np.ndarray, cut: bool = True, fast: bool = False
+) -> np.ndarray:
     """Exact method 3 on oriented f-plane segments P_f->Q_f (n, 2), metres: force (3,), N.
     ``fast``: see segment_moments."""
     return force_from_moments(th, segment_moments(normalise(th, P_f), normalise(th, Q_f), th.C / 2.0, cut, fast))
 
 
-def edge_sensitivity_sums(th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, L_px: np.ndarray,
-                          fallback: np.ndarray, cut: bool = True):
+def edge_sensitivity_sums(
+    th: Thruster, P_n: np.ndarray, Q_n: np.ndarray, L_px: np.ndarray, fallback: np.ndarray, cut: bool = True
+):
     """How the force moves when the boundary moves. For each oriented segment P_n->Q_n
     (n, 2) of the normalised plane, L_px (n,) its length in pixels, the force change g
     (3,), N, per pixel of outward shift: the pressure at its midpoint times its length
     (K (tan a0 m, 1) exp(-C |m|^2 / 2) L_n), times L_n / L_px normalised units per pixel.
     A uniform dilation by d px changes the force by d sum g. Returns (sum g, sum g^2, sum
-    |g| over the segments where ``fallback``), each (3,) (compiled: ``_kernels.edge_sums``)."""
-    from ibs_force.estimator._kernels import edge_sums
+    |g| over the segments where ``fallback``), each (3,) (compiled: ``_method3_kernels.edge_sums``)."""
+    from ibs_force.estimator._method3_kernels import edge_sums
 
-    sg, sg2, sfb = edge_sums(np.ascontiguousarray(P_n, float), np.ascontiguousarray(Q_n, float),
-                             np.ascontiguousarray(L_px, float), np.ascontiguousarray(fallback, np.bool_),
-                             float(th.C), float(th.tan_a0), bool(cut))
+    sg, sg2, sfb = edge_sums(
+        np.ascontiguousarray(P_n, float),
+        np.ascontiguousarray(Q_n, float),
+        np.ascontiguousarray(L_px, float),
+        np.ascontiguousarray(fallback, np.bool_),
+        float(th.C),
+        float(th.tan_a0),
+        bool(cut),
+    )
     return th.K * sg, th.K**2 * sg2, th.K * sfb
 
 
@@ -247,21 +254,62 @@ def grid_elements(th: Thruster, rings: int = 20, sectors: int | None = None, cut
     return centres, np.repeat(area, J)
 
 
-def winding_inside(points: np.ndarray, contours: Contours) -> np.ndarray:
-    """True where points (N, 2) lie in the region bounded by the oriented contours."""
-    from matplotlib.path import Path
+#: the point-in-polygon test takes a contour's edges in blocks of about this many
+#: (edge, point) pairs to test (the arrays it holds at once)
+INSIDE_BLOCK = 1 << 20
 
-    count = np.zeros(len(points))
+
+def winding_inside(points: np.ndarray, contours: Contours) -> np.ndarray:
+    """True where points (N, 2) lie in the region bounded by the oriented contours (each
+    (n, 2), closed from its last point back to its first): a counter-clockwise contour
+    counts +1 where it holds a point, a clockwise one (a hole) -1, and the point is inside
+    where they sum to 1 or more. A contour holds a point if a ray from it towards +x
+    crosses its edges an odd number of times; an edge is crossed if its ends lie on either
+    side of the ray (one at or above it, y >= y_point, the other below) and the ray meets
+    it at or beyond the point (the test without division, as in matplotlib's
+    ``Path.contains_points``). Only the points within an edge's span in y are tested
+    against it (the points sorted by y). A point that is not finite lies in none."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    finite = np.all(np.isfinite(pts), axis=1)
+    pts = np.where(finite[:, None], pts, 0.0)
+    order = np.argsort(pts[:, 1], kind="stable")
+    y_sorted = pts[order, 1]
+    count = np.zeros(len(pts))
     for c in contours:
+        c = np.asarray(c, float)
         if len(c) < 3:
             continue
-        sign = 1.0 if signed_area(c) > 0 else -1.0
-        count += sign * Path(c).contains_points(points)
-    return count > 0.5
+        crossings = _ray_crossings(pts, order, y_sorted, c)
+        count += (1.0 if signed_area(c) > 0 else -1.0) * (crossings & 1).astype(bool)
+    return (count > 0.5) & finite
 
 
-def force_grid(th: Thruster, contours_xy_f: Contours, rings: int = 20,
-               sectors: int | None = None, cut: bool = True) -> np.ndarray:
+def _ray_crossings(pts: np.ndarray, order: np.ndarray, y_sorted: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """How many edges of the closed polygon c (n, 2) the ray from each point of pts (N, 2)
+    towards +x crosses, (N,) int (``winding_inside``; ``order`` sorts pts by y, giving
+    ``y_sorted``)."""
+    x0, y0 = c[:, 0], c[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)  # edge k: vertex k to vertex k + 1
+    lo = np.searchsorted(y_sorted, np.minimum(y0, y1), side="right")  # the points min < y <= max
+    n = np.searchsorted(y_sorted, np.maximum(y0, y1), side="right") - lo
+    ends = np.cumsum(n)
+    crossings = np.zeros(len(pts), np.int64)
+    first = 0
+    while first < len(c):
+        last = max(int(np.searchsorted(ends, ends[first] - n[first] + INSIDE_BLOCK, side="right")), first + 1)
+        e = np.arange(first, last)
+        k = np.repeat(e, n[e])  # the edge of each pair
+        j = order[np.repeat(lo[e] - (np.cumsum(n[e]) - n[e]), n[e]) + np.arange(len(k))]  # its point
+        tx, ty = pts[j, 0], pts[j, 1]
+        meets = ((y1[k] - ty) * (x0[k] - x1[k]) >= (x1[k] - tx) * (y0[k] - y1[k])) == (y1[k] >= ty)
+        crossings += np.bincount(j[meets], minlength=len(pts))
+        first = last
+    return crossings
+
+
+def force_grid(
+    th: Thruster, contours_xy_f: Contours, rings: int = 20, sectors: int | None = None, cut: bool = True
+) -> np.ndarray:
     """The study's method 3 on the I x J grid: force (3,) in N, frame T.
 
     Elements whose centre lies inside the contours count, each with the density and

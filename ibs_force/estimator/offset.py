@@ -19,6 +19,7 @@ where the apex's tangent touches it (``_to_apex``): exact for a sphere, second o
 angle between the rays elsewhere. Surface inside the camera's outline that the apex sees
 as its outline (a crease, a face behind) is reached from the depth samples (``_reach_out``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -26,14 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ibs_force.estimator.camera import Camera, pixels_to_normalised
-from ibs_force.estimator.frames import project_from_apex
 from ibs_force.estimator.contour import on_border
+from ibs_force.estimator.frames import project_from_apex
 
 #: the depth profile's samples along the inward normal, pixels from the edge: the first
 #: beyond the mixed pixels (a PSF's reach), the last as far in as a rim's circle fit still
-#: gains from (the rim's radius is what the depth's noise spoils: 1 % of it moves sphere
-#: case 11's force by 1.9e-3; over 8 draws of 1 cm noise the worst error was 1.9e-3 from
-#: 16 samples, 1.3e-3 from 48, 6.2e-4 from 96)
+#: gains from (the rim's radius is what the depth's noise spoils, and a longer profile
+#: averages more of the noise out of it)
 DEPTH_S0_PX = 2.0
 DEPTH_SAMPLES = 96
 #: the fits' windows, samples from the edge: the longest whose residual is within
@@ -45,14 +45,12 @@ WINDOW_ACCEPT = 3.0
 NOISE_WINDOW = 16
 #: a window longer than NOISE_WINDOW is accepted only while its residual sigma stays
 #: within this many of its own sampling errors (1 / sqrt(2 (n - 2)) of it) above the
-#: noise: over 96 px a surface that is no circle across its rim (a cylinder's side seen
-#: obliquely) hides in 1 cm of noise under WINDOW_ACCEPT (cylinder case 9 at 10 m: 1.1e-4
-#: of the force, 3.2e-5 with this)
+#: noise: over the longest window a surface that is no circle across its rim (a
+#: cylinder's side seen obliquely) hides in the depth's noise under WINDOW_ACCEPT alone
 LONG_WINDOW_SIGMAS = 3.0
 DEPTH_FLOOR_SHARE = 1e-6
 #: the rim's radius: the median over the SMOOTH_K nearest vertices within SMOOTH_PX (fewer
-#: leave more of the depth's noise in it: 1.5e-3 instead of 8.8e-4 on sphere case 11 with
-#: 1 cm depth noise)
+#: leave more of the depth's noise in it)
 SMOOTH_PX = 20.0
 SMOOTH_K = 48
 #: a vertex without a fit takes its nearest sample's depth, uncertain by this share of it
@@ -64,8 +62,8 @@ RIM_ITERATIONS = 4
 JUMP_SHARE = 0.03
 #: the edge's own pixels (px inside the outline, along the normal), read only to see
 #: whether surface farther than the outline's point lies there: a band of surface beyond
-#: a crease, narrower than the DEPTH_S0_PX the fits leave out (cylinder case 3 from 0.5 m
-#: beside at 15 m: 0.05-1.7 m farther; a rim or a plate's edge: never). Farther by more
+#: a crease, narrower than the DEPTH_S0_PX the fits leave out (a cylinder's side seen
+#: beyond its front rim; a rim or a plate's edge: never). Farther by more
 #: than BAND_NOISE times the depth's noise and BAND_SHARE of the depth: such a band
 BAND_S_PX = (0.0, 0.5, 1.0)
 BAND_NOISE = 5.0
@@ -97,29 +95,11 @@ class Lifted:
     rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
 
 
-def check_depth_image(depth_m: np.ndarray, cam: Camera, name: str = "depth image") -> np.ndarray:
-    """The depth image as a float array of metres (kept as given: 0, negative and
-    non-finite values are no return, read so where sampled). ValueError if its size is
-    not the camera's or it holds no return."""
-    z = np.asarray(depth_m)
-    if not np.issubdtype(z.dtype, np.floating):
-        z = z.astype(np.float64)
-    if z.ndim != 2:
-        raise ValueError(f"{name}: expected one channel of depth, got an array of shape {z.shape}")
-    if (z.shape[1], z.shape[0]) != tuple(cam.image_size):
-        raise ValueError(f"{name} is {z.shape[1]} x {z.shape[0]} pixels but the camera's image is "
-                         f"{cam.image_size[0]} x {cam.image_size[1]}: it must be registered to the image")
-    if not np.any(z > 0):  # NaN compares False
-        raise ValueError(f"{name} holds no valid depth (every pixel is 0, NaN or negative)")
-    return z
-
-
 #: a vertex's outward normal: the sum of the outward normals of the segments this many
 #: steps along the outline each way (1: its own two). The marching squares leave spikes
 #: where an edge meets a corner of the pixel grid (out and back in half a pixel); their
 #: tip's own two segments point opposite ways, and a depth sampled along their sum may
-#: land on space or another surface: 2.4e-3 of the force on cylinder case 3 seen from
-#: 0.5 m beside the apex, 4.4e-5 with the outline's direction over 3 steps
+#: land on space or another surface; the outline's direction over a few steps does not
 NORMAL_STEPS = 3
 
 
@@ -198,12 +178,17 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
     mean over its footprint: on the rim's curved profile that adds a''(e) var_e / 2
     (var_e (n, m): the footprint's variance across the edge, m^2). Returns fits (n, W, 4):
     a0, rho (0 for an edge), the residual sigma and a0's 1-sigma (NaN with fewer than 2
-    samples); and the samples each used (n, W) (compiled: ``_kernels.depth_profile_fits``)."""
-    from ibs_force.estimator._kernels import depth_profile_fits
+    samples); and the samples each used (n, W) (compiled: ``_offset_kernels.depth_profile_fits``)."""
+    from ibs_force.estimator._offset_kernels import depth_profile_fits
 
-    return depth_profile_fits(np.ascontiguousarray(e, float), np.ascontiguousarray(a, float),
-                              np.ascontiguousarray(ok, np.bool_), np.ascontiguousarray(var_e, float),
-                              np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS)
+    return depth_profile_fits(
+        np.ascontiguousarray(e, float),
+        np.ascontiguousarray(a, float),
+        np.ascontiguousarray(ok, np.bool_),
+        np.ascontiguousarray(var_e, float),
+        np.asarray(DEPTH_WINDOWS, np.int64),
+        RIM_ITERATIONS,
+    )
 
 
 def _window_accept(n: int) -> float:
@@ -227,8 +212,8 @@ def _neighbours_along(uv_px: np.ndarray):
 def _smooth_along(neighbours, rho: np.ndarray) -> np.ndarray:
     """Each vertex's rim radius (n,) as the median over its neighbours along the outline
     (``_neighbours_along``), rims only, where most of them are rims; 0 (a sharp edge) where
-    most are not (compiled: ``_kernels.rim_median``)."""
-    from ibs_force.estimator._kernels import rim_median
+    most are not (compiled: ``_offset_kernels.rim_median``)."""
+    from ibs_force.estimator._offset_kernels import rim_median
 
     idx, near = neighbours
     return rim_median(idx, near, np.nan_to_num(rho, nan=0.0))
@@ -265,7 +250,7 @@ def _depth_samples(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m
 def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
     """Contour points uv_px (n, 2), outward image normals n_out_px (n, 2) (unit), lifted
     to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
-    (``check_depth_image``). See the module docstring."""
+    (``validators.check_depth_image``). See the module docstring."""
     d_C, n_s = edge_frames(cam, uv_px, n_out_px)
     X, ok = _depth_samples(cam, uv_px, n_out_px, depth_m, DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64))
     a = np.einsum("nmk,nk->nm", X, d_C)
@@ -278,8 +263,10 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     fits, counts = _fit_profiles(e, a, ok, var_e)
     jn = DEPTH_WINDOWS.index(NOISE_WINDOW)
     full = counts[:, jn] >= NOISE_WINDOW
-    sig_ref = max(float(np.median(fits[full, jn, 2])) if np.any(full) else 0.0,
-                  DEPTH_FLOOR_SHARE * float(np.nanmedian(np.where(ok, a, np.nan))) if ok.any() else 0.0)
+    sig_ref = max(
+        float(np.median(fits[full, jn, 2])) if np.any(full) else 0.0,
+        DEPTH_FLOOR_SHARE * float(np.nanmedian(np.where(ok, a, np.nan))) if ok.any() else 0.0,
+    )
     # the longest window accepted; where none is, the shortest with two samples
     chosen = np.full(len(a), -1)
     for j in range(len(DEPTH_WINDOWS)):
@@ -335,8 +322,9 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     return lifted
 
 
-def _edge_band(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, z_m: np.ndarray,
-               sig_z_m: np.ndarray) -> np.ndarray:
+def _edge_band(
+    cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, z_m: np.ndarray, sig_z_m: np.ndarray
+) -> np.ndarray:
     """Per vertex (n,) bool: a depth in the edge's own pixels (``BAND_S_PX`` inside the
     outline uv_px (n, 2) along -n_out_px) farther than the vertex's own z-depth z_m (n,)
     by more than BAND_NOISE sig_z_m (the depth's noise, z) and BAND_SHARE z_m: a band of
@@ -346,8 +334,17 @@ def _edge_band(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np
     return far - z_m > np.maximum(BAND_NOISE * sig_z_m, BAND_SHARE * z_m)
 
 
-def _reach_out(lifted: Lifted, cam: Camera, X_cam: np.ndarray, ok: np.ndarray, n_s: np.ndarray,
-               sig_m: float, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> None:
+def _reach_out(
+    lifted: Lifted,
+    cam: Camera,
+    X_cam: np.ndarray,
+    ok: np.ndarray,
+    n_s: np.ndarray,
+    sig_m: float,
+    uv_px: np.ndarray,
+    n_out_px: np.ndarray,
+    depth_m: np.ndarray,
+) -> None:
     """Surface the camera sees inside its outline may stand out of the apex's: a crease
     or another face behind the outline (the camera's outline is another edge than the
     apex's). Each vertex's depth samples X_cam (n, m, 3) are projected from the apex too;
@@ -462,9 +459,9 @@ def lifted_to_f_plane(lifted: Lifted, f: float) -> np.ndarray:
 #: the outline's half-width there (a body about as deep as it is wide), and a rim of that
 #: radius (a curved body's rim slides by it)
 RANGE_DEPTH_SHARE = 1.0
-#: the rim correction's own error, share of the shift it makes (the radius's accuracy,
-#: measured on the study's sphere and cylinder: 0.3-1 % noise-free, about 1 % with 1 cm
-#: depth noise), at least; more where the long and the NOISE_WINDOW fits' radii part
+#: the rim correction's own error, share of the shift it makes (the radius's accuracy on
+#: the study's sphere and cylinder, with and without depth noise, with a margin), at least;
+#: more where the long and the NOISE_WINDOW fits' radii part
 RIM_REL_ERR = 0.02
 
 
@@ -491,14 +488,16 @@ class Outline:
     spread_m: float = 0.0
 
 
-def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float, depth_m=None,
-                       range_m: float | None = None) -> Outline:
+def outline_to_f_plane(
+    cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float, depth_m=None, range_m: float | None = None
+) -> Outline:
     """The silhouette's segments P_px -> Q_px (n, 2) (``Silhouette``) lifted to 3-D with a
-    depth image (``check_depth_image``) or one range (metres along the optical axis),
+    depth image (``validators.check_depth_image``) or one range (metres along the optical axis),
     projected from the apex onto the plane z_T = f."""
     if cam.R_T_from_cam[2, 2] <= 0:
-        raise ValueError("the camera looks back towards the shepherd (its optical axis has z_T <= 0): "
-                         "it must look along the beam")
+        raise ValueError(
+            "the camera looks back towards the shepherd (its optical axis has z_T <= 0): it must look along the beam"
+        )
     uv, iP, iQ, n_out = contour_vertices(P_px, Q_px)
     if depth_m is not None:
         lifted = lift_with_depth(cam, uv, n_out, depth_m)
@@ -507,11 +506,23 @@ def outline_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float
         lifted = lift_with_range(cam, uv, n_out, float(range_m))
         mode = "range"
     if np.any(lifted.p_T[:, 2] <= cam.t_T_cam[2]):
-        raise ValueError(f"the target's outline lies (partly) between the apex and the camera (z_T <= "
-                         f"{cam.t_T_cam[2]:g} m): the camera must sit behind the target")
+        raise ValueError(
+            f"the target's outline lies (partly) between the apex and the camera (z_T <= "
+            f"{cam.t_T_cam[2]:g} m): the camera must sit behind the target"
+        )
     xy = lifted_to_f_plane(lifted, f)
-    out = Outline(xy[iP], xy[iQ], lifted, iP, iQ, mode, project_from_apex(lifted.p_apex_T, f),
-                  project_from_apex(lifted.p_T, f), uv, n_out)
+    out = Outline(
+        xy[iP],
+        xy[iQ],
+        lifted,
+        iP,
+        iQ,
+        mode,
+        project_from_apex(lifted.p_apex_T, f),
+        project_from_apex(lifted.p_T, f),
+        uv,
+        n_out,
+    )
     if mode == "range":
         p_cam = (lifted.p_T - cam.t_T_cam) @ cam.R_T_from_cam
         out.range_m = float(range_m)

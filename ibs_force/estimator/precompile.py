@@ -1,17 +1,18 @@
 """Compile the image pipeline's kernels ahead of the first frame.
 
-The kernels (``estimator._kernels``, numba) are compiled on their first call, once per
-image type (``contour.KERNEL_IMAGE_TYPES``), and cached in the user's cache folder: the
-first ``estimate`` on a machine takes about 15 s, each further image type about 7 s.
-``compile_kernels`` pays that once, at install or deployment time, by running the whole
-pipeline on a small synthetic frame of each type: a blurred disc on glowing space, seen by a
-camera at the beam's apex and, with ``offset=True``, by a distorted camera beside it with
-a depth image (the kernels of ``estimator.offset``).
+The kernels (numba; the ``estimator._*_kernels`` modules, set up by ``estimator._jit``)
+are compiled on their first call, once per image type (``contour.KERNEL_IMAGE_TYPES``),
+and cached in the user's cache folder: the first ``estimate`` on a machine, and its first
+of each further image type, spend seconds compiling. ``compile_kernels`` pays that once, at
+install or deployment time, by running the whole pipeline on a small synthetic frame of
+each type: a blurred disc on glowing space, seen by a camera at the beam's apex and, with
+``offset=True``, by a distorted camera beside it with a depth image (the kernels of
+``estimator.offset``).
 """
+
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -26,6 +27,9 @@ PLATE_DEPTH_M = 10.0
 OFFSET_T_M = (0.5, 0.0, 0.0)
 #: a mild lens (k1, k2, p1, p2, k3) for the offset camera: its points are undistorted
 OFFSET_DIST = (-0.05, 0.01, 0.0, 0.0, 0.0)
+#: both cameras' field of view, degrees: the beam's cut cone (the study's 2 x 7 degrees)
+#: with a margin, from the apex and from OFFSET_T_M beside it, looking at the plate
+FOV_DEG = 18.0
 
 
 def _disc_frame(dtype, size: int = FRAME_PX) -> np.ndarray:
@@ -50,8 +54,9 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
     Returns {type name: seconds}, plus ``"offset"`` (seconds, the camera beside the
     apex, on the first type's frame) if ``offset``. ValueError for none or for a type
     the kernels do not read (``contour.KERNEL_IMAGE_TYPES``)."""
-    from ibs_force.estimator.camera import offset_camera, validation_camera
-    from ibs_force.estimator.estimate import estimate_force
+    from ibs_force.estimator.camera import camera_from_fov
+    from ibs_force.estimator.estimate import estimate
+    from ibs_force.estimator.frames import look_at
     from ibs_force.estimator.thruster import Thruster
 
     names = {np.dtype(t).name: np.dtype(t) for t in KERNEL_IMAGE_TYPES}
@@ -65,26 +70,47 @@ def compile_kernels(image_types=KERNEL_IMAGE_TYPES, offset: bool = True) -> dict
         raise ValueError(f"no image type given: choose among {', '.join(names)}")
     th = Thruster()
     out = {}
-    cam = validation_camera(FRAME_PX, th.alpha0_deg)
+    cam = camera_from_fov(FRAME_PX, FRAME_PX, FOV_DEG)
     for t in types:
         t0 = time.perf_counter()
-        estimate_force(_disc_frame(t), cam, th, com_T=(0.0, 0.0, PLATE_DEPTH_M))
+        estimate(_disc_frame(t), cam, thruster=th, com=(0.0, 0.0, PLATE_DEPTH_M))
         out[t.name] = time.perf_counter() - t0
     if offset:
-        cam_off = replace(offset_camera(FRAME_PX, th.alpha0_deg, OFFSET_T_M, (0.0, 0.0, PLATE_DEPTH_M)),
-                          dist=np.asarray(OFFSET_DIST, float))
+        c_T = np.asarray(OFFSET_T_M, float)
+        R = look_at(c_T, np.array([0.0, 0.0, PLATE_DEPTH_M]))
+        cam_off = camera_from_fov(
+            FRAME_PX, FRAME_PX, FOV_DEG, R_T_from_cam=R, t_T_cam=c_T, dist=np.asarray(OFFSET_DIST, float)
+        )
         img = _disc_frame(types[0])
         depth_m = np.where(img > img.max() / 2, PLATE_DEPTH_M, np.nan)
         t0 = time.perf_counter()
-        estimate_force(img, cam_off, th, depth_m=depth_m)
+        estimate(img, cam_off, thruster=th, depth=depth_m)
         out["offset"] = time.perf_counter() - t0
+    return out
+
+
+def kernel_dispatchers() -> dict:
+    """Every compiled kernel: {``module.name`` (``_contour_kernels.boundary_segments``, ...):
+    its numba dispatcher}, over ``_jit.KERNEL_MODULES``, each kernel once (under the module
+    that defines it, not those that import it)."""
+    import importlib
+
+    from ibs_force.estimator._jit import KERNEL_MODULES
+
+    out = {}
+    for name in KERNEL_MODULES:
+        module = importlib.import_module(name)
+        for attr, f in vars(module).items():
+            if hasattr(f, "signatures") and getattr(getattr(f, "py_func", None), "__module__", None) == name:
+                out[f"{name.rsplit('.', 1)[-1]}.{attr}"] = f
     return out
 
 
 def kernels_compiled() -> int:
     """How many kernel versions this process has compiled so far (numba's cache misses
-    of ``estimator._kernels``): nonzero where a run's times include compilation."""
-    from ibs_force.estimator import _kernels
-
-    return sum(sum(f.stats.cache_misses.values()) for f in vars(_kernels).values()
-               if hasattr(f, "stats") and hasattr(f.stats, "cache_misses"))
+    of ``kernel_dispatchers``): nonzero where a run's times include compilation."""
+    return sum(
+        sum(f.stats.cache_misses.values())
+        for f in kernel_dispatchers().values()
+        if hasattr(getattr(f, "stats", None), "cache_misses")
+    )

@@ -3,6 +3,7 @@
 Frames: every position is in the thruster frame T (metres), origin at the apex of the
 beam's cone, z_T along the beam axis.
 """
+
 from __future__ import annotations
 
 import math
@@ -51,10 +52,12 @@ class Thruster:
         except (OverflowError, ZeroDivisionError):
             scales = (math.inf,)
         if not all(math.isfinite(v) and v > 0 for v in scales):
-            raise ValueError("thruster parameters out of range: the force scale m_ion n0 u0^2 R0^2 or the Mach "
-                             "number is not a finite positive number")
+            raise ValueError(
+                "thruster parameters out of range: the force scale m_ion n0 u0^2 R0^2 or the Mach "
+                "number is not a finite positive number"
+            )
 
-    def with_(self, **changes) -> "Thruster":
+    def with_(self, **changes) -> Thruster:
         """A copy with some parameters changed (validated again)."""
         return replace(self, **changes)
 
@@ -82,6 +85,17 @@ class Thruster:
         """N, m n0 u0^2 pi R0^2 (2/C), times 1 - exp(-C/2) inside the cut (physics notes §3)."""
         total = self.K * math.pi * 2.0 / self.C
         return total * (1.0 - math.exp(-self.C / 2.0)) if cut else total
+
+    def largest_force(self, cut: bool = False) -> float:
+        """N, the most force the conical beam can exert on any target: the ions' momentum
+        flux summed in magnitude (the axial part is ``total_thrust``; the rest is their
+        lateral momentum). On the normalised f-plane an ion at radius r moves at u0
+        sqrt(1 + tan^2 a0 r^2) <= u0 (1 + tan^2 a0 r^2 / 2), so with u = r^2 this is at
+        most K pi Int exp(-C u / 2) (1 + tan^2 a0 u / 2) du over u >= 0, or u <= 1 inside
+        the cut (physics notes §3)."""
+        a = self.C / 2.0
+        lateral = (1.0 - math.exp(-a) * (1.0 + a)) / a**2 if cut else 1.0 / a**2  # Int u exp(-a u) du
+        return self.total_thrust(cut) + self.K * math.pi * 0.5 * self.tan_a0**2 * lateral
 
 
 # --- self-similar beam: h(z~) from h' = sqrt(tan^2 a0 + (2C/M0^2) ln h), h(0) = 1 -------
@@ -117,8 +131,10 @@ def h_profile(th: Thruster, z_T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return z_T * th.tan_a0 / th.R0, np.full_like(z_T, th.tan_a0)
     zt = (z_T - th.zN) / th.R0
     if np.any(zt < 0) or np.any(zt > _Z_MAX):
-        raise ValueError("self-similar beam evaluated outside its far region "
-                         f"(z_T must lie in [{th.zN:.3f}, {th.zN + _Z_MAX * th.R0:.0f}] m)")
+        raise ValueError(
+            "self-similar beam evaluated outside its far region "
+            f"(z_T must lie in [{th.zN:.3f}, {th.zN + _Z_MAX * th.R0:.0f}] m)"
+        )
     h, dh = _h_table(th.tan_a0, 2.0 * th.C / th.M0**2)
     return h(zt), dh(zt)
 

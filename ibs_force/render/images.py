@@ -6,6 +6,7 @@ partial coverage; pyrender's 4-sample multisampling adds to it. Camera axes meet
 only in ``estimator.frames.pose_gl_from_cv``; the half pixel between OpenCV's pixel-centre
 principal point and pyrender's pixel-corner one only in ``gl_intrinsics``.
 """
+
 from __future__ import annotations
 
 import os
@@ -85,8 +86,18 @@ def _read_colour_only(self, scene, flags):
     """pyrender 0.1.45's ``Renderer._read_main_framebuffer`` for a colour render whose
     depth nobody reads: the multisampled colour resolved and read, and no depth read and
     linearised (a third of a 4096 x 4096 render's time). Returns (colour, None)."""
-    from OpenGL.GL import (GL_COLOR_BUFFER_BIT, GL_DRAW_FRAMEBUFFER, GL_LINEAR, GL_READ_FRAMEBUFFER, GL_RGB, GL_RGBA,
-                           GL_UNSIGNED_BYTE, glBindFramebuffer, glBlitFramebuffer, glReadPixels)
+    from OpenGL.GL import (
+        GL_COLOR_BUFFER_BIT,
+        GL_DRAW_FRAMEBUFFER,
+        GL_LINEAR,
+        GL_READ_FRAMEBUFFER,
+        GL_RGB,
+        GL_RGBA,
+        GL_UNSIGNED_BYTE,
+        glBindFramebuffer,
+        glBlitFramebuffer,
+        glReadPixels,
+    )
     from pyrender.constants import RenderFlags
 
     width, height = self._main_fb_dims[0], self._main_fb_dims[1]
@@ -129,15 +140,28 @@ def _render(w: int, h: int, scene, flags, multisample: bool = True, colour_only:
         pr.glRenderbufferStorageMultisample = orig
 
 
-def render_coverage(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                    lighting: Lighting = Lighting(), face_levels=None) -> np.ndarray:
+def render_coverage(
+    V_T: np.ndarray,
+    faces: np.ndarray,
+    cam: Camera,
+    supersample: int = 4,
+    lighting: Lighting = Lighting(),
+    face_levels=None,
+) -> np.ndarray:
     """The target's radiance through ``cam`` (pinhole part): (h, w) float in [0, 1], its
     grey level times the share of each pixel it covers (see ``render_layers``)."""
     return render_layers(V_T, faces, cam, supersample, lighting, face_levels)[..., 0]
 
 
-def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                  lighting: Lighting = Lighting(), face_levels=None, with_depth: bool = False) -> np.ndarray:
+def render_layers(
+    V_T: np.ndarray,
+    faces: np.ndarray,
+    cam: Camera,
+    supersample: int = 4,
+    lighting: Lighting = Lighting(),
+    face_levels=None,
+    with_depth: bool = False,
+) -> np.ndarray:
     """Render a mesh placed in T through ``cam`` (pinhole part): (h, w, 2) float in
     [0, 1], the target's radiance and its coverage of each pixel; with ``with_depth``
     (h, w, 4), adding the sum of the sub-samples' z-depths (metres along the optical axis)
@@ -177,8 +201,10 @@ def render_layers(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: 
         sc = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0, 0, 0])
         sc.add(pyrender.Mesh.from_trimesh(tm, smooth=False))
         fx, fy, cx, cy = gl_intrinsics(cam.K, s)
-        sc.add(pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
-               pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam))
+        sc.add(
+            pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=znear, zfar=zfar),
+            pose=pose_gl_from_cv(cam.R_T_from_cam, cam.t_T_cam),
+        )
         return sc
 
     col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, colour_only=True)
@@ -229,8 +255,14 @@ def _distortion_maps(size, K: np.ndarray, dist: np.ndarray, s: int):
     K_hi[0, 2] = (K[0, 2] + 0.5) * s - 0.5
     K_hi[1, 2] = (K[1, 2] + 0.5) * s - 0.5
     t = np.linspace(0.0, 1.0, 64)
-    border = np.concatenate([np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1],
-                             np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]])
+    border = np.concatenate(
+        [
+            np.c_[t * (w - 1), 0 * t],
+            np.c_[t * (w - 1), 0 * t + h - 1],
+            np.c_[0 * t, t * (h - 1)],
+            np.c_[0 * t + w - 1, t * (h - 1)],
+        ]
+    )
     und = cv2.undistortPoints(border.reshape(-1, 1, 2), K, dist, P=K).reshape(-1, 2)
     over = max(0.0, -und.min(), (und[:, 0] - (w - 1)).max(), (und[:, 1] - (h - 1)).max())
     pad = int(np.ceil((over + 2.0) * s))
@@ -241,8 +273,13 @@ def _distortion_maps(size, K: np.ndarray, dist: np.ndarray, s: int):
     gu = np.arange(0, w * s + step, step, dtype=np.float64)
     gv = np.arange(0, h * s + step, step, dtype=np.float64)
     GU, GV = np.meshgrid(gu, gv)
-    und = cv2.undistortPoints(np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2), K_hi, dist, P=K_src,
-                              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+    und = cv2.undistortPoints(
+        np.c_[GU.ravel(), GV.ravel()].reshape(-1, 1, 2),
+        K_hi,
+        dist,
+        P=K_src,
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10),
+    )
     und = und.reshape(len(gv), len(gu), 2).astype(np.float32)
     X, Y = np.meshgrid(np.arange(w * s, dtype=np.float32) / step, np.arange(h * s, dtype=np.float32) / step)
     mx = cv2.remap(np.ascontiguousarray(und[..., 0]), X, Y, interpolation=cv2.INTER_LINEAR)
@@ -280,9 +317,16 @@ def box_mean_u8(img_u8: np.ndarray, s: int) -> np.ndarray:
     return np.ascontiguousarray(np.moveaxis(blocks * np.float32(1.0 / (s * s * 255)), 0, -1))
 
 
-def render_image(V_T: np.ndarray, faces: np.ndarray, cam: Camera, supersample: int = 4,
-                 lighting: Lighting = Lighting(), sensor: Sensor = Sensor(), face_levels=None,
-                 depth: DepthSensor | None = None):
+def render_image(
+    V_T: np.ndarray,
+    faces: np.ndarray,
+    cam: Camera,
+    supersample: int = 4,
+    lighting: Lighting = Lighting(),
+    sensor: Sensor = Sensor(),
+    face_levels=None,
+    depth: DepthSensor | None = None,
+):
     """The camera's image of a mesh placed in T: (h, w) uint8 (8 bits) or uint16.
 
     Lens distortion of ``cam`` is applied to the area-coverage image, then the sensor
@@ -304,8 +348,9 @@ def expose_layers(layers: np.ndarray, sensor: Sensor) -> np.ndarray:
     return expose(layers[..., 0], layers[..., 1], sensor)
 
 
-def target_layers(target, pose: Pose, cam: Camera, supersample: int = 4, lighting: Lighting = Lighting(),
-                  face_levels=None) -> np.ndarray:
+def target_layers(
+    target, pose: Pose, cam: Camera, supersample: int = 4, lighting: Lighting = Lighting(), face_levels=None
+) -> np.ndarray:
     """What the sensor is exposed to, for a ``render.targets.Target`` at ``pose`` through
     ``cam`` (its lens distortion included): (h, w, 2) float32, the target's radiance and
     its coverage of each pixel (``render_layers``). ``expose_layers(layers, sensor)`` makes
@@ -313,8 +358,9 @@ def target_layers(target, pose: Pose, cam: Camera, supersample: int = 4, lightin
     return _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
 
 
-def render_exposures(target, pose: Pose, cam: Camera, sensors, supersample: int = 4,
-                     lighting: Lighting = Lighting(), face_levels=None) -> list:
+def render_exposures(
+    target, pose: Pose, cam: Camera, sensors, supersample: int = 4, lighting: Lighting = Lighting(), face_levels=None
+) -> list:
     """One render of a ``render.targets.Target`` at ``pose`` through ``cam``, exposed
     through each of ``sensors`` (``render.sensor.Sensor``): a list of images as
     ``render_target`` gives them (noise draws or sensors of one scene for one render)."""

@@ -16,6 +16,7 @@ Every level is a fraction of full scale. The defaults are sharp and dark (no blu
 background, no noise, 8 bits, a 2 % black level): the images of the earlier figures.
 ``Sensor.real_camera()`` is a typical real camera.
 """
+
 from __future__ import annotations
 
 import math
@@ -53,14 +54,23 @@ class Sensor:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("psf_sigma_px", "defocus_px", "motion_px", "motion_deg", "background", "gradient",
-                     "gradient_deg", "noise"):
+        for name in (
+            "psf_sigma_px",
+            "defocus_px",
+            "motion_px",
+            "motion_deg",
+            "background",
+            "gradient",
+            "gradient_deg",
+            "noise",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ValueError(f"sensor {name} must be a finite number, got {v!r}")
         if not (0 <= self.psf_sigma_px <= 20 and 0 <= self.defocus_px <= 50 and 0 <= self.motion_px <= 100):
-            raise ValueError("PSF sigma must lie in [0, 20] px, defocus radius in [0, 50] px, "
-                             "motion length in [0, 100] px")
+            raise ValueError(
+                "PSF sigma must lie in [0, 20] px, defocus radius in [0, 50] px, motion length in [0, 100] px"
+            )
         if not (0 <= self.noise < 0.5):
             raise ValueError(f"noise must lie in [0, 0.5) of full scale, got {self.noise}")
         if not (0 <= self.background < 1 and 0 <= self.gradient < 1):
@@ -71,7 +81,7 @@ class Sensor:
             raise ValueError(f"bits must be one of {BITS}, got {self.bits}")
 
     @classmethod
-    def real_camera(cls, **overrides) -> "Sensor":
+    def real_camera(cls, **overrides) -> Sensor:
         """A good lens in focus on a machine-vision sensor: PSF sigma 0.6 px, read noise
         0.5 %, black level 3 %, 8 bits."""
         kw = dict(psf_sigma_px=0.6, noise=0.005, black_level=0.03, bits=8)
@@ -101,13 +111,13 @@ def blur_kernel(sensor: Sensor) -> np.ndarray | None:
         r = max(1, int(math.ceil(4 * s)))
         x = np.arange(-r, r + 1, dtype=float)
         g = np.exp(-0.5 * (x / s) ** 2)  # sampled at pixel centres: the image is already
-        parts.append(np.outer(g, g))     # pixel-integrated (area coverage)
+        parts.append(np.outer(g, g))  # pixel-integrated (area coverage)
     if sensor.defocus_px > 0 or sensor.motion_px > 0:
         n = 8
         if sensor.defocus_px > 0:
             R = sensor.defocus_px
             r = int(math.ceil(R + 1))
-            y, x = (np.mgrid[-r * n:(r + 1) * n, -r * n:(r + 1) * n] + 0.5) / n - 0.5
+            y, x = (np.mgrid[-r * n : (r + 1) * n, -r * n : (r + 1) * n] + 0.5) / n - 0.5
             parts.append(_bin((x**2 + y**2 <= R * R).astype(float), n))
         if sensor.motion_px > 0:
             L, a = sensor.motion_px, math.radians(sensor.motion_deg)

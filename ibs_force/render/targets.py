@@ -3,18 +3,18 @@
 Frame M of a mesh file: the file's axes (metres), origin moved to the CoM (given, or the
 mesh's own centre of mass when it is watertight, else its area centroid).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 
 from ibs_force.estimator.method1 import Method1Result, Quadrature, force_mesh
-from ibs_force.study import CYLINDER, SPHERE, Pose
 from ibs_force.estimator.thruster import Thruster
+from ibs_force.study import CYLINDER, SPHERE, Pose
 
 #: mesh resolution of the study's shapes that converges method 1 to well below 1e-4
 #: (measured against exact method 3: cylinder case 9 at 1.3e-6, sphere case 11 at 2.4e-5
@@ -45,7 +45,7 @@ class Target:
 
 
 @lru_cache(maxsize=8)
-def study_target(name: str, resolution: Optional[int] = None) -> Target:
+def study_target(name: str, resolution: int | None = None) -> Target:
     """The study's cylinder or sphere as a mesh (resolution: sections or subdivisions).
     Cached: treat the arrays as read-only."""
     shape = {"cylinder": CYLINDER, "sphere": SPHERE}.get(name)
@@ -76,7 +76,9 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
         tm = trimesh.load(path, force="mesh")
     except Exception as exc:  # trimesh raises many kinds on bad files, some naming its own internals
         why = "" if isinstance(exc, ImportError) else f": {' '.join(str(exc).split())[:120]}"
-        raise ValueError(f"cannot load mesh {path}: not a mesh file trimesh reads (STL, OBJ, PLY, GLB, ...){why}") from None
+        raise ValueError(
+            f"cannot load mesh {path}: not a mesh file trimesh reads (STL, OBJ, PLY, GLB, ...){why}"
+        ) from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
         raise ValueError(f"cannot load mesh {path}: no triangles in it")
     if not np.all(np.isfinite(tm.vertices)):
@@ -87,8 +89,9 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
         com_M = tm.center_mass if tm.is_watertight and tm.is_volume else tm.triangles_center.mean(axis=0)
     V = (np.asarray(tm.vertices, float) - np.asarray(com_M, float)) * scale
     outward = bool(tm.is_volume)  # watertight, consistently wound, outward
-    return Target(path.stem, V, np.asarray(tm.faces, np.int64), convex=outward and is_convex_closed(tm),
-                  outward=outward)
+    return Target(
+        path.stem, V, np.asarray(tm.faces, np.int64), convex=outward and is_convex_closed(tm), outward=outward
+    )
 
 
 #: a closed mesh is convex if its volume is its convex hull's to this share (trimesh's own
@@ -126,13 +129,22 @@ def first_hit_function(target: Target, pose: Pose):
     return first_hit
 
 
-def method1(th: Thruster, target: Target, pose: Pose, cut: bool = True,
-            quad: Quadrature = Quadrature()) -> Method1Result:
+def method1(
+    th: Thruster, target: Target, pose: Pose, cut: bool = True, quad: Quadrature = Quadrature()
+) -> Method1Result:
     """Mesh truth for a target at a pose, torque about its CoM (frame T)."""
     V_T = pose.to_T(target.V_M)
     hit = None if target.convex else first_hit_function(target, pose)
-    return force_mesh(th, V_T, target.faces, com_T=np.asarray(pose.com_T, float), cut=cut,
-                      first_hit=hit, quad=quad, outward=target.outward)
+    return force_mesh(
+        th,
+        V_T,
+        target.faces,
+        com_T=np.asarray(pose.com_T, float),
+        cut=cut,
+        first_hit=hit,
+        quad=quad,
+        outward=target.outward,
+    )
 
 
 def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarray]:
@@ -158,8 +170,7 @@ def mesh_silhouette_f(th: Thruster, target: Target, pose: Pose) -> list[np.ndarr
     for g in getattr(union, "geoms", [union]):
         if isinstance(g, Polygon) and g.area > tiny:
             out.append(orient(np.asarray(g.exterior.coords)[:-1]))
-            out.extend(orient(np.asarray(r.coords)[:-1], hole=True) for r in g.interiors
-                       if Polygon(r).area > tiny)
+            out.extend(orient(np.asarray(r.coords)[:-1], hole=True) for r in g.interiors if Polygon(r).area > tiny)
     return out
 
 
@@ -230,8 +241,9 @@ def facet_error_N(th: Thruster, target: Target, pose: Pose, contours: list, cut:
     n = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])
     area2 = np.linalg.norm(n, axis=2)
     n = n / np.maximum(area2, 1e-300)[..., None]
-    turn = np.where(fold, np.arccos(np.clip(np.abs(np.einsum("ki,ki->k", n[:, 0], n[:, 1])), 0.0, 1.0)),
-                    np.pi)  # winding-blind; an edge of one face (or of three) has no turn across it
+    turn = np.where(
+        fold, np.arccos(np.clip(np.abs(np.einsum("ki,ki->k", n[:, 0], n[:, 1])), 0.0, 1.0)), np.pi
+    )  # winding-blind; an edge of one face (or of three) has no turn across it
     L = np.linalg.norm(V_T[edges[:, 1]] - V_T[edges[:, 0]], axis=1)
     mid_f = 0.5 * (xy[edges[:, 0]] + xy[edges[:, 1]])
     ring = shapely.MultiLineString([np.vstack([c, c[:1]]) for c in contours]) if contours else None
@@ -282,8 +294,10 @@ def projected_union(xy: np.ndarray, faces: np.ndarray):
     import shapely
 
     tri = xy[faces]
-    area2 = np.abs((tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
-                   - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0]))
+    area2 = np.abs(
+        (tri[:, 1, 0] - tri[:, 0, 0]) * (tri[:, 2, 1] - tri[:, 0, 1])
+        - (tri[:, 1, 1] - tri[:, 0, 1]) * (tri[:, 2, 0] - tri[:, 0, 0])
+    )
     faces = faces[area2 > 1e-18 * max(1.0, float(np.abs(xy).max())) ** 2]
     rim = fold_faces(xy, faces)
     part = shapely.unary_union(shapely.polygons(xy[faces[rim]]))
@@ -293,8 +307,11 @@ def projected_union(xy: np.ndarray, faces: np.ndarray):
     x0, y0, x1, y1 = part.bounds
     box = shapely.box(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0)
     rest = box.difference(part)
-    enclosed = [g for g in getattr(rest, "geoms", [rest]) if isinstance(g, shapely.Polygon)
-                and not g.exterior.intersects(box.exterior)]
+    enclosed = [
+        g
+        for g in getattr(rest, "geoms", [rest])
+        if isinstance(g, shapely.Polygon) and not g.exterior.intersects(box.exterior)
+    ]
     if not enclosed or not np.any(~rim):
         return part
     tree = shapely.STRtree(shapely.polygons(xy[faces[~rim]]))

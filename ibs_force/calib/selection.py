@@ -1,0 +1,201 @@
+"""The choices a calibration makes by evidence, on the user's own views: which views to use,
+the distortion model and the corner refinement.
+
+- views whose reprojection error stands out (``OUTLIER_FACTOR`` times the median, and above
+  ``OUTLIER_FLOOR_PX``) are left out, each with its reason;
+- the model and the refinement by held-out reprojection error: the views are split into
+  folds, each fold's views are left out of the fit, their poses fitted alone through the
+  intrinsics of the others, and their corners' residuals summed. A richer model is kept
+  only if it lowers that error by more than ``SIGNIFICANCE`` standard errors (paired over
+  the views); the tangential terms also where a full fit shows them beyond ``TANGENTIAL_CHI2``.
+
+Board points ``obj`` are (n, 3) metres in the board's frame B, image points ``pts`` (n, 2) px;
+lists hold one array per view.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ibs_force.calib.fit import MODELS, _Fit, _fit, _project, intrinsics_covariance
+from ibs_force.estimator.camera import INTRINSIC_NAMES
+
+#: folds of the held-out error (at most one per view)
+HELD_OUT_FOLDS = 5
+#: the tangential terms are also kept when a full fit shows them beyond this chi-square
+#: (2 degrees of freedom: a lens without them exceeds it with probability exp(-TANGENTIAL_CHI2 / 2)):
+#: noisy corners (ChArUco) hide them from the held-out error, yet leaving them out moves
+#: the principal point by several sigma, because the principal point trades with them at
+#: nearly no cost in reprojection
+TANGENTIAL_CHI2 = 11.8
+#: a richer model must lower the held-out squared error by this many standard errors;
+#: the rational one must also lower the full model's held-out RMS by RATIONAL_GAIN (its
+#: k1 ... k6 trade with each other and extrapolate wildly beyond the views, so a small
+#: gain in the views does not pay for them). No such share for the tangential terms: a
+#: small gain there can be a principal point off by several sigma (see TANGENTIAL_CHI2)
+SIGNIFICANCE = 2.0
+RATIONAL_GAIN = 0.03
+#: a view is an outlier if its RMS exceeds this many times the median view's and the floor
+OUTLIER_FACTOR = 3.0
+OUTLIER_FLOOR_PX = 0.1
+
+
+def outlier_views(per_view_px: dict) -> dict:
+    """The views whose reprojection error stands out, and why.
+
+    Parameters
+    ----------
+    per_view_px : dict
+        View name -> its RMS reprojection error (px) in a fit of all the views.
+
+    Returns
+    -------
+    dict
+        View name -> the reason it is left out, for views over OUTLIER_FACTOR times the
+        median and over OUTLIER_FLOOR_PX; in the order of ``per_view_px``.
+    """
+    per = np.array(list(per_view_px.values()))
+    median = np.median(per)
+    limit = max(OUTLIER_FACTOR * float(median), OUTLIER_FLOOR_PX)
+    return {
+        n: (
+            f"reprojection error {e:.3f} px, over {OUTLIER_FACTOR:g} times the median view's "
+            f"({median:.3f} px): a moved board, blur or a wrong detection"
+        )
+        for n, e in zip(per_view_px, per)
+        if e > limit
+    }
+
+
+def held_out_sq_px(obj: list, pts: list, size: tuple, model: str, folds: int = HELD_OUT_FOLDS) -> np.ndarray:
+    """Each view's squared reprojection error when it is left out of the fit.
+
+    The intrinsics from the other folds' views, the view's pose fitted to its own corners
+    alone (solvePnP).
+
+    Parameters
+    ----------
+    obj, pts : list
+        Per view, board points (n, 3) metres in B and image points (n, 2) px.
+    size : tuple
+        (w, h) px.
+    model : str
+        The distortion model (MODELS).
+    folds : int
+        Folds (at most one per view): view i is in fold i mod folds.
+
+    Returns
+    -------
+    np.ndarray
+        (n_views,) px^2: the sum of squared residuals of each view's points (inf where its
+        pose could not be fitted).
+    """
+    import cv2
+
+    n = len(obj)
+    k = min(folds, n)
+    out = np.zeros(n)
+    for f in range(k):
+        test = [i for i in range(n) if i % k == f]
+        train = [i for i in range(n) if i % k != f]
+        fit = _fit([obj[i] for i in train], [pts[i] for i in train], size, model)
+        for i in test:
+            ok, r, t = cv2.solvePnP(obj[i], pts[i], fit.K, fit.dist)
+            d = pts[i] - _project(obj[i], r, t, fit.K, fit.dist) if ok else np.full(pts[i].shape, np.inf)
+            out[i] = float(np.sum(d * d))
+    return out
+
+
+def choose_model(held_out: dict) -> str:
+    """The simplest model whose held-out squared error is not worse than the best's by more
+    than SIGNIFICANCE standard errors (the rational model: and that lowers the full model's
+    held-out RMS by more than RATIONAL_GAIN).
+
+    Parameters
+    ----------
+    held_out : dict
+        Model (MODELS) -> (n_views,) px^2, from ``held_out_sq_px``.
+
+    Returns
+    -------
+    str
+        The model chosen.
+    """
+    held_out = dict(held_out)
+    if (
+        "rational" in held_out
+        and "full" in held_out
+        and np.sqrt(np.sum(held_out["full"]) / np.sum(held_out["rational"])) <= 1 + RATIONAL_GAIN
+    ):
+        del held_out["rational"]
+    best = min(held_out, key=lambda m: float(np.sum(held_out[m])))
+    for m in MODELS:
+        if m not in held_out:
+            continue
+        d = held_out[m] - held_out[best]
+        if m == best or float(np.mean(d)) <= SIGNIFICANCE * float(np.std(d, ddof=1)) / np.sqrt(len(d)):
+            return m
+    return best
+
+
+def tangential_chi2(obj: list, pts: list, fit: _Fit) -> float:
+    """How strongly a full-model fit shows tangential distortion: p^T cov_p^-1 p for
+    p = (p1, p2) and their 2 x 2 covariance (chi-square with 2 degrees of freedom where
+    the lens has none).
+
+    Parameters
+    ----------
+    obj, pts : list
+        Per view, board points (n, 3) metres in B and image points (n, 2) px.
+    fit : _Fit
+        A full-model fit of those views.
+
+    Returns
+    -------
+    float
+        The chi-square (dimensionless).
+    """
+    cov = intrinsics_covariance(obj, pts, fit, "full")
+    i = [INTRINSIC_NAMES.index("p1"), INTRINSIC_NAMES.index("p2")]
+    p = fit.dist[[2, 3]]
+    return float(p @ np.linalg.solve(cov[np.ix_(i, i)], p))
+
+
+def choose_model_and_refinement(obj: list, pts_by_refinement: dict, size: tuple, models: tuple):
+    """The distortion model and corner refinement of least held-out error.
+
+    For each refinement, ``choose_model`` on its held-out errors (the radial model turned
+    to the full one where a full fit's ``tangential_chi2`` exceeds TANGENTIAL_CHI2); then
+    the refinement whose chosen model's held-out RMS is lowest.
+
+    Parameters
+    ----------
+    obj : list
+        Per view, board points (n, 3) metres in B.
+    pts_by_refinement : dict
+        Refinement -> per view, image points (n, 2) px; the first refinement wins ties.
+    size : tuple
+        (w, h) px.
+    models : tuple
+        The models to choose among (of MODELS).
+
+    Returns
+    -------
+    tuple
+        (model, refinement, evidence: (model, refinement) -> held-out RMS reprojection
+        error px, the chosen refinement's tangential chi-square or None where it was not
+        computed).
+    """
+    n_points = sum(len(o) for o in obj)
+    evidence, chosen, chi2 = {}, {}, {}
+    for r, view_pts in pts_by_refinement.items():
+        held = {m: held_out_sq_px(obj, view_pts, size, m) for m in models}
+        for m in models:
+            evidence[(m, r)] = float(np.sqrt(np.sum(held[m]) / n_points))
+        chosen[r] = choose_model(held)
+        if chosen[r] == "radial" and "full" in models:
+            chi2[r] = tangential_chi2(obj, view_pts, _fit(obj, view_pts, size, "full"))
+            if chi2[r] > TANGENTIAL_CHI2:
+                chosen[r] = "full"
+    refinement = min(pts_by_refinement, key=lambda r: evidence[(chosen[r], r)])
+    return chosen[refinement], refinement, evidence, chi2.get(refinement)
