@@ -137,7 +137,8 @@ def test_bench_json_quick(cli):
     assert code == 0
     # what the bench claims, each able to fail: the exact method 3 beats the grid, method 1
     # is converged, the stream estimated every frame, the start-up was measured
-    assert d["method3_exact_over_grid"] < 1
+    assert d["method3_exact_over_grid_converged"] < 1  # the exact method beats the grid at equal accuracy
+    assert d["method3_grid_converged_I"] > 20  # ... which the grid at I = 20 does not reach on this contour
     assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED
     assert d["stream_frames"] == 100 and np.isfinite(d["stream_ms_per_frame"])
     assert d["startup_s"] > d["python_numpy_startup_s"]

@@ -32,6 +32,7 @@ LENS_DIST = (-0.2, 0.05, 4e-4, -3e-4, 0.0)
 #: each ratio the bench reports: its key -> (the figure measured, the same run's baseline)
 RATIOS = {
     "method3_exact_over_grid": ("method3_exact_us", "method3_grid_I20_us"),
+    "method3_exact_over_grid_converged": ("method3_exact_us", "method3_grid_converged_us"),
     "estimate_over_naive": ("estimate_1024_ms", "naive_contour_1024_ms"),
     "offset_over_apex": ("estimate_offset_depth_ms", "estimate_1024_ms"),
     "startup_over_numpy": ("startup_s", "python_numpy_startup_s"),
@@ -58,7 +59,10 @@ def ratio(out: dict, key: str) -> float:
 ROWS = [
     ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
     ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
-    ("method3_exact_over_grid", "exact / grid", "", "must be < 1"),
+    ("method3_exact_over_grid", "exact / grid", "", ""),
+    ("method3_grid_converged_I", "  the grid's I from which its error stays below 1e-4 of |F|", "", ""),
+    ("method3_grid_converged_us", "  grid method 3 at that I, same contour", "us", "baseline"),
+    ("method3_exact_over_grid_converged", "  exact / grid at equal accuracy", "", "must be < 1"),
     ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
     ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
     ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
@@ -103,6 +107,25 @@ ROWS = [
 ]
 
 
+#: the grid's ring counts tried for its converged time: I = 20 doubled
+GRID_RINGS = (20, 40, 80, 160, 320, 640)
+
+
+def grid_converged_rings(th, contour_xy_f: np.ndarray) -> int:
+    """The smallest I of GRID_RINGS from which grid method 3's error on the contour (n, 2),
+    f-plane metres, stays below FORCE_REL_CONVERGED of |F| against exact method 3 (the
+    grid's error is not monotone in I); the largest I if none."""
+    from ibs_force.estimator.method3 import force_exact, force_grid
+    from ibs_force.tolerances import FORCE_REL_CONVERGED
+
+    F_exact = force_exact(th, [contour_xy_f])
+    errs = [np.max(np.abs(force_grid(th, [contour_xy_f], i) - F_exact)) / np.linalg.norm(F_exact) for i in GRID_RINGS]
+    ok = np.array(errs) < FORCE_REL_CONVERGED
+    bad = np.nonzero(~ok)[0]
+    first = int(bad[-1]) + 1 if len(bad) else 0
+    return GRID_RINGS[min(first, len(GRID_RINGS) - 1)]
+
+
 def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     from ibs_force.estimator.method3 import force_exact, force_grid
     from ibs_force.estimator.thruster import Thruster
@@ -118,6 +141,12 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     out["method3_exact_us"] = 1e6 * _median_time(lambda: force_exact(th, [contour]), repeat)
     out["method3_grid_I20_us"] = 1e6 * _median_time(lambda: force_grid(th, [contour], 20), repeat)
     out["method3_exact_over_grid"] = ratio(out, "method3_exact_over_grid")
+    rings = grid_converged_rings(th, contour)
+    out["method3_grid_converged_I"] = rings
+    out["method3_grid_converged_us"] = 1e6 * _median_time(
+        lambda: force_grid(th, [contour], rings), max(3, repeat // 20)
+    )
+    out["method3_exact_over_grid_converged"] = ratio(out, "method3_exact_over_grid_converged")
 
     def m1():
         return method1(th, study_target("cylinder"), case.pose)
