@@ -17,6 +17,8 @@ Names are imported when first used, so ``import ibs_force`` costs nothing.
 
 from __future__ import annotations
 
+from ibs_force._lazy import lazy_names
+
 __version__ = "0.2.0"
 
 _API = {
@@ -30,16 +32,4 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
-def __getattr__(name: str):
-    module = _API.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ibs_force' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_API))
+__getattr__, __dir__ = lazy_names("ibs_force", globals(), _API)

@@ -33,6 +33,8 @@ used, so ``import ibs_force.sweep`` (the command line's parser does) costs nothi
 
 from __future__ import annotations
 
+from ibs_force._lazy import lazy_names
+
 _NAMES = {
     "ibs_force.sweep.cluster": ("CONNECT_TIMEOUT_S", "WORKER_ENV", "check_scheduler", "local_cluster", "run_sweep"),
     "ibs_force.sweep.plot": ("factors_png",),
@@ -63,16 +65,4 @@ _API = {name: module for module, names in _NAMES.items() for name in names}
 __all__ = sorted(_API)
 
 
-def __getattr__(name: str):
-    module = _API.get(name)
-    if module is None:
-        raise AttributeError(f"module 'ibs_force.sweep' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_API))
+__getattr__, __dir__ = lazy_names("ibs_force.sweep", globals(), _API)
