@@ -309,17 +309,10 @@ def test_cli_render_then_estimate_with_depth(tmp_path):
     """The user's path: render from an offset camera with its depth image (PNG, mm), then
     estimate from the files; the force agrees with the mesh truth that render prints."""
     import json
-    import subprocess
-    import sys
 
-    env = {**os.environ, "PYOPENGL_PLATFORM": "egl"}
+    from conftest import run_cli_process
 
-    def run(*a):
-        return subprocess.run(
-            [sys.executable, "-m", "ibs_force.cli", *map(str, a)], capture_output=True, text=True, env=env
-        )
-
-    r = run(
+    code, _, err = run_cli_process(
         "render",
         "--target",
         "sphere",
@@ -339,14 +332,16 @@ def test_cli_render_then_estimate_with_depth(tmp_path):
         "0.001",
         "--quiet",
     )
-    assert r.returncode == 0, r.stderr
+    assert code == 0, err
     cam = json.loads((tmp_path / "cam.json").read_text())
     assert cam["t_T_cam"] == [0.5, 0.0, 0.0]
-    r = run("estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--json")
-    assert r.returncode == 2 and "--depth" in r.stderr and "--range" in r.stderr
-    r = run("estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--depth", tmp_path / "d.png", "--json")
-    assert r.returncode == 0, r.stderr
-    F = np.array(json.loads(r.stdout)["force_N"])
+    code, _, err = run_cli_process("estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--json")
+    assert code == 2 and "--depth" in err and "--range" in err
+    code, out, err = run_cli_process(
+        "estimate", tmp_path / "s.png", "--camera", tmp_path / "cam.json", "--depth", tmp_path / "d.png", "--json"
+    )
+    assert code == 0, err
+    F = np.array(json.loads(out)["force_N"])
     F_ref = analytic_force(get_case("sphere", 11))
     assert rel_error(F, F_ref, TH) <= FORCE_REL_OFFSET_DEPTH_NOISE
 
