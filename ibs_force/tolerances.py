@@ -9,7 +9,7 @@ unless its name says otherwise.
 FORCE_REL_CONVERGED = 1e-4
 
 #: Method 2 (spherical cap, exact for the sphere, no cut) against method 1 without cut on
-#: the study's sphere mesh (converged to 2.4e-5): measured 6.5e-5 at worst over the 12 cases.
+#: the study's sphere mesh (itself converged to FORCE_REL_CONVERGED), over the 12 cases.
 FORCE_REL_METHOD2 = 1e-4
 
 #: Spread of the study's own methods in fz (physics notes §5: "up to 0.4 %").
@@ -51,8 +51,8 @@ ERR_HONEST_SHARE = 0.95
 FORCE_REL_OFFSET_DEPTH = 5e-4
 FORCE_REL_OFFSET_DEPTH_NOISE = 1e-3
 #: 1.5 m beside the apex, where the band of a cylinder's side beyond its front rim is wider
-#: than the depth fits' window (cylinder case 15, 1 cm noise: measured 1.4e-3; 1.9e-2 with
-#: the reach stopped at the window): no goal in the study, the outline reached all the same.
+#: than the depth fits' window (cylinder case 15 with 1 cm noise): no goal in the study, the
+#: outline reached all the same.
 FORCE_REL_OFFSET_WIDE = 3e-3
 
 #: At the apex, a depth image or a range changes nothing: the same force to this share.

@@ -36,9 +36,9 @@ SAMPLES = 64  # the statistics use about this many samples per image side
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
 EDGE_DIR_MIN = 30  # edges a direction's median needs (and an eighth of all)
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
-PIXEL_VAR = (
-    0.11  # px^2: the spread of a sharp edge's derivative on the pixel grid (measured: 0.30-0.35 px on sharp renders)
-)
+#: px^2: the variance a sharp (unblurred) edge's derivative shows on the pixel grid, taken
+#: off the measured spread so that a sharp edge reads as PSF sigma 0
+PIXEL_VAR = 0.11
 
 
 @dataclass(frozen=True)
