@@ -38,6 +38,11 @@ WHITE_BEHIND = 1e-3  # the circles' white sheet lies this share of a square behi
 CHARUCO_MARKER = 0.75
 CHARUCO_DICT = "DICT_4X4_250"
 CHARUCO_MODULES = 8
+#: inner corners (or circles) each way a board may have: OpenCV's chessboard finder needs
+#: more than 2 (fewer is its assertion, not a search), and a board of more than 100 is no
+#: printed target (the finder's search grows with it)
+BOARD_MIN_CORNERS = 3
+BOARD_MAX_CORNERS = 100
 
 
 @dataclass(frozen=True)
@@ -53,11 +58,13 @@ class Board:
     pattern: str = "chessboard"
 
     def __post_init__(self):
-        if self.cols < 2 or self.rows < 2 or not (self.square > 0 and np.isfinite(self.square)):
+        if not all(BOARD_MIN_CORNERS <= n <= BOARD_MAX_CORNERS for n in (self.cols, self.rows)):
             raise ValueError(
-                f"board needs at least 2 x 2 inner corners and a positive square, "
-                f"got {self.cols} x {self.rows}, {self.square}"
+                f"a board has {BOARD_MIN_CORNERS} to {BOARD_MAX_CORNERS} inner corners (or circles) each way "
+                f"(OpenCV's corner finder needs more than 2), got {self.cols} x {self.rows}"
             )
+        if not (self.square > 0 and np.isfinite(self.square)):
+            raise ValueError(f"a board's square must be a positive number of metres, got {self.square}")
         if self.pattern not in PATTERNS:
             raise ValueError(f"board pattern must be one of {PATTERNS}, got {self.pattern!r}")
 

@@ -25,7 +25,7 @@ from ibs_force.calib.fit import (
     circle_centroid_bias_px,
     intrinsics_covariance,
 )
-from ibs_force.calib.selection import choose_model_and_refinement, outlier_views
+from ibs_force.calib.selection import DUPLICATE_PX, choose_model_and_refinement, duplicate_views, outlier_views
 from ibs_force.estimator.camera import INTRINSIC_NAMES, Camera
 
 #: the fewest usable views a calibration takes
@@ -49,6 +49,8 @@ class Calibration:
     both were forced).
     tangential_chi2 : where the held-out error chose the radial model, the full fit's
     chi-square of (p1, p2) (None otherwise).
+    duplicates : view name -> why it was not used: a copy of another view
+    (``selection.duplicate_views``).
     """
 
     camera: Camera
@@ -60,6 +62,7 @@ class Calibration:
     refinement: str = "smoothed"
     evidence: dict = field(default_factory=dict)
     tangential_chi2: float | None = None
+    duplicates: dict = field(default_factory=dict)
 
     def std(self) -> dict:
         """Parameter name -> 1-sigma, for the parameters the model fits."""
@@ -77,6 +80,7 @@ class Calibration:
             "std": self.std(),
             "held_out_rms_px": [{"model": m, "refinement": r, "rms_px": v} for (m, r), v in self.evidence.items()],
             "tangential_chi2": self.tangential_chi2,
+            "duplicates": self.duplicates,
         }
 
 
@@ -103,13 +107,17 @@ def calibrate_images(
     -------
     Calibration
         Raises ValueError with a clear message for mixed sizes, fewer than 3 usable views
-        or no board at all.
+        (or distinct ones: copies of a view are left out, ``Calibration.duplicates``) or
+        no board at all.
     """
     _check_choices(model, refinement)
     size = _image_size(images)
     refinements = (AS_FOUND[board.pattern],) if board.pattern in AS_FOUND else _refinements(refinement)
     objs, pts, rejected = _find_views(images, board, refinements, progress)
     _need_views(objs)
+    duplicates = duplicate_views({n: pts[refinements[0]][n] for n in objs})
+    objs = {n: o for n, o in objs.items() if n not in duplicates}
+    _need_distinct(objs, duplicates)
     # views whose reprojection error stands out, from a first fit (the first refinement,
     # the full model)
     first_model = "full" if model == "auto" else model
@@ -134,7 +142,7 @@ def calibrate_images(
     resid = dict(zip(names, _residuals(obj, used, fit)))
     per = {n: _rms(d) for n, d in resid.items()}
     cam = Camera(size, fit.K, fit.dist, intrinsics_cov=cov)
-    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence, chi2)
+    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence, chi2, duplicates)
 
 
 def _check_choices(model: str, refinement: str) -> None:
@@ -197,6 +205,16 @@ def _recentred(obj: list, raw: list, current: list, size: tuple, model: str, boa
     fit = _fit(obj, current, size, model)
     bias = circle_centroid_bias_px(obj, fit, CIRCLE_RADIUS * board.square)
     return [(c - b).astype(np.float32) for c, b in zip(raw, bias)]
+
+
+def _need_distinct(objs: dict, duplicates: dict) -> None:
+    """ValueError unless MIN_VIEWS views remain once the copies ``duplicates`` are out."""
+    if duplicates and len(objs) < MIN_VIEWS:
+        raise ValueError(
+            f"only {len(objs)} distinct view(s) of the board among {len(objs) + len(duplicates)} "
+            f"({len(duplicates)} are copies of another view: every corner within {DUPLICATE_PX:g} px of it); "
+            f"calibration needs at least {MIN_VIEWS} distinct views"
+        )
 
 
 def _need_views(names) -> None:

@@ -1,6 +1,8 @@
 """The choices a calibration makes by evidence, on the user's own views: which views to use,
 the distortion model and the corner refinement.
 
+- views that are copies of another (every point within ``DUPLICATE_PX`` of it) are left
+  out, the first of each kept, each with its reason;
 - views whose reprojection error stands out (``OUTLIER_FACTOR`` times the median, and above
   ``OUTLIER_FLOOR_PX``) are left out, each with its reason;
 - the model and the refinement by held-out reprojection error: the views are split into
@@ -38,6 +40,12 @@ RATIONAL_GAIN = 0.03
 #: a view is an outlier if its RMS exceeds this many times the median view's and the floor
 OUTLIER_FACTOR = 3.0
 OUTLIER_FLOOR_PX = 0.1
+#: px: two views are copies of one when every point of each lies within this of one of
+#: the other's (their Hausdorff distance): the corner finder's own scatter is a few tenths
+#: of a pixel at most on a blurred, noisy view, while a board moved or turned between two
+#: shots moves its corners by tens of pixels. Copies (one file twice, frames of a still
+#: board) show one pose, whose noise the fit would count as independent evidence of it
+DUPLICATE_PX = 1.0
 
 
 def outlier_views(per_view_px: dict) -> dict:
@@ -65,6 +73,42 @@ def outlier_views(per_view_px: dict) -> dict:
         for n, e in zip(per_view_px, per)
         if e > limit
     }
+
+
+def duplicate_views(pts: dict) -> dict:
+    """The views that are copies of an earlier one (``DUPLICATE_PX``), and why.
+
+    Parameters
+    ----------
+    pts : dict
+        View name -> its points (n, 2) px, in the order the views were given.
+
+    Returns
+    -------
+    dict
+        View name -> the reason it is left out, for each view whose points lie within
+        DUPLICATE_PX of an earlier kept view's (both ways); the first of each group is kept.
+    """
+    from scipy.spatial import cKDTree
+
+    kept, out = [], {}
+    for name, uv in pts.items():
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        box = np.r_[uv.min(axis=0), uv.max(axis=0)]
+        for other, uv_o, box_o, tree_o in kept:
+            # a Hausdorff distance within DUPLICATE_PX moves no corner of the boxes by more
+            if np.max(np.abs(box - box_o)) > DUPLICATE_PX:
+                continue
+            d = max(float(np.max(tree_o.query(uv)[0])), float(np.max(cKDTree(uv).query(uv_o)[0])))
+            if d <= DUPLICATE_PX:
+                out[name] = (
+                    f"a copy of {other}: every point lies within {d:.2g} px of that view's (under "
+                    f"{DUPLICATE_PX:g} px): the same view adds no information"
+                )
+                break
+        else:
+            kept.append((name, uv, box, cKDTree(uv)))
+    return out
 
 
 def held_out_sq_px(obj: list, pts: list, size: tuple, model: str, folds: int = HELD_OUT_FOLDS) -> np.ndarray:

@@ -10,6 +10,8 @@ from ibs_force.cli.errors import UserError
 
 
 def _board(args):
+    """The board of ``--board``, ``--square`` and ``--pattern``; its size is checked by
+    ``Board`` (``calib.board.BOARD_MIN_CORNERS``), its message given as ``--board``'s."""
     import math
 
     from ibs_force.calib.board import Board
@@ -18,23 +20,19 @@ def _board(args):
         cols, rows = (int(v) for v in args.board.lower().split("x"))
     except ValueError:
         raise UserError(f"--board takes COLSxROWS inner corners, e.g. 9x6, got {args.board!r}") from None
-    if not (2 <= cols <= 100 and 2 <= rows <= 100):
-        raise UserError(f"--board: 2 to 100 inner corners (or circles) each way, got {args.board!r}")
     if not (math.isfinite(args.square) and 1e-4 <= args.square <= 10):
         raise UserError(f"--square: a square's side in metres, 1e-4 to 10, got {args.square}")
-    return Board(cols, rows, args.square, pattern=args.pattern)
+    try:
+        return Board(cols, rows, args.square, pattern=args.pattern)
+    except ValueError as exc:
+        raise UserError(f"--board {args.board}: {exc}") from None
 
 
 def cmd_calibrate(args) -> int:
-    from rich.progress import Progress
-
     from ibs_force.calib.calibrate import calibrate_images
     from ibs_force.calib.plot import residuals_png
-    from ibs_force.calib.selection import TANGENTIAL_CHI2
-    from ibs_force.cli.common import console
-    from ibs_force.estimator.camera import INTRINSIC_NAMES, camera_bytes
-    from ibs_force.estimator.contour import as_gray
-    from ibs_force.estimator.io import read_image
+    from ibs_force.cli.console import progress
+    from ibs_force.estimator.camera import camera_bytes
     from ibs_force.outputs import check_output_path, write_all
 
     board = _board(args)
@@ -43,29 +41,49 @@ def cmd_calibrate(args) -> int:
         check_output_path(args.plot, "--plot", args.images)
         if os.path.abspath(args.plot) == os.path.abspath(args.output):
             raise UserError("--plot and -o name the same file")
-    images, unreadable = {}, {}
-    for p in args.images:  # a view that cannot be read is skipped, with its reason
-        try:
-            images[p] = as_gray(read_image(p))  # at the file's own depth: 16-bit views refine finer
-        except ValueError as exc:
-            unreadable[p] = str(exc)
-    if len(images) < 3:
-        why = "; ".join(unreadable.values()) if unreadable else "give at least 3 views of the board"
-        raise UserError(
-            f"only {len(images)} readable image(s) of {len(args.images)}; calibration needs at least 3 ({why})"
-        )
-    with Progress(console=console(stderr=True), transient=True, disable=not sys.stderr.isatty()) as prog:
-        task = prog.add_task("finding corners", total=len(images))
-        cal = calibrate_images(images, board, args.model, args.refinement, progress=lambda: prog.advance(task))
+    images, unreadable = _read_views(args.images)
+    with progress("finding corners", len(images)) as advance:
+        cal = calibrate_images(images, board, args.model, args.refinement, progress=advance)
     for why in unreadable.values():
         print(f"warning: not used: {why}", file=sys.stderr)
+    for name, why in cal.duplicates.items():
+        print(f"warning: not used: {name}: {why}", file=sys.stderr)
     outputs = {args.output: camera_bytes(cal.camera)}
     if args.plot is not None:
         outputs[args.plot] = residuals_png(cal)
     write_all(outputs)
     if args.json:
         print_json(cal.to_json())
-        return 0
+    else:
+        _print_calibration(cal, args)
+    return 0
+
+
+def _read_views(paths) -> tuple[dict, dict]:
+    """The board views as grey images (path -> (h, w)), and the unreadable ones (path ->
+    why: skipped); UserError with fewer than 3 readable."""
+    from ibs_force.estimator.contour import as_gray
+    from ibs_force.estimator.io import read_image
+
+    images, unreadable = {}, {}
+    for p in paths:  # a view that cannot be read is skipped, with its reason
+        try:
+            images[p] = as_gray(read_image(p))  # at the file's own depth: 16-bit views refine finer
+        except ValueError as exc:
+            unreadable[p] = str(exc)
+    if len(images) < 3:
+        why = "; ".join(unreadable.values()) if unreadable else "give at least 3 views of the board"
+        raise UserError(f"only {len(images)} readable image(s) of {len(paths)}; calibration needs at least 3 ({why})")
+    return images, unreadable
+
+
+def _print_calibration(cal, args) -> None:
+    """The calibration for a person: the fit, the choice's evidence, each parameter and
+    its sigma, each view's error, the views not used."""
+    from ibs_force.calib.selection import TANGENTIAL_CHI2
+    from ibs_force.cli.common import console
+    from ibs_force.estimator.camera import INTRINSIC_NAMES
+
     con = console()
     con.print(
         f"wrote {args.output}: {len(cal.per_image_px)} views, RMS reprojection error {cal.rms_px:.4f} px "
@@ -91,7 +109,6 @@ def cmd_calibrate(args) -> int:
         con.print(f"[yellow]  not used:[/yellow] {name}: {why}")
     if args.plot is not None:
         con.print(f"wrote {args.plot}")
-    return 0
 
 
 def cmd_render_board(args) -> int:

@@ -252,8 +252,11 @@ def estimate(
         An argument whose value cannot be right: a camera or image file that cannot be
         read, an image of another shape or size than the camera's or with NaN pixels,
         ``com`` not 3 finite values, ``threshold`` outside (0, full scale), ``range_m``
-        not positive or short of the thruster's exit, ``depth`` not registered to the
-        image, both or (away from the apex) neither of ``depth`` and ``range_m``, a
+        not positive or short of the thruster's exit, ``depth`` or ``range_m`` beyond
+        a shepherd's working distance (``validators.WORKING_DEPTH_MAX_M``: another unit
+        than metres), ``depth`` not registered to the image (its size, or its returns'
+        edges against the image's outline: ``depth_agreement``), both or (away from the
+        apex) neither of ``depth`` and ``range_m``, a
         non-conical beam; and a force beyond what the beam carries
         (``Thruster.largest_force``: the camera, depth or range do not fit the image).
 

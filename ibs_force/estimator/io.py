@@ -47,14 +47,22 @@ def read_image(path: str | Path) -> np.ndarray:
 
 #: a 16-bit PNG depth image holds millimetres
 DEPTH_PNG_M = 0.001
+#: the depth image formats read, by suffix: what each holds
+DEPTH_FORMATS = {".npy": "a NumPy array of floats in metres", ".png": "a 16-bit PNG of millimetres"}
 
 
 def read_depth(path: str | Path) -> np.ndarray:
     """A depth image file as z-depth in metres, (h, w) float (NaN: no return): ``.npy``
     of floats in metres (NaN or 0: no return), or a 16-bit PNG of millimetres (0: no
-    return). ValueError with a one-line message naming the file otherwise."""
+    return): ``DEPTH_FORMATS``. ValueError with a one-line message naming the file
+    otherwise: another suffix, or a file that is not what its suffix says."""
     p = check_input_path(path, "depth image")
-    if p.suffix.lower() == ".npy":
+    suffix = p.suffix.lower()
+    if suffix not in DEPTH_FORMATS:
+        kind = f"a {suffix} file" if suffix else "a file without a suffix"
+        formats = " or ".join(f"{k} ({v})" for k, v in DEPTH_FORMATS.items())
+        raise ValueError(f"depth image {p}: {kind} is not a depth image format read here: give {formats}")
+    if suffix == ".npy":
         try:
             z = np.load(p, allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:

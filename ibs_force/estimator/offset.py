@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ibs_force.estimator import depth_agreement
 from ibs_force.estimator.camera import Camera, pixels_to_normalised
 from ibs_force.estimator.contour import on_border
 from ibs_force.estimator.frames import project_from_apex
@@ -93,6 +94,7 @@ class Lifted:
     reach_f: np.ndarray = None  # (n,) how far xy_f was moved out to surface inside the camera's outline
     reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
     rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
+    mismatch_px: np.ndarray = None  # (n,) where the depth's edge is not the image's, how far, px (0: agrees)
 
 
 #: a vertex's outward normal: the sum of the outward normals of the segments this many
@@ -315,8 +317,14 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
         a0[~good] = a0[good][cKDTree(uv_px[good]).query(uv_px[~good])[1]]
     rho = np.where(on_border(uv_px, depth_m.shape), 0.0, rho)  # the frame is no rim
     p_cam = a0[:, None] * d_C
+    # the depth's returns against the image's outline: refused where most disagree
+    agreement = depth_agreement.outline_agreement(
+        cam, uv_px, n_out_px, depth_m, p_cam[:, 2], seen, DEPTH_S0_PX, JUMP_SHARE
+    )
+    depth_agreement.check_agreement(*agreement[:3], depth_m)
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
     lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
+    lifted.mismatch_px = agreement[3]
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X[:, :REACH_SAMPLES], seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted

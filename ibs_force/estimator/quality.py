@@ -17,7 +17,7 @@ import numpy as np
 
 from ibs_force.estimator._contour_kernels import ACROSS_BLURRED, PLATEAU_BLURRED, PLATEAU_SHARP
 from ibs_force.estimator.camera import Camera
-from ibs_force.estimator.contour import HALF_MIN, Silhouette
+from ibs_force.estimator.contour import HALF_MIN, Silhouette, on_border
 from ibs_force.estimator.method3 import edge_sensitivity_sums, force_from_segments
 from ibs_force.estimator.thruster import Thruster
 
@@ -117,7 +117,7 @@ class Quality:
         (``no_space_visible``, ``inverted``, ``noise_only``, ``saturated``,
         ``thin_parts``, ``low_contrast``, ``border``, ``cut_out_of_view``,
         ``distortion``, ``no_target``; a camera away from the apex: ``hidden_parts``,
-        ``depth_gaps``, ``range_only``).
+        ``depth_gaps``, ``depth_mismatch``, ``range_only``).
     warnings : list of str
         (Read only, from ``flag_details``.) The records' sentences, one each.
     """
@@ -405,6 +405,7 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
                 f"the force is uncertain by {100 * share:.2f} % of |F| there",
                 share,
             )
+    err = _mismatch_error(outline, err, q, cam, th, cut, normF)
     unfitted = 1.0 - float(np.mean(lifted.fitted))
     if unfitted > UNFITTED_WARN:
         q.flag(
@@ -413,6 +414,35 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
             "their depth is the nearest return's",
         )
     return err
+
+
+def _mismatch_error(outline, err: np.ndarray, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float):
+    """``err`` (3,), N, with the part of the vertices where the depth image disagrees with
+    the image (``depth_agreement``: fewer than it refuses) added, and their flag: each
+    segment's force change for an outward shift, taken in absolute value (the shifts'
+    signs unknown), times its shift (``depth_agreement.mismatch_shifts``)."""
+    from ibs_force.estimator import depth_agreement
+
+    mis_px = outline.lifted.mismatch_px
+    if mis_px is None or not np.any(mis_px > 0):
+        return err
+    shift_f, seg = depth_agreement.mismatch_shifts(outline, cam, th.f)
+    scale = th.f * th.tan_a0
+    P_n, Q_n = outline.xy_P / scale, outline.xy_Q / scale
+    shift_n = shift_f / scale
+    L = np.where(shift_n > 0, np.linalg.norm(Q_n - P_n, axis=1) / np.where(shift_n > 0, shift_n, 1.0), np.inf)
+    _, _, s_abs = edge_sensitivity_sums(th, P_n, Q_n, L, seg & (shift_n > 0), cut)
+    share = float(np.linalg.norm(s_abs)) / normF
+    if share > LIFT_SHARE_WARN:
+        edges = mis_px[~on_border(outline.uv_px, (cam.height, cam.width))]
+        q.flag(
+            "depth_mismatch",
+            f"the depth image disagrees with the image along {100 * float(np.mean(edges > 0)):.1f} % of the "
+            "outline (no return just inside it, or one at the target's depth just outside: a shadowed part, the "
+            f"sensor's gaps, a registration error): the force is uncertain by {100 * share:.2f} % of |F| there",
+            share,
+        )
+    return err + s_abs
 
 
 # --- the camera file's calibration uncertainty -------------------------------------------

@@ -28,6 +28,18 @@ NUMBER_KINDS = "uifb"
 #: exceed it before it is refused: rounding, and the estimate's own error on a target
 #: that fills the whole beam
 FORCE_BOUND_TOL = 0.01
+#: metres: the farthest a depth image's returns or a range may place the target. The beam
+#: (a cone of half-angle alpha0, several degrees) must fall on the target, so a shepherd
+#: works within a few of its sizes of it (the study's targets lie 3-7 m ahead); at 100 m a
+#: 7 degree cone is already 25 m across, as wide as the largest debris. A depth beyond is
+#: in another unit than metres (millimetres, centimetres)
+WORKING_DEPTH_MAX_M = 100.0
+#: the units a depth beyond WORKING_DEPTH_MAX_M may be in, and their metres
+OTHER_UNITS = (("millimetres", 1e-3), ("centimetres", 1e-2))
+#: a depth image's returns are read on every DEPTH_STEP-th pixel for their median (all of
+#: them where fewer than DEPTH_MIN_READ are there: a small target)
+DEPTH_STEP = 4
+DEPTH_MIN_READ = 64
 
 
 def _kind(value) -> str:
@@ -189,8 +201,9 @@ def check_depth_image(depth_m, cam: Camera, name: str = "depth image") -> np.nda
     float array (kept as given: 0, negative and non-finite values are no return, read so
     where sampled).
 
-    TypeError if it holds no numbers; ValueError if its size is not the camera's or it
-    holds no return."""
+    TypeError if it holds no numbers; ValueError if its size is not the camera's, it
+    holds no return, or its returns' median lies beyond WORKING_DEPTH_MAX_M (another unit
+    than metres: the message says what it would be in millimetres or centimetres)."""
     z = _numbers(depth_m, name, "an array (h, w) of z-depths in metres, or a depth image's path")
     if not np.issubdtype(z.dtype, np.floating):
         z = z.astype(np.float64)
@@ -203,19 +216,37 @@ def check_depth_image(depth_m, cam: Camera, name: str = "depth image") -> np.nda
         )
     if not np.any(z > 0):  # NaN compares False
         raise ValueError(f"{name} holds no valid depth (every pixel is 0, NaN or negative)")
+    sub = z[::DEPTH_STEP, ::DEPTH_STEP]
+    returns = sub[sub > 0]
+    if returns.size < DEPTH_MIN_READ:
+        returns = z[z > 0]
+    median = float(np.median(returns[np.isfinite(returns)])) if np.isfinite(returns).any() else math.inf
+    if median > WORKING_DEPTH_MAX_M:
+        raise ValueError(f"{name}: its returns' median depth is {median:.4g}, {_beyond_working(median)}")
     return z
+
+
+def _beyond_working(value: float) -> str:
+    """The end of the sentence refusing a depth of ``value`` beyond WORKING_DEPTH_MAX_M: why,
+    and what it would be in the other units (``OTHER_UNITS``) that place it within."""
+    why = f"as metres, beyond the {WORKING_DEPTH_MAX_M:g} m a shepherd works within"
+    alt = [f"in {unit} {value * k:.3g} m" for unit, k in OTHER_UNITS if value * k <= WORKING_DEPTH_MAX_M]
+    return f"{why} (if it is {', '.join(alt)}: convert it to metres)" if alt else why
 
 
 def check_range(range_m, cam: Camera, th: Thruster) -> float:
     """The target's distance along the camera's optical axis, metres, as a float.
 
-    TypeError for what is not a number; ValueError unless it is positive and finite and
-    places the target on the axis at or beyond the thruster's exit, z_T >= zN = R0 / tan
-    alpha0 (where the beam is R0 wide and its far region starts, ``Thruster.zN``): nearer,
-    the target would sit inside the thruster, where no conical beam reaches it."""
+    TypeError for what is not a number; ValueError unless it is positive, finite, within
+    WORKING_DEPTH_MAX_M (metres, no other unit) and places the target on the axis at or
+    beyond the thruster's exit, z_T >= zN = R0 / tan alpha0 (where the beam is R0 wide and
+    its far region starts, ``Thruster.zN``): nearer, the target would sit inside the
+    thruster, where no conical beam reaches it."""
     r = _real(range_m, "range_m", "a distance in metres (a number) or None")
     if not (math.isfinite(r) and r > 0):
         raise ValueError(f"range_m must be a positive finite number of metres, got {range_m!r}")
+    if r > WORKING_DEPTH_MAX_M:
+        raise ValueError(f"range_m = {r:g} is, {_beyond_working(r)}")
     z_T = float(cam.t_T_cam[2] + r * cam.R_T_from_cam[2, 2])
     if z_T < th.zN:
         raise ValueError(
@@ -237,7 +268,7 @@ def check_depth_or_range(depth, range_m, cam: Camera, th: Thruster):
         if _is_path(depth):
             from ibs_force.estimator.io import read_depth
 
-            depth = read_depth(depth)
+            return check_depth_image(read_depth(depth), cam, name=f"depth image {depth}"), None
         return check_depth_image(depth, cam), None
     if range_m is not None:
         return None, check_range(range_m, cam, th)
