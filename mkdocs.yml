@@ -16,6 +16,7 @@ nav:
       - Calibrating a camera: guide/calibration.md
       - A camera away from the apex: guide/offset-camera.md
       - "Error budgets: sweeps": guide/sweeps.md
+      - A tumbling target over time: guide/tracking.md
   - Physics and conventions: physics.md
   - API: api.md
   - Reports:
