@@ -20,12 +20,12 @@ import pytest
 from ibs_force.estimator.frames import R_T_from_M_krylov
 from ibs_force.render.sensor import DepthSensor
 from ibs_force.study import validation_camera
-from ibs_force.track import track
-from ibs_force.track.filter import smooth
-from ibs_force.track.motion import Tumble, inertia_of, quat_to_R
-from ibs_force.track.registration import R_to_rotvec, spin
-from ibs_force.track.sequence import add_glint, box_target, render_sequence, sequence_files, truth_arrays
-from ibs_force.track.table import read_table
+from ibs_force.tracking import track
+from ibs_force.tracking.filter import smooth
+from ibs_force.tracking.motion import Tumble, inertia_of, quat_to_R
+from ibs_force.tracking.registration import R_to_rotvec, spin
+from ibs_force.tracking.sequence import add_glint, box_target, render_sequence, sequence_files, truth_arrays
+from ibs_force.tracking.table import read_table
 
 FPS = 10.0
 GLINT = 17
@@ -94,7 +94,7 @@ def test_smoother_error_is_honest_on_white_noise():
     values within their 1 sigma of the truth (55-80 % over 3 x 400 values), the sum's
     independent error that of white noise, the smoothed sum off the measured one by
     little, and a 20-sigma outlier left out by name."""
-    from ibs_force.track.filter import smooth_rejecting
+    from ibs_force.tracking.filter import smooth_rejecting
 
     rng = np.random.default_rng(1)
     t = np.arange(400) / FPS
@@ -214,7 +214,7 @@ def test_angular_impulse_about_the_found_com(depth_run, depth_track):
 
 def test_a_fixed_spin_axis_does_not_fix_the_com():
     """About a fixed axis the CoM's place along it is unseen: no CoM, a warning, no torque."""
-    from ibs_force.track.registration import Motions, RankError, com_from_motions
+    from ibs_force.tracking.registration import Motions, RankError, com_from_motions
 
     t = np.arange(10) / FPS
     R = np.array([[[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]] for a in 0.1 * np.arange(10)])
@@ -257,7 +257,7 @@ def test_cli_render_sequence_truth_is_method_one(tmp_path, cli):
     states (CoM, quaternion)."""
     from ibs_force.estimator.thruster import Thruster
     from ibs_force.render.targets import method1
-    from ibs_force.track.motion import BodyPose
+    from ibs_force.tracking.motion import BodyPose
 
     out = tmp_path / "s"
     code, _, err = cli("render-sequence", "--out", out, "--frames", 4, "--size", "96x96", "--depth", "--quiet")

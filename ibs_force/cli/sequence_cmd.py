@@ -1,5 +1,5 @@
 """``ibs-force render-sequence``: a target tumbling free of torque, rendered frame by frame
-with its truth table (``ibs_force.track.sequence``)."""
+with its truth table (``ibs_force.tracking.sequence``)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ def _check_args(args):
     from pathlib import Path
 
     from ibs_force.cli.common import _check_int, _floats
-    from ibs_force.track.table import TABLE_SUFFIXES
+    from ibs_force.tracking.table import TABLE_SUFFIXES
 
     _check_int(args.frames, 1, 100000, "--frames")
     if not (math.isfinite(args.fps) and args.fps > 0):
@@ -42,7 +42,7 @@ def _inertia(args, target):
     import numpy as np
 
     from ibs_force.cli.common import _floats
-    from ibs_force.track.motion import inertia_of
+    from ibs_force.tracking.motion import inertia_of
 
     if args.inertia is not None:
         I_M = _floats(args.inertia, 3, "--inertia")
@@ -64,8 +64,8 @@ def cmd_render_sequence(args) -> int:
     from ibs_force.estimator.frames import R_T_from_M_krylov
     from ibs_force.outputs import write_all
     from ibs_force.study import offset_camera, validation_camera
-    from ibs_force.track.motion import Tumble
-    from ibs_force.track.sequence import box_target, render_sequence, sequence_files
+    from ibs_force.tracking.motion import Tumble
+    from ibs_force.tracking.sequence import box_target, render_sequence, sequence_files
 
     com, angles, omega, vel, ext, off, glints = _check_args(args)
     w, h = _size(args.size)

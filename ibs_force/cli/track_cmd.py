@@ -14,7 +14,7 @@ def _check_args(args):
 
     from ibs_force.cli.common import _floats
     from ibs_force.outputs import check_output_paths
-    from ibs_force.track.table import TABLE_SUFFIXES
+    from ibs_force.tracking.table import TABLE_SUFFIXES
 
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise UserError(f"--fps must be a positive number of frames per second, got {args.fps:g}")
@@ -33,17 +33,17 @@ def _check_args(args):
 def cmd_track(args) -> int:
     from ibs_force.cli.common import print_json, thruster_from_args
     from ibs_force.outputs import write_all
-    from ibs_force.track import track
+    from ibs_force.tracking import track
 
     com = _check_args(args)
     res = track(args.frames, args.camera, args.fps, depth=args.depth, thruster=thruster_from_args(args), com=com)
     outputs = {}
     if args.table is not None:
-        from ibs_force.track.table import table_bytes
+        from ibs_force.tracking.table import table_bytes
 
         outputs[args.table] = table_bytes(res.table, args.table)
     if args.plot is not None:
-        from ibs_force.track.plot import track_figure_png
+        from ibs_force.tracking.plot import track_figure_png
 
         outputs[args.plot] = track_figure_png(res)
     write_all(outputs)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibs_force.track.motion import R_to_quat, Tumble
+from ibs_force.tracking.motion import R_to_quat, Tumble
 
 #: a glint's radius, pixels, and where it sits: on the silhouette's edge, so that its
 #: blooming adds to the outline
@@ -171,7 +171,7 @@ def sequence_files(seq: Sequence, out_dir, table: str = "truth.csv") -> dict:
 
     from ibs_force.estimator.camera import camera_bytes
     from ibs_force.outputs import depth_bytes, png_bytes
-    from ibs_force.track.table import table_bytes
+    from ibs_force.tracking.table import table_bytes
 
     out = Path(out_dir)
     files = {out / "camera.json": camera_bytes(seq.camera), out / table: table_bytes(seq.truth, table)}

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ibs_force.track.filter import REJECT_SIGMA, smooth_rejecting
+from ibs_force.tracking.filter import REJECT_SIGMA, smooth_rejecting
 
 #: flags of a frame that leave it out whatever its neighbours say: its force is a lower
 #: bound (the target at the image border inside the cut cone; the cut cone out of view)
@@ -70,7 +70,7 @@ def _com_track(com, depths, camera, t_s, summary):
     """The CoM per frame (n, 3) m and its covariance per frame (n, 3, 3), and (c0, v) with
     their covariance (6, 6): the given ``com`` (fixed (3,) or per frame (n, 3), no
     uncertainty), else from the depth images (``registration``), else None."""
-    from ibs_force.track import registration as reg
+    from ibs_force.tracking import registration as reg
 
     n = len(t_s)
     tau = t_s - t_s[0]
