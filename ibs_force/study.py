@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ibs_force.estimator.camera import Camera, camera_from_fov
+from ibs_force.estimator.camera import FOV_MAX_DEG, Camera, camera_from_fov
 from ibs_force.estimator.frames import R_T_from_M_krylov, look_at, project_from_apex
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.tolerances import FORCE_FLOOR_REL_THRUST
@@ -293,4 +293,4 @@ def offset_camera(
         if np.any(p_cam[:, 2] <= 0):
             raise ValueError("the beam's cut cone passes behind the camera: place it behind the target")
         half = max(half, float(np.max(np.abs(np.arctan2(p_cam[:, :2], p_cam[:, 2:3])))))
-    return camera_from_fov(size, size, min(2 * math.degrees(half) * margin, 170.0), R_T_from_cam=R, t_T_cam=c_T)
+    return camera_from_fov(size, size, min(2 * math.degrees(half) * margin, FOV_MAX_DEG), R_T_from_cam=R, t_T_cam=c_T)

@@ -292,7 +292,8 @@ def test_render_bad_input_writes_nothing(cli, tmp_path):
 def test_estimate_on_a_stream_of_frames(cli, rendered, tmp_path):
     """A folder of frames (one of them corrupt) and a lossless video, one process: a record
     per frame in order, each force equal to the one-image estimate of the same frame, the
-    video's timestamps from its container, the corrupt frame an error record, CSV too."""
+    video's timestamps from its container, the corrupt frame an error record (and the
+    stream's exit status 3: a frame without an answer, as for one image), CSV too."""
     import cv2
 
     img = cv2.imread(str(rendered / "s10.png"), cv2.IMREAD_UNCHANGED)
@@ -310,7 +311,7 @@ def test_estimate_on_a_stream_of_frames(cli, rendered, tmp_path):
     w.release()
     code, out, err = cli("estimate", folder, video, "--camera", rendered / "cam.json")
     recs = [json.loads(line) for line in out.splitlines()]
-    assert code == 0 and [r["frame"] for r in recs] == list(range(7))
+    assert code == 3 and [r["frame"] for r in recs] == list(range(7))
     assert recs[3]["error"].startswith("cannot read image") and recs[3]["force_N"] is None
     assert "1 of 7 frames refused" in err
     for k in range(len(frames)):

@@ -30,19 +30,26 @@ def _check_int(value: int, lo: int, hi: int, option: str) -> int:
     return value
 
 
-def print_json(obj) -> None:
-    """One JSON object on stdout; a result that is not finite (NaN, infinity) is an error,
-    never printed."""
+def json_text(obj) -> str:
+    """One JSON object as a line of text; a result that is not finite (NaN, infinity) is a
+    UserError, never printed."""
     import json
 
     try:
-        text = json.dumps(obj, allow_nan=False)
+        return json.dumps(obj, allow_nan=False) + "\n"
     except ValueError:
         raise UserError(
             "the result is not finite (NaN or infinity): a parameter or the camera file is out of "
             "the range the models hold for"
         ) from None
-    print(text)
+
+
+def print_json(obj) -> None:
+    """One JSON object on stdout (``json_text``); a stdout that cannot take it is an error
+    (``errors.write_stdout``)."""
+    from ibs_force.cli.errors import write_stdout
+
+    write_stdout(json_text(obj))
 
 
 def thruster_from_args(args, **overrides):
@@ -99,15 +106,31 @@ def add_target_options(p) -> None:
     )
 
 
+def com_from_args(text: str | None):
+    """``--com x,y,z``: the CoM (3,) metres in T, ahead of the apex, or None when not given
+    (an empty value is a mistake, not "not given")."""
+    if text is None:
+        return None
+    com = _floats(text, 3, "--com")
+    if com[2] <= 0:
+        raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {text}")
+    return com
+
+
 def target_from_args(args):
     from ibs_force.cli.truth import resolve_target
 
-    com = _floats(args.com, 3, "--com") if args.com else None
-    if com is not None and com[2] <= 0:
-        raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
-    ang = _floats(args.angles, 3, "--angles") if args.angles else None
-    com_M = _floats(args.com_mesh, 3, "--com-mesh") if args.com_mesh else None
-    if args.case is None and com is None and args.target in ("cylinder", "sphere"):
+    com = com_from_args(args.com)
+    ang = _floats(args.angles, 3, "--angles") if args.angles is not None else None
+    com_M = _floats(args.com_mesh, 3, "--com-mesh") if args.com_mesh is not None else None
+    study = args.target in ("cylinder", "sphere")
+    if study and (com_M is not None or args.units != "m" or args.scale is not None):
+        given = "--com-mesh" if com_M is not None else ("--scale" if args.scale is not None else "--units")
+        raise UserError(
+            f"{given} is for a mesh file's coordinates: the study's {args.target} is in metres with its CoM at "
+            "its centre (give --com for where it is, or --target FILE)"
+        )
+    if args.case is None and com is None and study:
         args.case = 9 if args.target == "cylinder" else 10
     from ibs_force.render.targets import UNITS_M
 
@@ -116,7 +139,13 @@ def target_from_args(args):
     scale = UNITS_M[args.units] if args.scale is None else args.scale
     if not (scale > 0 and scale < 1e6):
         raise UserError(f"--scale must be a positive number of metres per unit, got {args.scale}")
-    return resolve_target(args.target, args.case, com, ang, com_M, scale)
+    scale_option = f"--scale {args.scale:g}" if args.scale is not None else f"--units {args.units}"
+    return resolve_target(args.target, args.case, com, ang, com_M, scale, scale_option)
+
+
+#: the largest noise seed: the depth image's noise takes the next one (``depth_sensor_from_args``),
+#: and numpy's generators take seeds >= 0
+SEED_MAX = 2**32 - 2
 
 
 def add_sensor_options(p, default_bits: int = 8) -> None:
@@ -163,13 +192,14 @@ def add_sensor_options(p, default_bits: int = 8) -> None:
         default=default_bits,
         help=f"8 (uint8 PNG), 12 (12-bit data in a 16-bit PNG) or 16 (default {default_bits})",
     )
-    g.add_argument("--seed", type=int, default=0, help="noise seed")
+    g.add_argument("--seed", type=int, default=0, help=f"noise seed, 0 to {SEED_MAX}")
 
 
 def sensor_from_args(args, **overrides):
     """A ``Sensor`` from the options of ``add_sensor_options``."""
     from ibs_force.render.sensor import Sensor
 
+    _check_int(args.seed, 0, SEED_MAX, "--seed")
     kw = {
         "psf_sigma_px": args.psf,
         "defocus_px": args.defocus,
@@ -214,6 +244,7 @@ def depth_sensor_from_args(args):
     """A ``DepthSensor`` from the options of ``add_depth_options``."""
     from ibs_force.render.sensor import DepthSensor
 
+    _check_int(args.seed, 0, SEED_MAX, "--seed")
     for opt, v in (("--depth-noise", args.depth_noise), ("--depth-step", args.depth_step)):
         if not (math.isfinite(v) and 0 <= v <= 10):
             raise UserError(f"{opt} must be a number of metres between 0 and 10, got {v:g}")

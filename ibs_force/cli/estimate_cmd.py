@@ -8,26 +8,60 @@ import sys
 
 import numpy as np
 
-from ibs_force.cli.common import print_json
+from ibs_force.cli.common import json_text
 from ibs_force.cli.errors import UserError
 
-#: exit status of ``estimate`` when the image holds no meaningful answer (noise, no target)
+#: exit status of ``estimate`` when the image holds no meaningful answer (noise, no target),
+#: or when some frames of a stream hold none (refused, never read, or noise)
 EXIT_NO_ANSWER = 3
-NO_ANSWER_FLAGS = ("noise_only",)
+EXIT_STATUSES = (
+    "exit status: 0 an answer (for a stream: every frame's); 2 refused, nothing written (a stream: an input "
+    "missing, a video that does not open, whose first frame cannot be read or is not the camera's size, or no "
+    "frame that could be estimated); 3 no meaningful answer: the image is noise only (a stream: some frames are "
+    "noise only, refused or declared by their video but never read: see the records and the warnings on stderr)"
+)
+
+
+def check_threshold_option(threshold, full_scale: float) -> None:
+    """``--threshold`` against an image's full scale (``validators.check_threshold``; the
+    image's from ``estimate.data_full_scale``, or infinity before any image is read): a
+    UserError naming the option, for one image and every frame of a stream alike."""
+    from ibs_force.estimator.validators import check_threshold
+
+    try:
+        check_threshold(threshold, full_scale)
+    except ValueError as exc:
+        if math.isinf(full_scale):  # before any image: the lower bound, or not a number
+            raise UserError(f"--threshold must lie between 0 and the image's full scale, got {threshold:g}") from None
+        raise UserError(f"--{exc}") from None  # its message opens with "threshold must lie"
+
+
+def checked_gray(img, cam, what: str, threshold) -> np.ndarray:
+    """An image read (array) as ``estimate`` takes it (``validators.check_image``: grey, the
+    camera's size, every pixel a number) and ``--threshold`` within its full scale: the
+    grey image (h, w), or a UserError naming ``what`` ("image a.png")."""
+    from ibs_force.cli.stream import named
+    from ibs_force.estimator.estimate import data_full_scale
+    from ibs_force.estimator.validators import check_image
+
+    try:
+        gray = check_image(img, cam)
+    except ValueError as exc:
+        raise UserError(named(exc, what)) from None
+    check_threshold_option(threshold, data_full_scale(gray))
+    return gray
 
 
 def _check_numbers(args):
-    """The beam (conical), ``--com`` and ``--threshold``: (thruster, com (3,) m in T or None)."""
-    from ibs_force.cli.common import _floats, thruster_from_args
+    """The beam (conical), ``--com`` and ``--threshold`` (a positive number: an image's full
+    scale bounds it, ``checked_gray``): (thruster, com (3,) m in T or None)."""
+    from ibs_force.cli.common import com_from_args, thruster_from_args
     from ibs_force.estimator.validators import check_conical
 
     th = thruster_from_args(args)
     check_conical(th)
-    com = _floats(args.com, 3, "--com") if args.com else None
-    if com is not None and com[2] <= 0:
-        raise UserError(f"--com must lie ahead of the beam's apex (z_T > 0), got {args.com}")
-    if args.threshold is not None and not (math.isfinite(args.threshold) and args.threshold > 0):
-        raise UserError(f"--threshold must lie between 0 and the image's full scale, got {args.threshold:g}")
+    com = com_from_args(args.com)
+    check_threshold_option(args.threshold, math.inf)
     return th, com
 
 
@@ -68,7 +102,9 @@ def _camera(args):
 
 def cmd_estimate(args) -> int:
     from ibs_force.cli import stream
+    from ibs_force.cli.errors import check_stdout
 
+    check_stdout()  # the answer goes there: refused before any work or any file written
     th, com = _check_numbers(args)
     many = stream.is_stream(args.image)
     _check_sources(args, many)
@@ -76,25 +112,28 @@ def cmd_estimate(args) -> int:
     if many:
         return _estimate_stream(args, cam, th, com)
     img, est, compiled_now = _estimate_one(args, cam, th, com)
+    text = json_text(est.to_dict()) if args.json else None  # an answer that cannot be printed writes no overlay
     if args.overlay is not None:
         from ibs_force.cli.overlay import overlay_png
         from ibs_force.outputs import atomic_write
 
         atomic_write(args.overlay, overlay_png(img, est, cam, th))
     if args.json:
-        print_json(est.to_dict())
+        from ibs_force.cli.errors import write_stdout
+
+        write_stdout(text)
         for w in est.warnings:
             print(f"warning: {w}", file=sys.stderr)
     else:
         print_estimate(est, compiled_now)
-    return EXIT_NO_ANSWER if any(f in NO_ANSWER_FLAGS for f in est.quality.flags) else 0
+    return EXIT_NO_ANSWER if any(f in stream.NO_ANSWER_FLAGS for f in est.quality.flags) else 0
 
 
 def _estimate_one(args, cam, th, com):
-    """One image (and its depth image): (image, ``Estimate``, whether this estimate
+    """One image (and its depth image): (image as read, ``Estimate``, whether this estimate
     compiled kernels)."""
-    from ibs_force.estimator.estimate import data_full_scale, estimate
-    from ibs_force.estimator.io import read_image
+    from ibs_force.cli.stream import read_image_quietly
+    from ibs_force.estimator.estimate import estimate
     from ibs_force.estimator.precompile import kernels_compiled
 
     depth_m = None
@@ -103,16 +142,14 @@ def _estimate_one(args, cam, th, com):
         from ibs_force.estimator.validators import check_depth_image
 
         depth_m = check_depth_image(read_depth(args.depth), cam, name=f"depth image {args.depth}")
-    img = read_image(args.image[0])
-    if args.threshold is not None:
-        full = data_full_scale(img)
-        if not args.threshold < full:
-            raise UserError(
-                f"--threshold must lie between 0 and the image's full scale ({full:g}), got {args.threshold:g}"
-            )
+    img = read_image_quietly(args.image[0])
+    if isinstance(img, Exception):
+        raise UserError(str(img))
+    gray = checked_gray(img, cam, f"image {args.image[0]}", args.threshold)
     compiled_before = kernels_compiled()  # this estimate's compiling, not the process's (``main`` in-process)
+    cut = not args.no_cut
     est = estimate(
-        img, cam, thruster=th, com=com, threshold=args.threshold, cut=not args.no_cut, depth=depth_m, range_m=args.range
+        gray, cam, thruster=th, com=com, threshold=args.threshold, cut=cut, depth=depth_m, range_m=args.range
     )
     return img, est, kernels_compiled() > compiled_before
 
@@ -154,36 +191,38 @@ def print_estimate(est, compiled_now: bool) -> None:
 
 def _estimate_stream(args, cam, th, com) -> int:
     """estimate on many frames: one record per frame on stdout (JSON lines or CSV), a
-    progress bar on a terminal, a summary line on stderr; status 2 if no frame could be
-    estimated."""
+    progress bar on a terminal, what went wrong summed up on stderr (``EXIT_STATUSES``)."""
     from ibs_force.cli import stream
     from ibs_force.cli.console import progress
 
     sources = stream.expand_sources(args.image)
-    writer = stream.Writer(sys.stdout, args.format or "jsonl")
-    with progress("frames", stream.frame_count(sources)) as advance:
-        done, bad = stream.run_stream(
-            stream.iter_frames(sources),
-            cam,
-            th,
-            com,
-            not args.no_cut,
-            args.threshold,
-            writer,
-            progress=advance,
-            range_m=args.range,
+    declared = stream.probe_videos(sources, cam)
+    frames = stream.Frames(sources, declared)
+    writer = stream.Writer(None, args.format or "jsonl")
+    with progress("frames", stream.frame_total(sources, declared)) as advance:
+        done, refused = stream.run_stream(
+            frames, cam, th, com, not args.no_cut, args.threshold, writer, progress=advance, range_m=args.range
         )
-    if done == 0:
-        raise UserError(f'no frame could be estimated ({bad} refused: see their records\' "error")')
-    if bad:
-        print(f"warning: {bad} of {done + bad} frames refused (their records say why)", file=sys.stderr)
-    return 0
+    total = done + refused
+    lines = []
+    if refused:
+        lines.append(f"{refused} of {total} frames refused (their records say why)")
+    for src, n, want in frames.missing:
+        lines.append(
+            f"video {src} ended after {n} of the {want} frames it declares: {want - n} could not be read "
+            "(the file is cut short or damaged)"
+        )
+    if writer.no_answer:
+        lines.append(f"{writer.no_answer} of {total} frames hold no meaningful answer (flag noise_only)")
+    for line in lines:
+        print(f"warning: {line}", file=sys.stderr)
+    return EXIT_NO_ANSWER if lines else 0
 
 
 def add_parser(sub) -> None:
     from ibs_force.cli.common import add_beam_options
 
-    p = sub.add_parser("estimate", help="force on the target an image shows")
+    p = sub.add_parser("estimate", help="force on the target an image shows", epilog=EXIT_STATUSES)
     p.add_argument(
         "image",
         nargs="+",

@@ -60,6 +60,7 @@ def needed_extras(args) -> list[str]:
         "render-board": ["render"],
         "bench": ["render"],
         "sweep": ["sweep", "render"],
+        "render-sequence": ["render"],
     }.get(cmd, [])
     if getattr(args, "plot", None) is not None:
         need.append("plot")

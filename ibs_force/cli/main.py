@@ -76,7 +76,8 @@ def cmd_truth(args) -> int:
         raise UserError(f"--te must be a positive number of eV, got {args.te}")
     th = thruster_from_args(args, **({"model": "selfsimilar", "Te_eV": args.te} if args.te is not None else {}))
     target, pose = target_from_args(args)
-    out = truth(th, target, pose, cut=not args.no_cut)
+    study = args.target in ("cylinder", "sphere")
+    out = truth(th, target, pose, cut=not args.no_cut, what=args.target if study else f"mesh {args.target}")
     if args.json:
         print_json(out)
     else:
@@ -236,6 +237,10 @@ def build_parser():
     image_cmds.add_parsers(sub)
     calib_cmds.add_parsers(sub)
     sweep_cmd.add_parsers(sub)
+    from ibs_force.cli import sequence_cmd, track_cmd
+
+    sequence_cmd.add_parser(sub)
+    track_cmd.add_parser(sub)
     for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
         sub.choices[choice.dest].description = (
             sub.choices[choice.dest].description or choice.help[0].upper() + choice.help[1:] + "."
@@ -247,25 +252,48 @@ def main(argv=None) -> int:
     import os
 
     from ibs_force.cli.errors import report
-    from ibs_force.cli.extras import needed_extras, require
 
     argv = list(sys.argv[1:] if argv is None else argv)
     ap = build_parser()
     args = ap.parse_args(argv)
     args.argv = argv  # the exact command, for the reports' stamp
     try:
-        require(args.command, needed_extras(args))
-        return args.func(args)
+        code, lines = _run(args)
     except KeyboardInterrupt:
         print("ibs-force: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # the reader (head, less) has gone: stop quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    except BrokenPipeError:  # a print's: the reader (head, less) has gone before the output was written
+        from ibs_force.cli.errors import drop_stdout
+
+        drop_stdout()
+        print(f"ibs-force {args.command}: error: stdout: the reader closed the pipe", file=sys.stderr)
+        return 2
     except Exception as exc:  # the one error boundary (cli.errors)
         if os.environ.get("IBS_FORCE_DEBUG"):
             raise
         return report(args.command, exc)
+    for line in lines:
+        print(line, file=sys.stderr)
+    return code
+
+
+def _run(args) -> tuple[int, list[str]]:
+    """The command, its Python warnings caught (``errors.summarise_warnings``: at most one
+    line per concern, printed by ``main`` after a success; a refusal is its one line) and
+    its output flushed (a failed write to stdout is an error): (exit status, warning lines)."""
+    import warnings
+
+    from ibs_force.cli.errors import ClosedStdout, summarise_warnings, write_stdout
+    from ibs_force.cli.extras import needed_extras, require
+
+    if sys.stdout is None:  # started without a stdout: a command that prints fails at its first line
+        sys.stdout = ClosedStdout()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        require(args.command, needed_extras(args))
+        code = args.func(args)
+        write_stdout("")  # what is still buffered, delivered or an error
+    return code, summarise_warnings(caught)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,10 @@ def render_camera(args, th, pose, c_T):
                 "--camera-offset makes a square validation camera: leave out --fov, --aspect, "
                 "--principal and give --size NxN (or write a camera file and use --camera)"
             )
-        return offset_camera(w, th.alpha0_deg, c_T, pose.com_T)
+        try:
+            return offset_camera(w, th.alpha0_deg, c_T, pose.com_T)
+        except ValueError as exc:  # its own placement, or the field of view it needs (``camera.FOV_MAX_DEG``)
+            raise UserError(f"--camera-offset {args.camera_offset}: {exc}") from None
     return _fov_camera(args, w, h, th)
 
 
@@ -51,14 +54,22 @@ def _fov_camera(args, w: int, h: int, th):
     from ibs_force.study import validation_camera
 
     if args.fov is None:
-        base = validation_camera(w, th.alpha0_deg)
+        try:
+            base = validation_camera(w, th.alpha0_deg)
+        except ValueError as exc:
+            why = f"the default field of view, the cut cone's at alpha0 = {th.alpha0_deg:g} degrees: {exc}"
+            raise UserError(f"{why} (give --fov)") from None
         fov = 2 * math.degrees(math.atan(w / 2 / base.K[0, 0]))
     else:
         fov = args.fov
     if not (math.isfinite(args.aspect) and 0.1 <= args.aspect <= 10):
         raise UserError(f"--aspect (fy / fx) must lie between 0.1 and 10, got {args.aspect}")
-    off = _floats(args.principal, 2, "--principal") if args.principal else (0.0, 0.0)
-    return camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
+    off = _floats(args.principal, 2, "--principal") if args.principal is not None else (0.0, 0.0)
+    try:
+        return camera_from_fov(w, h, fov, aspect=args.aspect, principal_offset_px=off)
+    except ValueError as exc:  # the camera's own limits (field of view: ``camera.FOV_MAX_DEG``)
+        aspect = f" with --aspect {args.aspect:g}" if args.aspect != 1.0 else ""
+        raise UserError(f"--fov {fov:g}{aspect}: {exc}") from None
 
 
 def cmd_render(args) -> int:
@@ -75,6 +86,10 @@ def cmd_render(args) -> int:
     from ibs_force.outputs import depth_bytes, png_bytes, write_all
     from ibs_force.render.images import render_target
 
+    if not args.quiet:
+        from ibs_force.cli.errors import check_stdout
+
+        check_stdout()  # it says what it wrote there: refused before writing anything
     check_render_outputs(args)
     _check_int(args.supersample, 1, 8, "--supersample")
     th = thruster_from_args(args)
@@ -93,14 +108,28 @@ def cmd_render(args) -> int:
         outputs[args.camera_out] = camera_bytes(cam)
     if depth is not None:
         outputs[args.depth_out] = depth_bytes(depth_m, args.depth_out)
+    F = _truth_force(args, th, target, pose) if args.truth else None  # before any file: it may fail
     write_all(outputs)
     if not args.quiet:
-        _print_written(args, cam, th, target, pose)
+        _print_written(args, cam, F)
     return 0
 
 
-def _print_written(args, cam, th, target, pose) -> None:
-    """What was written; with ``--truth``, method 1's force."""
+def _truth_force(args, th, target, pose):
+    """``--truth``: method 1's force (3,) N in T, or a UserError naming the target if it is
+    not finite."""
+    import numpy as np
+
+    from ibs_force.render.targets import method1
+
+    F = method1(th, target, pose).force_N
+    if not np.all(np.isfinite(F)):
+        raise UserError(f"--truth: method 1's force on {args.target} at this pose is not finite (NaN or infinity)")
+    return F
+
+
+def _print_written(args, cam, F) -> None:
+    """What was written; with ``--truth``, method 1's force ``F`` (3,) N."""
     from ibs_force.cli.console import console
 
     con = console()
@@ -109,16 +138,14 @@ def _print_written(args, cam, th, target, pose) -> None:
         + (f", {args.camera_out}" if args.camera_out else "")
         + (f", depth {args.depth_out}" if args.depth_out else "")
     )
-    if args.truth:
-        from ibs_force.render.targets import method1
-
-        F = method1(th, target, pose).force_N
+    if F is not None:
         con.print(f"mesh truth (method 1): F = [{F[0]: .6e}, {F[1]: .6e}, {F[2]: .6e}] N")
 
 
 def add_parser(sub) -> None:
     from ibs_force.cli.common import add_beam_options, add_depth_options, add_target_options
     from ibs_force.cli.image_cmds import add_lighting_options
+    from ibs_force.estimator.camera import FOV_MAX_DEG
 
     p = sub.add_parser("render", help="render a target through a camera: PNG and camera file")
     add_target_options(p)
@@ -127,7 +154,7 @@ def add_parser(sub) -> None:
         "--fov",
         type=float,
         default=None,
-        help="horizontal field of view, degrees (default: the cut cone with a 15 %% margin)",
+        help=f"horizontal field of view, degrees, at most {FOV_MAX_DEG:g} (default: the cut cone with a 15 %% margin)",
     )
     p.add_argument("--aspect", type=float, default=1.0, help="fy / fx (non-square pixels)")
     p.add_argument("--principal", default=None, help="principal point offset from the centre, px: dx,dy")

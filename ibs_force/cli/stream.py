@@ -1,5 +1,12 @@
 """``ibs-force estimate`` on a stream of frames: many images, a folder, or a video, in one
-process; one record per frame as JSON lines or CSV."""
+process; one record per frame as JSON lines or CSV.
+
+What can be checked before any record is written is: every input exists, a folder holds
+images, and every video opens and yields a first frame of the camera's size
+(``probe_videos``). A frame that cannot be read or estimated later is an error record;
+frames a video declares but never yields (a file cut short) are counted
+(``Frames.missing``); records that would all be errors are never written
+(``run_stream``): the stream is then refused in one line, like one image."""
 
 from __future__ import annotations
 
@@ -7,11 +14,12 @@ import csv
 import json
 import math
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ibs_force.cli.errors import UserError
+from ibs_force.cli.errors import NativeStderr, UserError
 
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".pnm", ".exr", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm", ".wmv"}
@@ -29,11 +37,17 @@ CSV_FIELDS = (
     "flags",
     "error",
 )
+#: the flags that mark a frame without a meaningful answer (its force stands, zero, but says nothing)
+NO_ANSWER_FLAGS = ("noise_only",)
 
 
 def is_stream(paths: list[str]) -> bool:
     """True if the inputs are more than one image, a folder or a video."""
-    return len(paths) > 1 or any(Path(p).is_dir() or Path(p).suffix.lower() in VIDEO_SUFFIXES for p in paths)
+    return len(paths) > 1 or any(Path(p).is_dir() or is_video(Path(p)) for p in paths)
+
+
+def is_video(p: Path) -> bool:
+    return p.suffix.lower() in VIDEO_SUFFIXES
 
 
 def expand_sources(paths: list[str]) -> list[Path]:
@@ -53,57 +67,128 @@ def expand_sources(paths: list[str]) -> list[Path]:
     return out
 
 
-def iter_frames(sources: list[Path]) -> Iterator[tuple[int, str, float | None, object]]:
-    """(frame index, source, timestamp in s or None, image array or the ValueError that
-    refused it), over images and the frames of videos (``cv2.VideoCapture``; timestamps
-    from the container)."""
+def named(exc: Exception, what: str) -> str:
+    """A refusal of an image's (``validators.check_image``: "image is ...", "image: ...")
+    on one line, the image named: ``what`` ("image a.png", "frame 3 of video v.mkv")."""
+    msg = " ".join(str(exc).split())
+    return what + msg[len("image") :] if msg.startswith("image") else f"{what}: {msg}"
+
+
+def _open_video(src: Path):
+    """``cv2.VideoCapture`` of a video, FFmpeg's own lines kept off stderr: (capture, the
+    native reason if it did not open, else "")."""
     import cv2
 
+    with NativeStderr() as native:
+        cap = cv2.VideoCapture(str(src))
+        opened = cap.isOpened()
+    return cap, ("" if opened else native.reason or "no reason given")
+
+
+def _read(cap):
+    """One frame of an open capture, FFmpeg's lines kept off stderr: (ok, frame, reason)."""
+    with NativeStderr() as native:
+        ok, frame = cap.read()
+    return ok, frame, native.reason
+
+
+def probe_videos(sources: list[Path], cam) -> dict:
+    """Every video of the stream checked before any record: it opens, and its first frame
+    is read and fits the camera (``validators.check_image``). Returns its declared frame
+    count by path (None where the container does not say); a one-line UserError naming the
+    video otherwise."""
+    import cv2
+
+    from ibs_force.estimator.validators import check_image
+
+    declared = {}
+    for src in sources:
+        if not is_video(src):
+            continue
+        cap, why = _open_video(src)
+        try:
+            if why:
+                raise UserError(f"video {src}: cannot be opened: not a video OpenCV reads, or no frames in it ({why})")
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            ok, frame, why = _read(cap)
+            if not ok:
+                raise UserError(f"video {src}: no frame of it can be read ({why or 'it holds none'})")
+            try:
+                check_image(frame, cam)
+            except ValueError as exc:
+                raise UserError(named(exc, f"frame 0 of video {src}")) from None
+        finally:
+            with NativeStderr():
+                cap.release()
+        declared[src] = n if n > 0 else None
+    return declared
+
+
+def frame_total(sources: list[Path], declared: dict) -> int | None:
+    """Frames to come (None if a video does not say how many it holds)."""
+    counts = [declared[s] if is_video(s) else 1 for s in sources]
+    return None if None in counts else sum(counts)
+
+
+@dataclass
+class Frames:
+    """The frames of the sources in order: iterate for (frame index, source, timestamp in s
+    or None, image array or the ValueError that refused it), images read with
+    ``io.read_image`` and videos with ``cv2.VideoCapture`` (timestamps from the container),
+    native lines kept off stderr. ``declared``: videos' declared frame counts
+    (``probe_videos``). After the iteration, ``missing`` lists (video, frames read, frames
+    declared) for each video that ended short of its count."""
+
+    sources: list
+    declared: dict = field(default_factory=dict)
+    missing: list = field(default_factory=list)
+
+    def __iter__(self) -> Iterator[tuple[int, str, float | None, object]]:
+        k = 0
+        for src in self.sources:
+            if is_video(src):
+                for t, frame in self._video(src):
+                    yield k, str(src), t, frame
+                    k += 1
+            else:
+                yield k, str(src), None, read_image_quietly(src)
+                k += 1
+
+    def _video(self, src: Path):
+        import cv2
+
+        cap, why = _open_video(src)
+        if why:  # it opened at the probe: something changed since
+            yield None, ValueError(f"cannot open video {src} ({why})")
+            return
+        n = 0
+        try:
+            while True:
+                ok, frame, _ = _read(cap)
+                if not ok:
+                    break
+                t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1e3
+                yield (t if math.isfinite(t) else None), frame
+                n += 1
+        finally:
+            with NativeStderr():
+                cap.release()
+        want = self.declared.get(src)
+        if want is not None and n < want:
+            self.missing.append((str(src), n, want))
+
+
+def read_image_quietly(src: Path):
+    """An image file (``io.read_image``), libpng's own lines kept off stderr and their
+    reason added to the refusal: the array, or the ValueError."""
     from ibs_force.estimator.io import read_image
 
-    k = 0
-    for src in sources:
-        if src.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(src))
-            if not cap.isOpened():
-                yield k, str(src), None, ValueError(f"cannot open video {src}")
-                k += 1
-                continue
-            try:
-                while True:
-                    ok, frame = cap.read()
-                    if not ok:
-                        break
-                    t = cap.get(cv2.CAP_PROP_POS_MSEC) / 1e3
-                    yield k, str(src), (t if math.isfinite(t) else None), frame
-                    k += 1
-            finally:
-                cap.release()
-        else:
-            try:
-                img = read_image(src)
-            except ValueError as exc:
-                img = exc
-            yield k, str(src), None, img
-            k += 1
-
-
-def frame_count(sources: list[Path]) -> int | None:
-    """Frames to come (None if a video does not say)."""
-    import cv2
-
-    n = 0
-    for src in sources:
-        if src.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(src))
-            m = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) if cap.isOpened() else 0
-            cap.release()
-            if m <= 0:
-                return None
-            n += m
-        else:
-            n += 1
-    return n
+    with NativeStderr() as native:
+        try:
+            return read_image(src)
+        except ValueError as exc:
+            err = exc
+    return ValueError(f"{err} ({native.reason})" if native.reason else str(err))
 
 
 def _finite(x) -> bool:
@@ -131,55 +216,79 @@ def record(k: int, src: str, t: float | None, est=None, error: str | None = None
 
 
 class Writer:
-    """Records to a text stream as JSON lines or CSV (a header first)."""
+    """Records as JSON lines or CSV (a header before the first record) to a text stream,
+    or to stdout (``out`` None), each flushed (``errors.write_stdout``: a stdout that fails
+    is an error). Counts what it wrote: ``written`` records, ``no_answer`` of them
+    flagged without a meaningful answer (``NO_ANSWER_FLAGS``)."""
 
-    def __init__(self, out, fmt: str):
+    def __init__(self, out=None, fmt: str = "jsonl"):
         self.out, self.fmt = out, fmt
-        if fmt == "csv":
-            self.csv = csv.writer(out, lineterminator="\n")
-            self.csv.writerow(CSV_FIELDS)
+        self.written = self.no_answer = 0
 
     def write(self, rec: dict) -> None:
+        from ibs_force.cli.errors import write_stdout
+
         if self.fmt == "jsonl":
-            self.out.write(json.dumps(rec, allow_nan=False) + "\n")
+            text = json.dumps(rec, allow_nan=False) + "\n"
         else:
+            import io
+
+            buf = io.StringIO()
+            out = csv.writer(buf, lineterminator="\n")
+            if not self.written:
+                out.writerow(CSV_FIELDS)
             F = rec["force_N"] or [None] * 3
             T = rec["torque_Nm"] or [None] * 3
-            self.csv.writerow(
-                [
-                    rec["frame"],
-                    rec["source"],
-                    rec["timestamp_s"],
-                    *F,
-                    rec["force_err_N"],
-                    *T,
-                    " ".join(rec["flags"]),
-                    rec["error"] or "",
-                ]
+            out.writerow(
+                [rec["frame"], rec["source"], rec["timestamp_s"], *F, rec["force_err_N"], *T, " ".join(rec["flags"])]
+                + [rec["error"] or ""]
             )
-        self.out.flush()
+            text = buf.getvalue()
+        if self.out is None:
+            write_stdout(text)
+        else:
+            self.out.write(text)
+            self.out.flush()
+        self.written += 1
+        self.no_answer += any(f in NO_ANSWER_FLAGS for f in rec["flags"])
 
 
 def run_stream(
     frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None, range_m: float | None = None
 ) -> tuple[int, int]:
-    """Estimate every frame; (frames done, frames refused). A refused frame (unreadable,
-    the wrong size) is a record with its error, and the stream goes on."""
+    """Estimate every frame, one record each, in order: (frames estimated, frames refused).
+    A refused frame (unreadable, the wrong size, ``--threshold`` beyond its full scale) is
+    a record with its error, and the stream goes on; error records are held until a frame
+    is estimated, so that a stream of which no frame can be estimated writes nothing and
+    is refused (a UserError naming the first frame and why)."""
+    from ibs_force.cli.estimate_cmd import checked_gray
     from ibs_force.estimator.estimate import estimate
 
-    done = bad = 0
+    done = refused = 0
+    held = []
     for k, src, t, img in frames:
-        if isinstance(img, Exception):
-            writer.write(record(k, src, t, error=" ".join(str(img).split())))
-            bad += 1
+        try:
+            if isinstance(img, Exception):
+                raise img
+            gray = checked_gray(img, cam, "image", threshold)
+            est = estimate(gray, cam, thruster=th, com=com, threshold=threshold, cut=cut, range_m=range_m)
+            rec = record(k, src, t, est)
+        except ValueError as exc:
+            rec = record(k, src, t, error=" ".join(str(exc).split()))
+        if rec["error"] is None:
+            for r in held:
+                writer.write(r)
+            held = []
+            writer.write(rec)
+            done += 1
         else:
-            try:
-                est = estimate(img, cam, thruster=th, com=com, threshold=threshold, cut=cut, range_m=range_m)
-                writer.write(record(k, src, t, est))
-                done += 1
-            except ValueError as exc:
-                writer.write(record(k, src, t, error=" ".join(str(exc).split())))
-                bad += 1
+            refused += 1
+            (held.append if not writer.written else writer.write)(rec)
         if progress:
             progress()
-    return done, bad
+    if not writer.written:
+        first = held[0] if held else None
+        more = f" (and {refused - 1} more refused)" if refused > 1 else ""
+        where = f"frame {first['frame']} ({first['source']}): {first['error']}" if first else "no frames"
+        raise UserError(f"no frame could be estimated: {where}{more}")
+    return done, refused

@@ -18,9 +18,12 @@ import numpy as np
 from ibs_force.estimator.frames import check_ahead_of_apex, project_from_apex
 from ibs_force.estimator.io import check_input_path
 
-#: what a camera file may hold: fields of view (degrees), distortion coefficients
+#: what a camera file may hold: fields of view (degrees), distortion coefficients. The widest
+#: field is the one the pipeline is validated at (the study's cases rendered and estimated
+#: through it, tests/test_hostile_cli.py): wider, the pinhole's obliquity and the cut cone's
+#: shrinking image (fx tan alpha0 px across) put the estimate beyond its stated error
 FOV_MIN_DEG = 0.01
-FOV_MAX_DEG = 179.0
+FOV_MAX_DEG = 150.0
 DIST_MAX = 1e4
 #: a distortion is invertible across the image if undistorting and distorting again
 #: returns every pixel to within this many pixels
@@ -136,7 +139,8 @@ def _check_camera(cam: Camera) -> None:
         if not FOV_MIN_DEG <= fov <= FOV_MAX_DEG:
             raise ValueError(
                 f"camera {name} = {f:g} px gives a field of view of {fov:.3g} degrees over "
-                f"{n} pixels; it must lie between {FOV_MIN_DEG:g} and {FOV_MAX_DEG:g}"
+                f"{n} pixels; it must lie between {FOV_MIN_DEG:g} and {FOV_MAX_DEG:g} (the widest the pipeline "
+                "is validated at)"
             )
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     if not (-w <= cx <= 2 * w and -h <= cy <= 2 * h):
@@ -234,8 +238,11 @@ def camera_from_fov(
     aspect: fy / fx (non-square pixels). principal_offset_px: (cx, cy) offset from the
     image centre, pixels.
     """
-    if not (0 < fov_deg < 179 and math.isfinite(fov_deg)):
-        raise ValueError(f"field of view must lie in (0, 179) degrees, got {fov_deg}")
+    if not (0 < fov_deg <= FOV_MAX_DEG and math.isfinite(fov_deg)):
+        raise ValueError(
+            f"field of view must lie in (0, {FOV_MAX_DEG:g}] degrees (the widest the pipeline is validated at), "
+            f"got {fov_deg}"
+        )
     fx = (width / 2) / math.tan(math.radians(fov_deg) / 2)
     cx = (width - 1) / 2 + principal_offset_px[0]
     cy = (height - 1) / 2 + principal_offset_px[1]

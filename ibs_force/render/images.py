@@ -161,6 +161,7 @@ def render_layers(
     lighting: Lighting = Lighting(),
     face_levels=None,
     with_depth: bool = False,
+    two_sided: bool = False,
 ) -> np.ndarray:
     """Render a mesh placed in T through ``cam`` (pinhole part): (h, w, 2) float in
     [0, 1], the target's radiance and its coverage of each pixel; with ``with_depth``
@@ -169,6 +170,8 @@ def render_layers(
     depth image of them).
 
     face_levels : (m,) optional albedo of each face in [0, 1] (a chessboard's squares).
+    two_sided : draw both sides of every face (a mesh that is not closed: a plate seen
+    from behind); else a face seen from behind is culled.
     Distortion, if the camera has any, is applied afterwards by ``distort``.
     """
     import pyrender
@@ -207,10 +210,11 @@ def render_layers(
         )
         return sc
 
-    col, _ = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA, colour_only=True)
+    flags = pyrender.RenderFlags.FLAT | (pyrender.RenderFlags.SKIP_CULL_FACES if two_sided else 0)
+    col, _ = _render(w * s, h * s, scene(), flags | pyrender.RenderFlags.RGBA, colour_only=True)
     img = box_mean_u8(col[..., 0::3], s)  # R and A of RGBA: grey level and coverage
     if with_depth:  # linear z-depth, metres, 0 where no surface, at the pixels' centres
-        _, z = _render(w * s, h * s, scene(), pyrender.RenderFlags.FLAT, multisample=False)
+        _, z = _render(w * s, h * s, scene(), flags, multisample=False)
         zs = np.stack([z.astype(np.float32), (z > 0).astype(np.float32)], axis=2)
         img = np.concatenate([img, box_downsample(zs, s)], axis=2)
     img[..., 0] *= lighting.level
@@ -326,8 +330,10 @@ def render_image(
     sensor: Sensor = Sensor(),
     face_levels=None,
     depth: DepthSensor | None = None,
+    two_sided: bool = False,
 ):
-    """The camera's image of a mesh placed in T: (h, w) uint8 (8 bits) or uint16.
+    """The camera's image of a mesh placed in T: (h, w) uint8 (8 bits) or uint16; both
+    sides of its faces drawn with ``two_sided`` (``render_layers``).
 
     Lens distortion of ``cam`` is applied to the area-coverage image, then the sensor
     model (space level, blur, black level, noise, quantisation; ``render.sensor``).
@@ -335,7 +341,7 @@ def render_image(
     metres, NaN where no return (``render.sensor.depth_readout``), from the same render
     as the image (each sub-sample's own depth, so no multisampling offset).
     """
-    layers = _camera_layers(V_T, faces, cam, supersample, lighting, face_levels, depth is not None)
+    layers = _camera_layers(V_T, faces, cam, supersample, lighting, face_levels, depth is not None, two_sided)
     img = expose_layers(layers, sensor)
     if depth is None:
         return img
@@ -355,7 +361,8 @@ def target_layers(
     ``cam`` (its lens distortion included): (h, w, 2) float32, the target's radiance and
     its coverage of each pixel (``render_layers``). ``expose_layers(layers, sensor)`` makes
     the image ``render_target`` gives with that sensor."""
-    return _camera_layers(_placed(target, pose, cam), target.faces, cam, supersample, lighting, face_levels, False)
+    V_T = _placed(target, pose, cam)
+    return _camera_layers(V_T, target.faces, cam, supersample, lighting, face_levels, False, not target.closed)
 
 
 def render_exposures(
@@ -368,9 +375,11 @@ def render_exposures(
     return [expose_layers(layers, s) for s in sensors]
 
 
-def _camera_layers(V_T, faces, cam: Camera, supersample: int, lighting, face_levels, with_depth: bool) -> np.ndarray:
+def _camera_layers(
+    V_T, faces, cam: Camera, supersample: int, lighting, face_levels, with_depth: bool, two_sided: bool = False
+) -> np.ndarray:
     """``render_layers`` through the camera, its lens distortion included (``distort``)."""
-    kw = dict(lighting=lighting, face_levels=face_levels, with_depth=with_depth)
+    kw = dict(lighting=lighting, face_levels=face_levels, with_depth=with_depth, two_sided=two_sided)
     if cam.distorted:
         return distort(lambda c: render_layers(V_T, faces, c, 1, **kw), cam, supersample)
     return render_layers(V_T, faces, cam, supersample, **kw)
@@ -384,8 +393,9 @@ def check_ahead_of_camera(V_T: np.ndarray, cam: Camera) -> None:
 
 
 def render_target(target, pose: Pose, cam: Camera, **kw) -> np.ndarray:
-    """Image of a ``render.targets.Target`` at ``pose`` (see render_image)."""
-    return render_image(_placed(target, pose, cam), target.faces, cam, **kw)
+    """Image of a ``render.targets.Target`` at ``pose`` (see render_image); both sides of
+    the faces of a mesh that is not closed (``Target.closed``)."""
+    return render_image(_placed(target, pose, cam), target.faces, cam, two_sided=not target.closed, **kw)
 
 
 def _placed(target, pose: Pose, cam: Camera) -> np.ndarray:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -106,12 +107,9 @@ def blur_kernel(sensor: Sensor) -> np.ndarray | None:
     Gaussian, the disc and the smear convolved together; the disc and the smear are
     sampled with 8 x 8 sub-pixel points per pixel."""
     parts = []
-    s = sensor.psf_sigma_px
-    if s > 0:
-        r = max(1, int(math.ceil(4 * s)))
-        x = np.arange(-r, r + 1, dtype=float)
-        g = np.exp(-0.5 * (x / s) ** 2)  # sampled at pixel centres: the image is already
-        parts.append(np.outer(g, g))  # pixel-integrated (area coverage)
+    if sensor.psf_sigma_px > 0:
+        g = gaussian_taps(sensor.psf_sigma_px)
+        parts.append(np.outer(g, g))
     if sensor.defocus_px > 0 or sensor.motion_px > 0:
         n = 8
         if sensor.defocus_px > 0:
@@ -136,6 +134,51 @@ def blur_kernel(sensor: Sensor) -> np.ndarray | None:
 
         k = np.clip(fftconvolve(k, p), 0.0, None)
     return k / k.sum()
+
+
+#: the sampled Gaussian's variance may fall short of sigma^2 by this share before its width
+#: is widened to make it up (``matched_width``): the widening, half of it, would move no
+#: level of a 16-bit image, and blurs of about a pixel and more keep their kernel exactly
+SAMPLED_VAR_REL = 1e-6
+
+
+def _sampled_var(width_px: float) -> float:
+    """The variance, px^2, of a Gaussian of ``width_px`` sampled at whole pixels (its
+    tails kept out to 12 widths: untruncated to rounding)."""
+    x = np.arange(-int(math.ceil(12 * width_px)) - 2, int(math.ceil(12 * width_px)) + 3, dtype=float)
+    g = np.exp(-0.5 * (x / width_px) ** 2)
+    return float(np.dot(x * x, g) / g.sum())
+
+
+def gaussian_taps(sigma_px: float) -> np.ndarray:
+    """The Gaussian PSF's 1-D weights (2 r + 1,) for sigma_px > 0, 1 at the centre (not
+    normalised: ``blur_kernel`` normalises the whole kernel): a Gaussian sampled at pixel
+    centres (the image is already pixel-integrated, area coverage) out to
+    r = max(1, ceil(4 sigma_px)) px, whose variance is sigma_px^2 (``matched_width``; the
+    4-sigma cut of the widened one loses nothing that a level holds)."""
+    width = matched_width(float(sigma_px))
+    r = max(1, int(math.ceil(4 * sigma_px)))
+    x = np.arange(-r, r + 1, dtype=float)
+    return np.exp(-0.5 * (x / width) ** 2)
+
+
+@lru_cache(maxsize=64)
+def matched_width(sigma_px: float) -> float:
+    """The width, px, of the Gaussian whose samples at whole pixels have the variance
+    sigma_px^2. Sampled at its own sigma, a Gaussian narrower than about a pixel loses its
+    blur (one pixel out it weighs exp(-1 / (2 sigma^2)) of the centre) and its variance
+    falls short of sigma^2; the width is then widened until it holds (the kernel tends to
+    (sigma^2 / 2, 1 - sigma^2, sigma^2 / 2) as sigma goes to 0, the discrete Gaussian's). From
+    about a pixel up, where sampling keeps the variance (``SAMPLED_VAR_REL``), it is sigma."""
+    if _sampled_var(sigma_px) >= sigma_px * sigma_px * (1.0 - SAMPLED_VAR_REL):
+        return sigma_px
+    from scipy.optimize import brentq
+
+    # the sampled variance grows with the width; at sigma + 1 (over a pixel wide, sigma
+    # below one) sampling keeps it, above sigma^2: a root lies between
+    return float(
+        brentq(lambda w: _sampled_var(w) - sigma_px * sigma_px, sigma_px, sigma_px + 1.0, xtol=1e-14, rtol=1e-14)
+    )
 
 
 def _bin(hi: np.ndarray, n: int) -> np.ndarray:

@@ -43,6 +43,12 @@ class Target:
             self._tm = trimesh.Trimesh(self.V_M, self.faces, process=False)
         return self._tm
 
+    @property
+    def closed(self) -> bool:
+        """Whether the mesh is closed (every edge of two faces): then only its faces'
+        outer sides can be seen, else both sides of a face (a plate, a fin) can."""
+        return bool(self.outward or self.trimesh.is_watertight)
+
 
 @lru_cache(maxsize=8)
 def study_target(name: str, resolution: int | None = None) -> Target:
@@ -59,11 +65,24 @@ def study_target(name: str, resolution: int | None = None) -> Target:
 UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
 
 
-def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
+#: the sizes a target may have, metres across (its bounding box's largest side): smaller,
+#: its outline is lost in the projection's rounding (``projected_union`` drops triangles of
+#: 1e-18 of the f-plane's square metre); larger, it is no debris a shepherd moves (a file
+#: in millimetres read as metres?)
+TARGET_SIZE_M = (1e-6, 1e4)
+#: a mesh is flat (its triangles have no area: their vertices collinear or coinciding) when
+#: their total area is below this share of its size squared
+FLAT_AREA_REL = 1e-12
+
+
+def load_target(path: str | Path, com_M=None, scale: float = 1.0, scale_name: str = "scale") -> Target:
     """A mesh file (STL, OBJ, GLB, PLY, ... whatever trimesh loads) whose coordinates
     times ``scale`` are metres (``UNITS_M``: 0.001 for a file in millimetres).
 
     com_M : (3,) the CoM in the file's coordinates; default the mesh's centre of mass.
+    scale_name : how the caller calls the scale, for messages ("--scale 0.001").
+    Raises ValueError naming the file for one that is not a mesh, holds vertices that
+    are not numbers, triangles without area, or a target outside ``TARGET_SIZE_M``.
     """
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"mesh scale must be a positive number of metres per unit, got {scale}")
@@ -73,7 +92,7 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
 
     path = check_input_path(path, "mesh file")
     try:
-        tm = trimesh.load(path, force="mesh")
+        tm = trimesh.load(path, force="mesh", process=False)  # processed below, once its numbers are checked
     except Exception as exc:  # trimesh raises many kinds on bad files, some naming its own internals
         why = "" if isinstance(exc, ImportError) else f": {' '.join(str(exc).split())[:120]}"
         raise ValueError(
@@ -81,8 +100,11 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
         ) from None
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
         raise ValueError(f"cannot load mesh {path}: no triangles in it")
-    if not np.all(np.isfinite(tm.vertices)):
-        raise ValueError(f"mesh {path} has non-finite vertices")
+    bad = ~np.all(np.isfinite(tm.vertices), axis=1)
+    if bad.any():  # (processing would drop them and their triangles without a word)
+        raise ValueError(f"mesh {path} has {int(bad.sum())} vertices that are not finite numbers (NaN or infinity)")
+    check_target_shape(tm, scale, f"mesh {path}", scale_name)  # before merging vertices within trimesh's tolerance
+    tm.process()
     if tm.is_watertight:
         trimesh.repair.fix_normals(tm, multibody=True)
     if com_M is None:
@@ -92,6 +114,22 @@ def load_target(path: str | Path, com_M=None, scale: float = 1.0) -> Target:
     return Target(
         path.stem, V, np.asarray(tm.faces, np.int64), convex=outward and is_convex_closed(tm), outward=outward
     )
+
+
+def check_target_shape(tm, scale: float, what: str, scale_name: str = "scale") -> None:
+    """ValueError naming ``what`` unless the trimesh's triangles have area (not all
+    collinear or coinciding, ``FLAT_AREA_REL``) and it is ``TARGET_SIZE_M`` across at
+    ``scale`` metres per unit."""
+    size = float(np.ptp(tm.vertices[tm.faces].reshape(-1, 3), axis=0).max())
+    if not float(tm.area) > FLAT_AREA_REL * size * size or size == 0:
+        how = "its vertices coincide" if size == 0 else "their vertices are collinear or coincide"
+        raise ValueError(f"{what}: its {len(tm.faces)} triangles have no area ({how}): no surface for the beam")
+    lo, hi = TARGET_SIZE_M
+    if not lo <= size * scale <= hi:
+        raise ValueError(
+            f"{what} is {size * scale:.3g} m across at {scale_name}: a target must be between {lo:g} and {hi:g} m "
+            "across (smaller, the projection's rounding loses it; larger, is the unit right?)"
+        )
 
 
 #: a closed mesh is convex if its volume is its convex hull's to this share (trimesh's own
@@ -115,12 +153,13 @@ def combine(*targets: Target, name: str = "assembly") -> Target:
     return Target(name, np.vstack(V), np.vstack(F), convex=False)
 
 
-def first_hit_function(target: Target, pose: Pose):
+def first_hit_function(target: Target, pose: Pose, faces: np.ndarray | None = None):
     """Ray caster for method 1's visibility: directions (n, 3) from the apex -> index of
-    the first face hit (-1 for none). Uses Embree through trimesh when it is installed."""
+    the first face hit (-1 for none), among ``faces`` (default the target's). Uses Embree
+    through trimesh when it is installed."""
     import trimesh
 
-    tm = trimesh.Trimesh(pose.to_T(target.V_M), target.faces, process=False)
+    tm = trimesh.Trimesh(pose.to_T(target.V_M), target.faces if faces is None else faces, process=False)
 
     def first_hit(dirs_T: np.ndarray) -> np.ndarray:
         d = dirs_T / np.linalg.norm(dirs_T, axis=1, keepdims=True)
@@ -129,16 +168,41 @@ def first_hit_function(target: Target, pose: Pose):
     return first_hit
 
 
+#: a face is seen edge-on from the apex when its plane passes within this share of its
+#: distance from the apex: it casts no shadow and takes no ions, and its projection (a
+#: segment) has no inside to integrate over
+EDGE_ON_REL = 1e-12
+
+
+def edge_on_faces(V_T: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Which faces (m,) bool of a mesh placed in T (V_T (n, 3) m) lie in planes through
+    the beam's apex (``EDGE_ON_REL``), or have no area."""
+    tri = V_T[faces]
+    nu = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nn = np.linalg.norm(nu, axis=1)
+    d = np.abs(np.einsum("ij,ij->i", nu, tri[:, 0]))  # |nu . p| nn: the plane's distance from the apex, times nn
+    return ~(d > EDGE_ON_REL * nn * np.linalg.norm(tri[:, 0], axis=1))
+
+
 def method1(
     th: Thruster, target: Target, pose: Pose, cut: bool = True, quad: Quadrature = Quadrature()
 ) -> Method1Result:
-    """Mesh truth for a target at a pose, torque about its CoM (frame T)."""
+    """Mesh truth for a target at a pose, torque about its CoM (frame T). A mesh that is
+    not closed and outward (every face counts where a ray hits it first, whatever its
+    winding) is integrated without its faces seen edge-on from the apex
+    (``edge_on_faces``): they take no ions, and would divide zero by zero."""
     V_T = pose.to_T(target.V_M)
-    hit = None if target.convex else first_hit_function(target, pose)
+    faces, hit = target.faces, None
+    if not target.convex:
+        if not target.outward:
+            faces = faces[~edge_on_faces(V_T, faces)]
+            if not len(faces):  # every face edge-on: nothing takes the beam
+                return Method1Result(np.zeros(3), np.zeros(3), 0, 0)
+        hit = first_hit_function(target, pose, faces)
     return force_mesh(
         th,
         V_T,
-        target.faces,
+        faces,
         com_T=np.asarray(pose.com_T, float),
         cut=cut,
         first_hit=hit,

@@ -88,8 +88,8 @@ def _check_number(key: str, v, where: str):
         return int(v)
     if key in NONNEGATIVE and v < 0:
         raise ValueError(f"{where}: {key} must not be negative, got {v!r}")
-    if key == "fov" and not (v == 0 or 0 < v < 179):
-        raise ValueError(f"{where}: fov takes degrees in (0, 179), or 0 for the validation camera's, got {v!r}")
+    if key == "fov" and v < 0:  # its range is the camera's own check (each task's camera is built on read)
+        raise ValueError(f"{where}: fov takes degrees, or 0 for the validation camera's, got {v!r}")
     return float(v)
 
 
