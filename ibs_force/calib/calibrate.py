@@ -5,11 +5,15 @@ The stages: each view's points (``corners``), the views whose error stands out l
 distortion model and corner refinement chosen by held-out error (``selection``), the final
 fit and the intrinsics' covariance (``fit``): the Gauss-Newton normal matrix of every corner's
 residual in every parameter (intrinsics and each view's pose), the views' poses eliminated
-(Schur complement), scaled by the residual variance.
+(Schur complement), scaled by the residual variance. Where "auto" chose the radial model, that
+covariance also covers the choice (``selection.model_choice_covariance``): the estimate stays
+the radial model's, its stated uncertainty grows by the full model's answer weighted by its
+evidence. A model forced by the caller is taken as right: its own covariance alone.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,14 +29,25 @@ from ibs_force.calib.fit import (
     circle_centroid_bias_px,
     intrinsics_covariance,
 )
-from ibs_force.calib.selection import DUPLICATE_PX, choose_model_and_refinement, duplicate_views, outlier_views
-from ibs_force.estimator.camera import INTRINSIC_NAMES, Camera
+from ibs_force.calib.selection import (
+    DUPLICATE_PX,
+    choose_model_and_refinement,
+    duplicate_views,
+    full_model_weight,
+    model_choice_covariance,
+    outlier_views,
+    tangential_chi2,
+)
+from ibs_force.estimator.camera import INTRINSIC_NAMES, Camera, camera_bytes
 
 #: the fewest usable views a calibration takes
 MIN_VIEWS = 3
 #: what a non-chessboard pattern's points are, in place of a refinement: circle centres, and
 #: ChArUco corners refined by OpenCV in windows clear of the markers
 AS_FOUND = {"acircles": "blob centres", "charuco": "OpenCV's"}
+#: the calibration says in one line that the model choice widened the sigmas when it adds
+#: more than this share to any parameter's own sigma
+MODEL_CHOICE_NOTE_SHARE = 0.2
 
 
 @dataclass
@@ -51,6 +66,12 @@ class Calibration:
     chi-square of (p1, p2) (None otherwise).
     duplicates : view name -> why it was not used: a copy of another view
     (``selection.duplicate_views``).
+    model_choice_std : where "auto" chose the radial model, parameter name -> the share of
+    its stated sigma the choice adds (in quadrature: sqrt(stated^2 - own^2), px or
+    dimensionless); empty otherwise.
+    own_std : name -> the chosen model's own sigma (the covariance conditional on the
+    model), where model_choice_std is given.
+    full_model_weight : the full model's evidence weight in that covariance, or None.
     """
 
     camera: Camera
@@ -63,11 +84,40 @@ class Calibration:
     evidence: dict = field(default_factory=dict)
     tangential_chi2: float | None = None
     duplicates: dict = field(default_factory=dict)
+    model_choice_std: dict = field(default_factory=dict)
+    own_std: dict = field(default_factory=dict)
+    full_model_weight: float | None = None
 
     def std(self) -> dict:
         """Parameter name -> 1-sigma, for the parameters the model fits."""
         s = self.camera.intrinsics_std
         return {n: float(v) for n, v in zip(INTRINSIC_NAMES, s) if n in MODEL_PARAMS[self.model]}
+
+    def model_choice_note(self) -> str | None:
+        """One line where the model choice adds more than MODEL_CHOICE_NOTE_SHARE to any
+        parameter's sigma, else None."""
+        grown = {
+            n: self.std()[n] / s - 1
+            for n, s in self.own_std.items()
+            if s > 0 and self.std()[n] > (1 + MODEL_CHOICE_NOTE_SHARE) * s
+        }
+        if not grown:
+            return None
+        worst = max(grown, key=grown.get)
+        return (
+            f"the sigmas include the model choice's uncertainty (full model's evidence weight "
+            f"{self.full_model_weight:.2f}): it widens {', '.join(grown)} by over {MODEL_CHOICE_NOTE_SHARE:.0%}, "
+            f"{worst} by {grown[worst]:.0%}"
+        )
+
+    def camera_file_bytes(self) -> bytes:
+        """The camera file's text: the camera's (``camera_bytes``), with ``model_choice_std``
+        (name -> sigma share) where the model choice widened the covariance."""
+        if not self.model_choice_std:
+            return camera_bytes(self.camera)
+        d = self.camera.to_json()
+        d["model_choice_std"] = self.model_choice_std
+        return (json.dumps(d, indent=2) + "\n").encode()
 
     def to_json(self) -> dict:
         return {
@@ -81,6 +131,10 @@ class Calibration:
             "held_out_rms_px": [{"model": m, "refinement": r, "rms_px": v} for (m, r), v in self.evidence.items()],
             "tangential_chi2": self.tangential_chi2,
             "duplicates": self.duplicates,
+            "model_choice_std": self.model_choice_std,
+            "own_std": self.own_std,
+            "full_model_weight": self.full_model_weight,
+            "model_choice_note": self.model_choice_note(),
         }
 
 
@@ -142,7 +196,26 @@ def calibrate_images(
     resid = dict(zip(names, _residuals(obj, used, fit)))
     per = {n: _rms(d) for n, d in resid.items()}
     cam = Camera(size, fit.K, fit.dist, intrinsics_cov=cov)
-    return Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence, chi2, duplicates)
+    cal = Calibration(cam, fit.rms_px, per, rejected, resid, model_used, refinement_used, evidence, chi2, duplicates)
+    return _with_model_choice(cal, obj, used, fit) if model == "auto" and model_used == "radial" else cal
+
+
+def _with_model_choice(cal: Calibration, obj: list, pts: list, fit) -> Calibration:
+    """``cal`` (the radial model chosen by "auto") with its covariance grown by the model
+    choice (``model_choice_covariance``, against a full fit of the same points ``pts``), and
+    the choice's share of each sigma; its K and dist as they are."""
+    full = _fit(obj, pts, cal.camera.image_size, "full")
+    cov_full = intrinsics_covariance(obj, pts, full, "full")
+    chi2 = tangential_chi2(obj, pts, full, cov_full)
+    own_cov = cal.camera.intrinsics_cov
+    cov = model_choice_covariance(fit.intrinsics, own_cov, full.intrinsics, cov_full, chi2)
+    cal.camera = Camera(cal.camera.image_size, cal.camera.K, cal.camera.dist, intrinsics_cov=cov)
+    own, stated = np.sqrt(np.clip(np.diag(own_cov), 0.0, None)), cal.camera.intrinsics_std
+    shared = [(i, n) for i, n in enumerate(INTRINSIC_NAMES[: len(own)]) if n in MODEL_PARAMS["radial"]]
+    cal.own_std = {n: float(own[i]) for i, n in shared}
+    cal.model_choice_std = {n: float(np.sqrt(max(stated[i] ** 2 - own[i] ** 2, 0.0))) for i, n in shared}
+    cal.full_model_weight = full_model_weight(chi2)
+    return cal
 
 
 def _check_choices(model: str, refinement: str) -> None:

@@ -44,6 +44,11 @@ class _Fit:
     tvecs: list
     rms_px: float
 
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """(4 + len(dist),) fx, fy, cx, cy (px), *dist: in the order of INTRINSIC_NAMES."""
+        return np.r_[self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2], self.dist]
+
 
 def _fit(obj: list, pts: list, size: tuple, model: str) -> _Fit:
     """cv2.calibrateCamera on views ``obj``, ``pts`` of an image ``size`` (w, h) px, with a

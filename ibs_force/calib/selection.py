@@ -9,7 +9,9 @@ the distortion model and the corner refinement.
   folds, each fold's views are left out of the fit, their poses fitted alone through the
   intrinsics of the others, and their corners' residuals summed. A richer model is kept
   only if it lowers that error by more than ``SIGNIFICANCE`` standard errors (paired over
-  the views); the tangential terms also where a full fit shows them beyond ``TANGENTIAL_CHI2``.
+  the views); the tangential terms also where a full fit shows them beyond ``TANGENTIAL_CHI2``;
+- the uncertainty of that choice (``model_choice_covariance``): where the radial model is
+  chosen, the stated covariance of its parameters also covers the full model's answer.
 
 Board points ``obj`` are (n, 3) metres in the board's frame B, image points ``pts`` (n, 2) px;
 lists hold one array per view.
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ibs_force.calib.fit import MODELS, _Fit, _fit, _project, intrinsics_covariance
+from ibs_force.calib.fit import MODEL_PARAMS, MODELS, _Fit, _fit, _project, intrinsics_covariance
 from ibs_force.estimator.camera import INTRINSIC_NAMES
 
 #: folds of the held-out error (at most one per view)
@@ -30,6 +32,10 @@ HELD_OUT_FOLDS = 5
 #: the principal point by several sigma, because the principal point trades with them at
 #: nearly no cost in reprojection
 TANGENTIAL_CHI2 = 11.8
+#: Akaike's charge per fitted parameter (in -2 log-likelihood) when the radial and the full
+#: model are weighted by their evidence (``full_model_weight``), and the tangential terms' count
+AKAIKE_PENALTY = 2.0
+TANGENTIAL_DOF = 2
 #: a richer model must lower the held-out squared error by this many standard errors;
 #: the rational one must also lower the full model's held-out RMS by RATIONAL_GAIN (its
 #: k1 ... k6 trade with each other and extrapolate wildly beyond the views, so a small
@@ -182,7 +188,7 @@ def choose_model(held_out: dict) -> str:
     return best
 
 
-def tangential_chi2(obj: list, pts: list, fit: _Fit) -> float:
+def tangential_chi2(obj: list, pts: list, fit: _Fit, cov: np.ndarray | None = None) -> float:
     """How strongly a full-model fit shows tangential distortion: p^T cov_p^-1 p for
     p = (p1, p2) and their 2 x 2 covariance (chi-square with 2 degrees of freedom where
     the lens has none).
@@ -193,13 +199,15 @@ def tangential_chi2(obj: list, pts: list, fit: _Fit) -> float:
         Per view, board points (n, 3) metres in B and image points (n, 2) px.
     fit : _Fit
         A full-model fit of those views.
+    cov : np.ndarray or None
+        Its ``intrinsics_covariance`` (computed here when None).
 
     Returns
     -------
     float
         The chi-square (dimensionless).
     """
-    cov = intrinsics_covariance(obj, pts, fit, "full")
+    cov = intrinsics_covariance(obj, pts, fit, "full") if cov is None else cov
     i = [INTRINSIC_NAMES.index("p1"), INTRINSIC_NAMES.index("p2")]
     p = fit.dist[[2, 3]]
     return float(p @ np.linalg.solve(cov[np.ix_(i, i)], p))
@@ -243,3 +251,81 @@ def choose_model_and_refinement(obj: list, pts_by_refinement: dict, size: tuple,
                 chosen[r] = "full"
     refinement = min(pts_by_refinement, key=lambda r: evidence[(chosen[r], r)])
     return chosen[refinement], refinement, evidence, chi2.get(refinement)
+
+
+def full_model_weight(chi2: float) -> float:
+    """The full model's Akaike weight against the radial one's, from the tangential chi-square.
+
+    The chi-square of (p1, p2) is (to first order) the drop in -2 log-likelihood the two
+    tangential terms buy; Akaike's criterion charges AKAIKE_PENALTY per parameter, so the
+    full model's weight is 1 / (1 + exp((AKAIKE_PENALTY * TANGENTIAL_DOF - chi2) / 2)).
+
+    Parameters
+    ----------
+    chi2 : float
+        ``tangential_chi2`` of a full fit (dimensionless).
+
+    Returns
+    -------
+    float
+        The weight, 0 to 1 (dimensionless).
+    """
+    return float(1.0 / (1.0 + np.exp(0.5 * (AKAIKE_PENALTY * TANGENTIAL_DOF - chi2))))
+
+
+def model_choice_covariance(
+    radial: np.ndarray, cov_radial: np.ndarray, full: np.ndarray, cov_full: np.ndarray, chi2: float
+) -> np.ndarray:
+    """The radial model's covariance grown by the uncertainty of choosing it over the full one.
+
+    The radial model is kept (its estimate is the camera's), but the views may hold
+    tangential distortion the chi-square test did not keep: the principal point trades with
+    p1, p2 at nearly no cost in reprojection, so leaving them out can move cx, cy by many of
+    the radial model's own sigmas while its covariance, conditional on the model being
+    right, does not know it. The stated covariance is therefore the expected squared error
+    of the radial estimate over both models weighted by their evidence (Akaike weights,
+    ``full_model_weight``; the model-averaged, "unconditional" variance of Buckland et al.
+    1997 and Burnham & Anderson 2002, taken about the estimate kept rather than the
+    average):
+
+        C = (1 - w) C_radial + w (C_full + d d^T),  d = full - radial,
+
+    on the radial model's parameters (fx, fy, cx, cy, k1, k2, k3). Where the lens has no
+    tangential terms, w is small (0.12 at chi2 = 0, 0.27 at its mean, 2) and d is the full model's own scatter
+    about the radial one, so C grows by a share of C_full - C_radial; where the chi-square
+    is near TANGENTIAL_CHI2, w is near 1 and C covers the full model's answer with its own
+    sigma. A convex sum of covariances, C is positive semi-definite. Against a full fit of
+    the same views every shared parameter lies within 2 combined sigmas (sqrt(C_ii +
+    C_full_ii)): C_ii >= w (C_full_ii + d_i^2) settles it for w >= 1/4, and below that
+    (chi2 < 4 - 2 ln 3) d_i^2 <= chi2 (C_full - C_radial)_ii (nested least squares, to first
+    order) does. What C does not cover in full is tangential distortion the views hide
+    below their noise: a small chi-square gives a small w, as it should where the views
+    cannot tell the models apart. p1, p2 stay fixed at zero with zero variance (the camera
+    file's distortion is the radial model's); their effect on the image is what moves the
+    shared parameters, which C now covers. The rational model is not averaged in: its
+    k4 ... k6 trade with k1 ... k3 and extrapolate beyond the views (RATIONAL_GAIN), so its
+    spread would state the trade, not the lens.
+
+    Parameters
+    ----------
+    radial, full : np.ndarray
+        (9,) fx, fy, cx, cy (px), k1, k2, p1, p2, k3 of a radial and a full fit of the same
+        views (INTRINSIC_NAMES' order).
+    cov_radial, cov_full : np.ndarray
+        (9, 9) their ``intrinsics_covariance``.
+    chi2 : float
+        The full fit's ``tangential_chi2``.
+
+    Returns
+    -------
+    np.ndarray
+        (9, 9) the stated covariance, px and dimensionless; the rows and columns of p1, p2
+        as in ``cov_radial`` (zero).
+    """
+    names = INTRINSIC_NAMES[: len(radial)]
+    s = np.array([n in MODEL_PARAMS["radial"] for n in names])
+    w = full_model_weight(chi2)
+    d = (np.asarray(full, float) - np.asarray(radial, float))[s]
+    out = np.array(cov_radial, float)
+    out[np.ix_(s, s)] = (1.0 - w) * out[np.ix_(s, s)] + w * (np.asarray(cov_full, float)[np.ix_(s, s)] + np.outer(d, d))
+    return 0.5 * (out + out.T)

@@ -32,7 +32,6 @@ def cmd_calibrate(args) -> int:
     from ibs_force.calib.calibrate import calibrate_images
     from ibs_force.calib.plot import residuals_png
     from ibs_force.cli.console import progress
-    from ibs_force.estimator.camera import camera_bytes
     from ibs_force.outputs import check_output_path, write_all
 
     board = _board(args)
@@ -48,7 +47,7 @@ def cmd_calibrate(args) -> int:
         print(f"warning: not used: {why}", file=sys.stderr)
     for name, why in cal.duplicates.items():
         print(f"warning: not used: {name}: {why}", file=sys.stderr)
-    outputs = {args.output: camera_bytes(cal.camera)}
+    outputs = {args.output: cal.camera_file_bytes()}
     if args.plot is not None:
         outputs[args.plot] = residuals_png(cal)
     write_all(outputs)
@@ -99,6 +98,9 @@ def _print_calibration(cal, args) -> None:
             f"  tangential terms in a full fit: chi-square {cal.tangential_chi2:.1f} (2 dof; kept beyond "
             f"{TANGENTIAL_CHI2:g})"
         )
+    note = cal.model_choice_note()
+    if note is not None:
+        con.print(f"  {note}")
     std = cal.std()
     for n, v in zip(INTRINSIC_NAMES, cal.camera.intrinsics):
         if n in std:
@@ -203,8 +205,9 @@ def add_parsers(sub) -> None:
         "--model",
         choices=("auto", "radial", "full", "rational"),
         default="auto",
-        help="distortion model: auto (default) picks by held-out reprojection error; radial: k1 k2 k3; "
-        "full: with tangential p1 p2; rational: with k4 k5 k6 (wide lenses)",
+        help="distortion model: auto (default) picks by held-out reprojection error (where it picks radial, "
+        "the sigmas also cover the full model's answer); radial: k1 k2 k3; full: with tangential p1 p2; "
+        "rational: with k4 k5 k6 (wide lenses). A model named here is taken as right: its own sigmas alone",
     )
     p.add_argument(
         "--refinement",
