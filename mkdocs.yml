@@ -21,6 +21,7 @@ nav:
   - API: api.md
   - Reports:
       - Validation: validation.md
+      - "Honesty: scenes nobody designed": honesty.md
       - Performance: performance.md
   - Development: development.md
 

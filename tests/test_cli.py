@@ -166,6 +166,7 @@ CHECKED_BY_A_CALL = {
     ("truth", "--com-mesh"): ("its centre of mass", "test_the_mesh_com_defaults_to_its_centre_of_mass"),
     ("render", "--com-mesh"): ("its centre of mass", "test_the_mesh_com_defaults_to_its_centre_of_mass"),
     ("compile", "--types"): ("all three", "test_compile_defaults_to_all_three_image_types"),
+    ("validate", "--size"): ("1024; 512 with --honesty", "test_honesty_size_defaults_to_512_and_validate_to_1024"),
     ("render", "--fov"): ("the cut cone with a 15 %% margin", "test_render_fov_defaults_to_the_cut_cone"),
     ("render", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
     ("validate", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
@@ -332,3 +333,21 @@ def test_mesh_in_millimetres(cli, tmp_path):
         d = json.loads(cli("truth", "--target", tmp_path / "mm.stl", "--com", "0.1,0,6", "--json", *opt)[1])
         # STL holds float32 coordinates (6e-8 relative): the two files differ by that rounding
         assert rel_err(d["force_N"]["method1"], ref["force_N"]["method1"]) < 1e-6
+
+
+def test_honesty_size_defaults_to_512_and_validate_to_1024(cli, monkeypatch):
+    """``--size`` resolves by the mode when not given (the parser's default is None)."""
+    import ibs_force.cli.validate as validate
+    import ibs_force.honesty.run as run
+
+    seen = []
+
+    def scene_row(scene, th, ss):  # a refused scene: no rendering
+        seen.append(scene.size_px)
+        return {"index": scene.index, "seed": scene.seed, "size_px": scene.size_px, "failed": "-", "truth_gap": 0.0}
+
+    monkeypatch.setattr(run, "run_scene", scene_row)
+    monkeypatch.setattr(validate, "validate", lambda th, sizes, *a, **kw: seen.append(sizes) or [])
+    assert cli("validate", "--honesty", 1, "--json")[0] == 0
+    cli("validate")  # no rows: only the size it asked for matters here
+    assert seen == [512, [1024]]

@@ -177,7 +177,72 @@ def camera_words(args, plan: Plan) -> str:
     return f"at {', '.join(f'{v:g}' for v in plan.c_T)} m in T, " + ("one range" if args.range_only else "depth image")
 
 
+def cmd_honesty(args) -> int:
+    """``validate --honesty N``: N random scenes of ``--seed`` (``ibs_force.honesty``), how the
+    stated error holds over them: a summary, ``--json``, ``--plot`` and ``--report``."""
+    from ibs_force.cli.common import SEED_MAX, _check_int, thruster_from_args
+    from ibs_force.cli.console import progress
+    from ibs_force.honesty.report import confident_wrong, honesty_page, honesty_png, reproducer, summarize
+    from ibs_force.honesty.run import run_honesty
+    from ibs_force.outputs import check_output_paths, write_all
+
+    _check_int(args.honesty, 1, 10000, "--honesty")
+    _check_int(args.seed, 0, SEED_MAX, "--seed")
+    _check_int(args.supersample, 1, 8, "--supersample")
+    if not 64 <= args.size <= 4096:
+        raise UserError("--size must lie between 64 and 4096 pixels")
+    if args.camera_offset is not None or args.range_only:
+        raise UserError("--honesty draws each scene's camera itself: drop --camera-offset and --range-only")
+    th = thruster_from_args(args)
+    check_output_paths((("--plot", args.plot), ("--report", args.report)))
+    with progress("random scenes", args.honesty) as tick:
+        rows = run_honesty(args.honesty, args.seed, th, args.size, args.supersample, progress=tick)
+    summary = summarize(rows)
+    outputs = {}
+    if args.plot is not None:
+        outputs[args.plot] = honesty_png(rows)
+    if args.report is not None:
+        from ibs_force.cli.stamp import provenance
+
+        title = f"{args.honesty} scenes of seed {args.seed}, {args.size} x {args.size} px"
+        outputs[args.report] = honesty_page(provenance(args.argv), title, summary, rows, args.supersample).encode()
+    write_all(outputs)
+    wrong = [{"index": r["index"], "reproducer": reproducer(r, args.supersample)} for r in confident_wrong(rows)]
+    if args.json:
+        print_json({"summary": summary, "confident_wrong": wrong, "scenes": rows})
+        return 0
+    print_honesty(args, summary, wrong)
+    return 0
+
+
+def print_honesty(args, summary: dict, wrong: list) -> None:
+    """The honesty run's summary for a person."""
+    from ibs_force.cli.console import console
+
+    con, s = console(), summary
+    within = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["within"].items())
+    con.print(f"{s['scenes']} scenes of seed {args.seed} at {args.size} px, {s['failed']} refused by the estimator")
+    con.print(f"true error within the stated 1-sigma times: {within}")
+    con.print(f"median true / stated: {s['median_ratio']:.3g}; flagged: {100 * s['flagged_share']:.1f} %")
+    con.print(
+        f"confident wrong (> 3x stated, no flag): {s['confident_wrong']} against method 1, "
+        f"{s['confident_wrong_silhouette']} against exact method 3 on the mesh's projection"
+    )
+    for w in wrong:
+        con.print(f'  scene {w["index"]}: python -c "{w["reproducer"]}"')
+    for name, v in s["flags"].items():
+        bound = f", its share bounds the truth on {v['bounded']} of {v['with_share']}" if v["with_share"] else ""
+        con.print(f"flag {name}: {v['fired']} scenes{bound}")
+    for path in (args.plot, args.report):
+        if path is not None:
+            con.print(f"wrote {path}")
+
+
 def cmd_validate(args) -> int:
+    if args.size is None:
+        args.size = 512 if args.honesty is not None else 1024
+    if args.honesty is not None:
+        return cmd_honesty(args)
     plan = plan_validate(args)
     rows, psf_rows, off_rows = run_plan(args, plan)
     main_rows = [r for r in rows if r["size_px"] == args.size and r["mode"] in plan.modes + ("apex",)]
@@ -253,7 +318,7 @@ def add_parser(sub) -> None:
     from ibs_force.cli.image_cmds import add_lighting_options
 
     p = sub.add_parser("validate", help="the study's 27 cases rendered, estimated, compared with mesh truth")
-    p.add_argument("--size", type=int, default=1024, help="image size, px (default 1024)")
+    p.add_argument("--size", type=int, default=None, help="image size, px (default 1024; 512 with --honesty)")
     p.add_argument(
         "--plot",
         default=None,
@@ -269,6 +334,15 @@ def add_parser(sub) -> None:
         "every case's error against mesh truth, the stated error, the naive baseline, the worst case and its goal",
     )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout (warnings on stderr)")
+    p.add_argument(
+        "--honesty",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead of the study's cases: N random composite scenes drawn from --seed (their own lighting, "
+        "sensor and camera; the image options are not used), how the stated error holds over them; "
+        "--size defaults to 512 here",
+    )
     p.add_argument(
         "--range-only",
         action="store_true",
