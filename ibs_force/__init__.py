@@ -27,6 +27,9 @@ _API = {
     "load_camera": "ibs_force.estimator.camera",
     "Camera": "ibs_force.estimator.camera",
     "Thruster": "ibs_force.estimator.thruster",
+    "track": "ibs_force.tracking.track",
+    "TrackResult": "ibs_force.tracking.track",
+    "estimate_stream": "ibs_force.estimator.stream",
 }
 
 __all__ = ["__version__", *_API]

@@ -35,6 +35,9 @@ RATIOS = {
     "method3_exact_over_grid_converged": ("method3_exact_us", "method3_grid_converged_us"),
     "estimate_over_naive": ("estimate_1024_ms", "naive_contour_1024_ms"),
     "offset_over_apex": ("estimate_offset_depth_ms", "estimate_1024_ms"),
+    "range_over_apex": ("estimate_offset_range_ms", "estimate_1024_ms"),
+    "stream_depth_over_apex": ("stream_depth_ms_per_frame", "stream_apex_ms_per_frame"),
+    "stream_range_over_apex": ("stream_range_ms_per_frame", "stream_apex_ms_per_frame"),
     "startup_over_numpy": ("startup_s", "python_numpy_startup_s"),
     "silhouette_90k_over_all_faces": ("silhouette_90k_s", "silhouette_90k_all_faces_s"),
     "sweep_speedup": ("sweep_1_workers_s", "sweep_2_workers_s"),
@@ -80,7 +83,8 @@ ROWS = [
     ("estimate_page_faults_per_frame", "  page faults per frame (glibc keeps the buffers)", "", ""),
     ("estimate_offset_depth_ms", "a camera 0.5 m beside the apex with its depth image (sphere case 11)", "ms", ""),
     ("estimate_offset_range_ms", "  the same with one range", "ms", ""),
-    ("offset_over_apex", "  depth image / image at the apex", "", ""),
+    ("offset_over_apex", "  depth image / image at the apex", "", "goal <= 3"),
+    ("range_over_apex", "  one range / image at the apex", "", "goal <= 1.5"),
     ("naive_contour_1024_ms", "threshold + cv2.findContours alone, same frame", "ms", "baseline"),
     (
         "stream_ms_per_frame",
@@ -88,6 +92,25 @@ ROWS = [
         "ms",
         "goal <= 3 ms",
     ),
+    ("stream_apex_ms_per_frame", "estimate_stream at the apex (cylinder case 9, real camera), mean", "ms", "baseline"),
+    ("stream_apex_p50_ms", "  its latency: median", "ms", ""),
+    ("stream_apex_p99_ms", "  99th percentile", "ms", ""),
+    ("stream_apex_worst_ms", "  worst frame", "ms", ""),
+    ("stream_depth_ms_per_frame", "estimate_stream of (image, depth) frames, the offset camera, mean", "ms", ""),
+    ("stream_depth_p50_ms", "  its latency: median", "ms", ""),
+    ("stream_depth_p99_ms", "  99th percentile", "ms", ""),
+    ("stream_depth_worst_ms", "  worst frame", "ms", ""),
+    ("stream_depth_over_apex", "  depth stream / apex stream", "", "goal <= 3"),
+    ("stream_range_ms_per_frame", "estimate_stream of images with one range, the offset camera, mean", "ms", ""),
+    ("stream_range_p50_ms", "  its latency: median", "ms", ""),
+    ("stream_range_p99_ms", "  99th percentile", "ms", ""),
+    ("stream_range_worst_ms", "  worst frame", "ms", ""),
+    ("stream_range_over_apex", "  range stream / apex stream", "", "goal <= 1.5"),
+    ("frame_alloc_bytes", "  a depth frame's peak Python/numpy allocation after the first frames", "B", "goal: 0"),
+    ("frame_alloc_kept_bytes", "  still held once its estimate is dropped", "B", "goal: 0"),
+    ("frame_alloc_apex_bytes", "  the same for an apex frame", "B", ""),
+    ("stream_one_core_apex_ms_per_frame", "the apex stream in a process bound to one core", "ms", ""),
+    ("stream_one_core_depth_ms_per_frame", "  the depth stream, same process", "ms", ""),
     ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
     ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
     ("startup_over_numpy", "  estimate / baseline", "", ""),
@@ -252,14 +275,15 @@ def bench_estimate(th, repeat: int) -> dict:
     out["estimate_1024_lens_ms"] = 1e3 * _median_time(lambda: estimate(seen, lens, thruster=th), repeat)
     out.update(bench_offset(th, max(5, repeat // 10)))
     out["offset_over_apex"] = ratio(out, "offset_over_apex")
+    out["range_over_apex"] = ratio(out, "range_over_apex")
+    out.update(bench_rate(th, cam, frames, 100 if repeat < 100 else 1000))
     out.update(bench_stream(th, cam, frames, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
 
 
-def bench_offset(th, repeat: int) -> dict:
-    """A camera 0.5 m beside the apex (sphere case 11, 1024 px) with its depth image, and
-    with one range: image to force, ms."""
-    from ibs_force.estimator.estimate import estimate
+def offset_frame(th, noise_m: float = 0.0):
+    """The bench's camera 0.5 m beside the apex (sphere case 11, 1024 px) and its image
+    and depth image (``DepthSensor`` with noise_m, metres): (cam, image, depth_m)."""
     from ibs_force.render.images import render_target
     from ibs_force.render.sensor import DepthSensor
     from ibs_force.render.targets import study_target
@@ -267,11 +291,139 @@ def bench_offset(th, repeat: int) -> dict:
 
     case = get_case("sphere", 11)
     cam = offset_camera(1024, th.alpha0_deg, (0.5, 0.0, 0.0), case.pose.com_T)
-    img, depth_m = render_target(study_target("sphere"), case.pose, cam, depth=DepthSensor())
+    img, depth_m = render_target(study_target("sphere"), case.pose, cam, depth=DepthSensor(noise_m=noise_m))
+    return cam, img, depth_m
+
+
+def bench_offset(th, repeat: int) -> dict:
+    """A camera 0.5 m beside the apex (sphere case 11, 1024 px) with its depth image, and
+    with one range: image to force, ms."""
+    from ibs_force.estimator.estimate import estimate
+
+    cam, img, depth_m = offset_frame(th)
     return {
         "estimate_offset_depth_ms": 1e3 * _median_time(lambda: estimate(img, cam, thruster=th, depth=depth_m), repeat),
-        "estimate_offset_range_ms": 1e3 * _median_time(lambda: estimate(img, cam, thruster=th, range_m=5.0), repeat),
+        "estimate_offset_range_ms": 1e3
+        * _median_time(lambda: estimate(img, cam, thruster=th, range_m=OFFSET_RANGE_M), repeat),
     }
+
+
+#: the bench's range for the offset camera, metres along its axis (the sphere's distance)
+OFFSET_RANGE_M = 5.0
+
+
+def stream_latencies(frames: list, cam, th, n_frames: int, range_m=None) -> np.ndarray:
+    """``estimate_stream`` over ``n_frames`` frames (``frames`` repeated): each frame's
+    latency, ms (n_frames,), the first frame's included. An error record is an error here."""
+    from ibs_force.estimator.stream import FrameError, estimate_stream
+
+    feed = (frames[k % len(frames)] for k in range(n_frames))
+    it = estimate_stream(feed, cam, thruster=th, range_m=range_m)
+    ts = np.empty(n_frames)
+    for k in range(n_frames):
+        t0 = time.perf_counter()
+        est = next(it)
+        ts[k] = 1e3 * (time.perf_counter() - t0)
+        if isinstance(est, FrameError):
+            raise RuntimeError(f"bench frame {k}: {est.error}")
+    return ts
+
+
+def _latency_keys(name: str, ts: np.ndarray) -> dict:
+    return {
+        f"stream_{name}_ms_per_frame": float(np.mean(ts)),
+        f"stream_{name}_p50_ms": float(np.percentile(ts, 50)),
+        f"stream_{name}_p99_ms": float(np.percentile(ts, 99)),
+        f"stream_{name}_worst_ms": float(np.max(ts)),
+    }
+
+
+def frame_allocation(frames: list, cam, th, warm: int = 3) -> tuple[int, int]:
+    """tracemalloc over one frame of an ``estimate_stream`` after ``warm`` frames: the
+    frame's peak allocation beyond what was held before it, and what is still held once
+    its estimate is dropped, bytes (Python and numpy allocations, the compiled kernels'
+    arrays among them)."""
+    import tracemalloc
+
+    from ibs_force.estimator.stream import estimate_stream
+
+    it = estimate_stream((frames[k % len(frames)] for k in range(warm + 1)), cam, thruster=th)
+    for _ in range(warm):
+        next(it)
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        est = next(it)
+        peak = tracemalloc.get_traced_memory()[1]
+        del est
+        now = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    return peak - base, now - base
+
+
+def bench_rate(th, cam, frames: list, n_frames: int) -> dict:
+    """Streams at frame rate (``estimator.stream.estimate_stream``): the apex path on
+    ``frames`` (real-camera 1024 px frames of ``cam``), the depth path and the range path
+    on the offset camera's frame (``offset_frame``): latency per frame, its median, 99th
+    percentile and worst, ms; a depth frame's allocation; and the apex and depth streams
+    again in a process bound to one core (``os.sched_setaffinity``), where there is one."""
+    cam_o, img_o, depth_o = offset_frame(th)
+    out = _latency_keys("apex", stream_latencies(frames, cam, th, n_frames))
+    out.update(_latency_keys("depth", stream_latencies([(img_o, depth_o)], cam_o, th, n_frames)))
+    out.update(_latency_keys("range", stream_latencies([img_o], cam_o, th, n_frames, OFFSET_RANGE_M)))
+    out["stream_depth_over_apex"] = ratio(out, "stream_depth_over_apex")
+    out["stream_range_over_apex"] = ratio(out, "stream_range_over_apex")
+    out["frame_alloc_bytes"], out["frame_alloc_kept_bytes"] = frame_allocation([(img_o, depth_o)], cam_o, th)
+    out["frame_alloc_apex_bytes"] = frame_allocation(frames, cam, th)[0]
+    out.update(one_core_streams(max(10, n_frames // 10)))
+    return out
+
+
+#: the one-core run's script: both streams, their mean ms per frame as JSON on stdout
+ONE_CORE_SCRIPT = """
+import json, os, sys
+os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+from ibs_force.cli import bench
+print(json.dumps(bench.one_core_figures(int(sys.argv[1]))))
+"""
+
+
+def one_core_figures(n_frames: int) -> dict:
+    """The apex and depth streams' mean ms per frame in this process (``one_core_streams``)."""
+    from ibs_force.estimator.thruster import Thruster
+    from ibs_force.render.images import render_exposures
+    from ibs_force.render.sensor import Sensor
+    from ibs_force.render.targets import study_target
+    from ibs_force.study import get_case, validation_camera
+
+    th = Thruster()
+    cam = validation_camera(1024)
+    (img,) = render_exposures(study_target("cylinder"), get_case("cylinder", 9).pose, cam, [Sensor.real_camera()])
+    cam_o, img_o, depth_o = offset_frame(th)
+    apex = stream_latencies([img], cam, th, n_frames)[1:]
+    depth = stream_latencies([(img_o, depth_o)], cam_o, th, n_frames)[1:]
+    return {
+        "stream_one_core_apex_ms_per_frame": float(np.mean(apex)),
+        "stream_one_core_depth_ms_per_frame": float(np.mean(depth)),
+    }
+
+
+def one_core_streams(n_frames: int) -> dict:
+    """``one_core_figures`` in a new process bound to one core (``taskset -c 0``'s
+    binding, by ``os.sched_setaffinity``); nothing where the system cannot bind one."""
+    import json
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    if not hasattr(os, "sched_setaffinity") or shutil.which("taskset") is None:
+        return {}
+    run = subprocess.run(
+        [sys.executable, "-c", ONE_CORE_SCRIPT, str(n_frames)], check=True, capture_output=True, text=True
+    )
+    return json.loads(run.stdout.strip().splitlines()[-1])
 
 
 def bench_stream(th, cam, frames: list, n_frames: int, quick: bool = False) -> dict:

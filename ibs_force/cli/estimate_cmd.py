@@ -82,8 +82,16 @@ def _check_sources(args, many: bool) -> None:
         raise UserError("--depth and --range are two sources of the target's depth: give one")
     if args.range is not None and not (math.isfinite(args.range) and args.range > 0):
         raise UserError(f"--range must be a positive distance in metres, got {args.range:g}")
-    if args.depth is not None and many:
-        raise UserError("--depth belongs to one image: give one image with it (a stream takes --range)")
+    if args.depth is not None:
+        from pathlib import Path
+
+        folder = Path(args.depth).is_dir()
+        if many and not folder:
+            raise UserError(
+                "--depth FILE belongs to one image: a stream takes a folder of depth images (--depth DIR) or --range"
+            )
+        if folder and not many:
+            raise UserError(f"--depth {args.depth} is a folder: it goes with a stream of images (several, a folder)")
 
 
 def _camera(args):
@@ -199,9 +207,19 @@ def _estimate_stream(args, cam, th, com) -> int:
     declared = stream.probe_videos(sources, cam)
     frames = stream.Frames(sources, declared)
     writer = stream.Writer(None, args.format or "jsonl")
+    depths = None if args.depth is None else stream.depth_frames(args.depth, sources)
     with progress("frames", stream.frame_total(sources, declared)) as advance:
         done, refused = stream.run_stream(
-            frames, cam, th, com, not args.no_cut, args.threshold, writer, progress=advance, range_m=args.range
+            frames,
+            cam,
+            th,
+            com,
+            not args.no_cut,
+            args.threshold,
+            writer,
+            progress=advance,
+            range_m=args.range,
+            depths=depths,
         )
     total = done + refused
     lines = []
@@ -246,7 +264,8 @@ def add_parser(sub) -> None:
         default=None,
         metavar="FILE",
         help="a camera away from the apex: its depth image, registered to the image (.npy metres "
-        "or 16-bit PNG millimetres; 0 or NaN: no return)",
+        "or 16-bit PNG millimetres; 0 or NaN: no return); with a stream, a folder of them, matched to "
+        "the images by name, else by order",
     )
     p.add_argument(
         "--range",

@@ -178,6 +178,48 @@ class Frames:
             self.missing.append((str(src), n, want))
 
 
+#: the files of a folder of depth images (``--depth DIR``): ``io.read_depth``'s formats
+DEPTH_SUFFIXES = {".npy", ".png"}
+
+
+def depth_frames(depth_dir, sources: list[Path]):
+    """A stream's depth images from a folder of them (``--depth DIR``): a function
+    (frame index, source) -> the frame's depth file, matched to the images by stem (a.png
+    and a.npy), else (no image's stem among them, or frames of a video) by order. A frame
+    without one raises ValueError (its record's error: the stream goes on). A UserError
+    for a folder without depth files (depth_dir: str or Path)."""
+    depth_dir = Path(depth_dir)
+    files = sorted(q for q in depth_dir.iterdir() if q.is_file() and q.suffix.lower() in DEPTH_SUFFIXES)
+    if not files:
+        raise UserError(f"--depth folder {depth_dir} holds no depth images (.npy metres or 16-bit PNG millimetres)")
+    by_stem = {}
+    for q in files:
+        by_stem.setdefault(q.stem, q)
+    by_name = any(p.stem in by_stem for p in sources if not is_video(p))
+
+    def find(k: int, src: str) -> Path:
+        if by_name and not is_video(Path(src)):
+            q = by_stem.get(Path(src).stem)
+            why = f"no depth image {Path(src).stem}.npy or .png"
+        else:
+            q = files[k] if k < len(files) else None
+            why = f"no depth image number {k + 1} (it holds {len(files)})"
+        if q is None:
+            raise ValueError(f"{why} in {depth_dir} for frame {k} ({src})")
+        return q
+
+    return find
+
+
+def read_frame_depth(path: Path, cam) -> np.ndarray:
+    """A frame's depth image read and checked against the camera (``io.read_depth``,
+    ``validators.check_depth_image``): (h, w) metres, or the ValueError naming it."""
+    from ibs_force.estimator.io import read_depth
+    from ibs_force.estimator.validators import check_depth_image
+
+    return check_depth_image(read_depth(path), cam, name=f"depth image {path}")
+
+
 def read_image_quietly(src: Path):
     """An image file (``io.read_image``), libpng's own lines kept off stderr and their
     reason added to the refusal: the array, or the ValueError."""
@@ -254,13 +296,23 @@ class Writer:
 
 
 def run_stream(
-    frames, cam, th, com, cut: bool, threshold, writer: Writer, progress=None, range_m: float | None = None
+    frames,
+    cam,
+    th,
+    com,
+    cut: bool,
+    threshold,
+    writer: Writer,
+    progress=None,
+    range_m: float | None = None,
+    depths=None,
 ) -> tuple[int, int]:
     """Estimate every frame, one record each, in order: (frames estimated, frames refused).
     A refused frame (unreadable, the wrong size, ``--threshold`` beyond its full scale) is
     a record with its error, and the stream goes on; error records are held until a frame
     is estimated, so that a stream of which no frame can be estimated writes nothing and
-    is refused (a UserError naming the first frame and why)."""
+    is refused (a UserError naming the first frame and why). ``depths``: each frame's depth
+    image (``depth_frames``; a missing or refused one is that frame's error record)."""
     from ibs_force.cli.estimate_cmd import checked_gray
     from ibs_force.estimator.estimate import estimate
 
@@ -271,7 +323,10 @@ def run_stream(
             if isinstance(img, Exception):
                 raise img
             gray = checked_gray(img, cam, "image", threshold)
-            est = estimate(gray, cam, thruster=th, com=com, threshold=threshold, cut=cut, range_m=range_m)
+            depth_m = None if depths is None else read_frame_depth(depths(k, src), cam)
+            est = estimate(
+                gray, cam, thruster=th, com=com, threshold=threshold, cut=cut, depth=depth_m, range_m=range_m
+            )
             rec = record(k, src, t, est)
         except ValueError as exc:
             rec = record(k, src, t, error=" ".join(str(exc).split()))

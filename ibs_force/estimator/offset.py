@@ -23,6 +23,7 @@ as its outline (a crease, a face behind) is reached from the depth samples (``_r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -95,6 +96,7 @@ class Lifted:
     reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
     rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
     mismatch_px: np.ndarray = None  # (n,) where the depth's edge is not the image's, how far, px (0: agrees)
+    frames: tuple = None  # (d_C, n_s) of ``edge_frames`` at the vertices, where kept (a range's)
 
 
 #: a vertex's outward normal: the sum of the outward normals of the segments this many
@@ -111,7 +113,9 @@ def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
     index of each segment's P and Q among them (n,) each, and at each vertex the outward
     unit normal (k, 2): the sum of the outward normals of its segments and of their
     neighbours along the outline up to ``NORMAL_STEPS`` steps (each weighted by its
-    length)."""
+    length; compiled: ``_offset_kernels.vertex_normal_sums``)."""
+    from ibs_force.estimator._offset_kernels import vertex_normal_sums
+
     pts = np.concatenate([P_px, Q_px])
     keys, inv = np.unique(pts[:, 0] + 1j * pts[:, 1], return_inverse=True)  # one sort, not a row sort
     uv = np.c_[keys.real, keys.imag]
@@ -127,14 +131,8 @@ def contour_vertices(P_px: np.ndarray, Q_px: np.ndarray):
     ends = np.full(len(uv), -1)
     ends[iQ] = np.arange(n)
     nxt, prv = starts[iQ], ends[iP]
-    acc = np.zeros((len(uv), 2))
     # a vertex's outgoing segment and those after it, its incoming one and those before
-    for own, step in ((iP, nxt), (iQ, prv)):
-        k = np.arange(n)
-        for _ in range(NORMAL_STEPS):
-            ok = k >= 0
-            np.add.at(acc, own[ok], seg_out[k[ok]])
-            k = np.where(ok, step[np.maximum(k, 0)], -1)
+    acc = vertex_normal_sums(iP, iQ, nxt, prv, np.ascontiguousarray(seg_out, float), NORMAL_STEPS, len(uv))
     norm = np.linalg.norm(acc, axis=1)
     if np.any(norm == 0):  # no direction at all: the mean normal nearby
         good = norm > 0
@@ -173,24 +171,43 @@ def edge_frames(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray):
 
 
 def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarray):
-    """Least-squares fits of each row's valid samples (e, a, ok: (n, m)) over each of the
-    windows ``DEPTH_WINDOWS`` (its first samples): a rim, the circle a = a0 - sqrt(2 rho e
-    - e^2) (Gauss-Newton from the sqrt profile a0 - c sqrt(e), c > 0), or a sharp edge,
+    """Least-squares fits of each row's valid samples (e, a, ok: (n, m)) over the windows
+    ``DEPTH_WINDOWS`` (its first samples): a rim, the circle a = a0 - sqrt(2 rho e - e^2)
+    (Gauss-Newton from the sqrt profile a0 - c sqrt(e), c > 0), or a sharp edge,
     a = a0 + k e; the better of the two (smaller residual) is kept. A depth pixel is the
     mean over its footprint: on the rim's curved profile that adds a''(e) var_e / 2
-    (var_e (n, m): the footprint's variance across the edge, m^2). Returns fits (n, W, 4):
-    a0, rho (0 for an edge), the residual sigma and a0's 1-sigma (NaN with fewer than 2
-    samples); and the samples each used (n, W) (compiled: ``_offset_kernels.depth_profile_fits``)."""
-    from ibs_force.estimator._offset_kernels import depth_profile_fits
+    (var_e (n, m): the footprint's variance across the edge, m^2).
 
-    return depth_profile_fits(
-        np.ascontiguousarray(e, float),
-        np.ascontiguousarray(a, float),
-        np.ascontiguousarray(ok, np.bool_),
-        np.ascontiguousarray(var_e, float),
-        np.asarray(DEPTH_WINDOWS, np.int64),
-        RIM_ITERATIONS,
+    Each row's window is the longest whose fit is as good as the depth's noise (its
+    residual sigma within ``_window_accept`` times ``sig_ref``, the median residual of the
+    NOISE_WINDOW fits, at least DEPTH_FLOOR_SHARE of the depth): a shorter one where the
+    profile bends (a crease, another face); where none is, the shortest with two samples.
+    The windows are fitted from the longest down to the one taken (compiled:
+    ``_offset_kernels.depth_profile_fits``, ``chosen_profile_fits``).
+
+    Returns fits (n, W, 4): a0, rho (0 for an edge), the residual sigma and a0's 1-sigma
+    (NaN with fewer than 2 samples, or a window shorter than the one taken that was not
+    fitted; the NOISE_WINDOW one always is); the samples each used (n, W); the window
+    taken (n,) (-1: fewer than 2 samples in all); sig_ref, metres."""
+    from ibs_force.estimator._offset_kernels import chosen_profile_fits, depth_profile_fits
+
+    e, a, var_e = (np.ascontiguousarray(x, float) for x in (e, a, var_e))
+    ok = np.ascontiguousarray(ok, np.bool_)
+    jn = DEPTH_WINDOWS.index(NOISE_WINDOW)
+    fits_n, counts_n = depth_profile_fits(e, a, ok, var_e, np.array([NOISE_WINDOW], np.int64), RIM_ITERATIONS)
+    full = counts_n[:, 0] >= NOISE_WINDOW
+    sig_fit = float(np.median(fits_n[full, 0, 2])) if np.any(full) else 0.0
+    a_ok = a[ok]
+    # the floor, DEPTH_FLOOR_SHARE of the median depth, matters only where the largest depth's is above sig_fit
+    floor_max = DEPTH_FLOOR_SHARE * float(np.max(a_ok)) if len(a_ok) else 0.0
+    sig_ref = max(sig_fit, DEPTH_FLOOR_SHARE * float(np.median(a_ok)) if floor_max > sig_fit else 0.0)
+    accept = np.array([_window_accept(w) * sig_ref for w in DEPTH_WINDOWS])
+    fits, counts, chosen = chosen_profile_fits(
+        e, a, ok, var_e, np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS, accept, fits_n[:, 0], counts_n[:, 0], jn
     )
+    for j in reversed(range(len(DEPTH_WINDOWS))):  # none accepted: every window was fitted
+        chosen[(chosen < 0) & (counts[:, j] >= 2)] = j
+    return fits, counts, chosen, sig_ref
 
 
 def _window_accept(n: int) -> float:
@@ -199,54 +216,105 @@ def _window_accept(n: int) -> float:
     return WINDOW_ACCEPT if n <= NOISE_WINDOW else 1.0 + LONG_WINDOW_SIGMAS / np.sqrt(2.0 * (n - 2))
 
 
-def _neighbours_along(uv_px: np.ndarray):
-    """Each vertex's ``SMOOTH_K`` nearest vertices within ``SMOOTH_PX`` (uv_px (n, 2)):
-    their indices (n, k) and where they are within reach (n, k) bool."""
-    from scipy.spatial import cKDTree
+def _smooth_along(uv_px: np.ndarray, rhos) -> list:
+    """Each vertex's rim radius (n,), for each radius array of ``rhos`` ((n,) each, NaN:
+    none), as the median over its ``SMOOTH_K`` nearest vertices within ``SMOOTH_PX``
+    (uv_px (n, 2)), rims only, where most of them are rims; 0 (a sharp edge) where most
+    are not (compiled: ``_offset_kernels.rim_medians``; where the nearest are not one set,
+    equals at the last place, a k-d tree's query decides as ``rim_median``)."""
+    from ibs_force.estimator._offset_kernels import rim_median, rim_medians
 
+    rho = np.ascontiguousarray(np.nan_to_num(np.stack(rhos), nan=0.0))
     k = min(SMOOTH_K, len(uv_px))
-    dist, idx = cKDTree(uv_px).query(uv_px, k=k, distance_upper_bound=SMOOTH_PX)
-    dist, idx = dist.reshape(len(uv_px), k), idx.reshape(len(uv_px), k)
-    near = np.isfinite(dist)
-    return np.where(near, idx, 0), near
+    out, tie = rim_medians(np.ascontiguousarray(uv_px, float), rho, k, SMOOTH_PX)
+    idx, near = np.zeros((0, k), np.int64), np.zeros((0, k), np.bool_)
+    if np.any(tie):
+        from scipy.spatial import cKDTree
+
+        dist, idx = cKDTree(uv_px).query(uv_px[tie], k=k, distance_upper_bound=SMOOTH_PX)
+        dist, idx = dist.reshape(-1, k), idx.reshape(-1, k)
+        near = np.isfinite(dist)
+        idx = np.where(near, idx, 0)
+    for q in range(len(rho)):  # (on no vertices at all where there is no tie)
+        out[q, tie] = rim_median(idx, near, rho[q])
+    return list(out)
 
 
-def _smooth_along(neighbours, rho: np.ndarray) -> np.ndarray:
-    """Each vertex's rim radius (n,) as the median over its neighbours along the outline
-    (``_neighbours_along``), rims only, where most of them are rims; 0 (a sharp edge) where
-    most are not (compiled: ``_offset_kernels.rim_median``)."""
-    from ibs_force.estimator._offset_kernels import rim_median
+@lru_cache(maxsize=4)
+def _pixel_rays(cam: Camera) -> np.ndarray:
+    """For a distorted camera, its pixels' undistorted normalised coordinates (h, w, 2),
+    NaN until the kernels first read a pixel (the inverse lens model once per pixel and
+    camera object, not per frame: ``_offset_kernels._pixel_ray``); (0, 0, 2) without
+    distortion (the kernels take the rays from the intrinsics)."""
+    if not cam.distorted:
+        return np.zeros((0, 0, 2))
+    w, h = cam.image_size
+    return np.full((h, w, 2), np.nan)
 
-    idx, near = neighbours
-    return rim_median(idx, near, np.nan_to_num(rho, nan=0.0))
+
+_NO_DEPTH32 = np.zeros((0, 0), np.float32)
+_NO_DEPTH64 = np.zeros((0, 0), np.float64)
 
 
-def _until_jump(a: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """The valid samples of each row up to the first depth jump (another surface beyond
-    an occluding edge): a (n, m) along-ray distances, ok (n, m)."""
-    prev = np.where(ok, a, np.nan)
-    # the last valid value before each sample, carried forward
-    idx = np.where(ok, np.arange(a.shape[1])[None, :], 0)
-    np.maximum.accumulate(idx, axis=1, out=idx)
-    last = np.take_along_axis(prev, idx, axis=1)
-    last = np.concatenate([last[:, :1], last[:, :-1]], axis=1)
-    jump = ok & np.isfinite(last) & (np.abs(a - last) > JUMP_SHARE * np.abs(a))
-    return ok & (np.cumsum(jump, axis=1) == 0)
+def _kernel_depth(depth_m: np.ndarray) -> tuple:
+    """The depth image as the sampling kernels take it, one compiled version for every
+    float type: (float32 (h, w), float64 (h, w)), one of them empty; float16 widened to
+    float32, other floats taken as float64."""
+    if depth_m.dtype in (np.float32, np.float16):
+        return np.ascontiguousarray(depth_m, np.float32), _NO_DEPTH64
+    return _NO_DEPTH32, np.ascontiguousarray(depth_m, np.float64)
+
+
+def _kernel_args(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, s_px: np.ndarray):
+    """The sampling kernels' arguments (``_offset_kernels.depth_samples``): the points, the
+    depth image (``_kernel_depth``), s_px, the pixels' rays (``_pixel_rays``, those to be
+    read filled in: ``_offset_kernels.fill_rays``) and (1 / fx, 1 / fy, cx, cy, fx, fy,
+    the inverse lens model's steps and tolerance)."""
+    from ibs_force.estimator._offset_kernels import fill_rays
+    from ibs_force.estimator.camera import UNDISTORT_ITERATIONS, UNDISTORT_TOL
+
+    K = cam.K
+    inv = 1.0 / np.diag(K)[:2]
+    lens = np.array([inv[0], inv[1], K[0, 2], K[1, 2], K[0, 0], K[1, 1], UNDISTORT_ITERATIONS, UNDISTORT_TOL])
+    args = (
+        np.ascontiguousarray(uv_px, float),
+        np.ascontiguousarray(n_out_px, float),
+        *_kernel_depth(depth_m),
+        np.ascontiguousarray(s_px, float),
+        _pixel_rays(cam),
+        lens,
+    )
+    if cam.distorted:
+        fill_rays(*args, np.ascontiguousarray(cam.dist, float))
+    return args
 
 
 def _depth_samples(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, s_px: np.ndarray):
     """The depth image read at the pixels s_px (m,) inside each point uv_px (n, 2) along
     -n_out_px (n, 2): the pixels' centres lifted with their depths, X (n, m, 3) camera
-    frame metres, and ok (n, m) where there is a return."""
-    h, w = depth_m.shape
-    ij = np.rint(uv_px[:, None, :] - s_px[None, :, None] * n_out_px[:, None, :]).astype(np.int64)
-    inside = (ij[..., 0] >= 0) & (ij[..., 0] < w) & (ij[..., 1] >= 0) & (ij[..., 1] < h)
-    ij[..., 0] = np.clip(ij[..., 0], 0, w - 1)
-    ij[..., 1] = np.clip(ij[..., 1], 0, h - 1)
-    z = np.where(inside, depth_m[ij[..., 1], ij[..., 0]], np.nan).astype(np.float64)
-    ok = np.isfinite(z) & (z > 0)
-    X = _rays_cam(cam, ij.reshape(-1, 2).astype(np.float64)).reshape(*ij.shape[:2], 3) * np.where(ok, z, 0.0)[..., None]
-    return X, ok
+    frame metres, and ok (n, m) where there is a return (compiled:
+    ``_offset_kernels.depth_samples``; only the pixels read are touched)."""
+    from ibs_force.estimator._offset_kernels import depth_samples
+
+    return depth_samples(*_kernel_args(cam, uv_px, n_out_px, depth_m, s_px))
+
+
+def _depth_profiles(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, d_C, n_s):
+    """The depth profiles across the outline uv_px (n, 2) (outward normals n_out_px (n, 2),
+    rays d_C and surface normals n_s (n, 3), ``edge_frames``): at DEPTH_SAMPLES pixels from
+    DEPTH_S0_PX inside, the distance along the ray a and inwards across it e (n, m),
+    metres; where the depth has a return, seen (n, m); the samples the fits use, ok (n, m):
+    up to the first depth jump (another surface beyond an occluding edge); the first
+    REACH_SAMPLES samples in the camera frame (n, REACH_SAMPLES, 3), metres; and var_e
+    (n, m), m^2: a pixel's footprint's variance across any direction at a (compiled:
+    ``_offset_kernels.depth_profiles``)."""
+    from ibs_force.estimator._offset_kernels import depth_profiles
+
+    s_px = DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64)
+    args = _kernel_args(cam, uv_px, n_out_px, depth_m, s_px)
+    return depth_profiles(
+        *args, np.ascontiguousarray(d_C, float), np.ascontiguousarray(n_s, float), JUMP_SHARE, REACH_SAMPLES
+    )
 
 
 def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
@@ -254,50 +322,27 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
     (``validators.check_depth_image``). See the module docstring."""
     d_C, n_s = edge_frames(cam, uv_px, n_out_px)
-    X, ok = _depth_samples(cam, uv_px, n_out_px, depth_m, DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64))
-    a = np.einsum("nmk,nk->nm", X, d_C)
-    e = -np.einsum("nmk,nk->nm", X, n_s)
-    seen = ok.copy()  # every return, beyond jumps too (``_reach_out``)
-    ok = _until_jump(a, ok & (e > 0))
-    var_e = (a / cam.K[0, 0]) ** 2 / 12.0  # a pixel's footprint, metres^2 across any direction
-    # the longest window along the normal whose fit is as good as the depth's noise: a
-    # shorter one where the profile bends (a crease, another face)
-    fits, counts = _fit_profiles(e, a, ok, var_e)
+    from ibs_force.estimator._offset_kernels import rim_refit
+
+    # a along the rays, e inwards across them; ok: up to the first depth jump (another
+    # surface beyond an occluding edge); seen: every return, beyond jumps too (``_reach_out``)
+    a, e, seen, ok, X_reach, var_e = _depth_profiles(cam, uv_px, n_out_px, depth_m, d_C, n_s)
+    fits, counts, chosen, sig_ref = _fit_profiles(e, a, ok, var_e)
     jn = DEPTH_WINDOWS.index(NOISE_WINDOW)
-    full = counts[:, jn] >= NOISE_WINDOW
-    sig_ref = max(
-        float(np.median(fits[full, jn, 2])) if np.any(full) else 0.0,
-        DEPTH_FLOOR_SHARE * float(np.nanmedian(np.where(ok, a, np.nan))) if ok.any() else 0.0,
-    )
-    # the longest window accepted; where none is, the shortest with two samples
-    chosen = np.full(len(a), -1)
-    for j in range(len(DEPTH_WINDOWS)):
-        chosen[(chosen < 0) & (counts[:, j] >= 2) & (fits[:, j, 2] <= _window_accept(DEPTH_WINDOWS[j]) * sig_ref)] = j
-    for j in reversed(range(len(DEPTH_WINDOWS))):
-        chosen[(chosen < 0) & (counts[:, j] >= 2)] = j
     a0, rho, sig, a0_sig = fits[np.arange(len(a)), np.maximum(chosen, 0)].T
     window = np.asarray(DEPTH_WINDOWS)[np.maximum(chosen, 0)]
     # a rim's curvature varies slowly along it: the median over the neighbours, then a0
     # refitted with it (one unknown: the noise's share of a0 shrinks, and rho's bias)
-    neighbours = _neighbours_along(uv_px)
-    rho = _smooth_along(neighbours, rho)
-    # the long window's radius against the NOISE_WINDOW one's: where the surface across the
-    # rim is no circle (a cylinder seen obliquely), they part by more than the noise
+    # and the NOISE_WINDOW fit's radius, smoothed likewise, against it: where the surface
+    # across the rim is no circle (a cylinder seen obliquely), they part by more than the noise
     short = np.maximum(chosen, jn)
-    rho_short = _smooth_along(neighbours, fits[np.arange(len(a)), short, 1])
+    rho, rho_short = _smooth_along(uv_px, (rho, fits[np.arange(len(a)), short, 1]))
     rho_rel_err = np.where((rho > 0) & (rho_short > 0), np.abs(rho - rho_short) / np.where(rho > 0, rho, 1.0), 0.0)
     rim = rho > 0
-    if np.any(rim):
-        use = ok & (np.arange(DEPTH_SAMPLES)[None, :] < window[:, None]) & rim[:, None]
-        root = np.sqrt(np.maximum(2 * rho[:, None] * e - e * e, 1e-18))
-        model = -root + 0.5 * rho[:, None] ** 2 / root**3 * var_e
-        cnt = use.sum(axis=1)
-        a0_rim = np.where(use, a - model, 0.0).sum(axis=1) / np.maximum(cnt, 1)
-        res = np.where(use, a - model - a0_rim[:, None], 0.0)
-        sig_rim = np.sqrt((res * res).sum(axis=1) / np.maximum(cnt - 1, 1))
-        take = rim & (cnt >= 2)
-        a0 = np.where(take, a0_rim, a0)
-        a0_sig = np.where(take, sig_rim / np.sqrt(np.maximum(cnt, 1)), a0_sig)
+    a0_rim, sig_rim, cnt = rim_refit(e, a, ok, var_e, rho, window)
+    take = rim & (cnt >= 2)
+    a0 = np.where(take, a0_rim, a0)
+    a0_sig = np.where(take, sig_rim / np.sqrt(np.maximum(cnt, 1)), a0_sig)
     fitted = chosen >= 0
     if not np.all(fitted):  # too few samples (thin parts, holes in the depth): the nearest valid one
         first = np.argmax(ok, axis=1)
@@ -326,7 +371,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
     lifted.mismatch_px = agreement[3]
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
-    _reach_out(lifted, cam, X[:, :REACH_SAMPLES], seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
+    _reach_out(lifted, cam, X_reach, seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted
 
 
@@ -361,6 +406,8 @@ def _reach_out(
     moves out to it. Sets ``xy_f``, ``reach_f`` (the shift) and ``reach_sig_f`` (its
     1-sigma: the RMS over the one sample step by which the true outline may stand out of
     the outermost sample, step / sqrt(3)), on the unit plane z_T = 1."""
+    from ibs_force.estimator._offset_kernels import apex_outwardness
+
     f = 1.0  # unit plane; scaled by the caller
     R, t = cam.R_T_from_cam, cam.t_T_cam
     xy = project_from_apex(lifted.p_apex_T, f)
@@ -368,11 +415,12 @@ def _reach_out(
     xy_n = project_from_apex(lifted.p_apex_T + 1e-3 * lifted.p_apex_T[:, 2:3] * n_T, f) - xy
     n_f = xy_n / np.maximum(np.linalg.norm(xy_n, axis=1, keepdims=True), 1e-300)
 
+    R_c, t_c = np.ascontiguousarray(R, float), np.ascontiguousarray(t, float)
+
     def outwardness(X, ok_, rows):  # the samples' apex projections out of the rim, along n_f (-inf: none)
-        S_T = X @ R.T + t
-        z = np.where(ok_, S_T[..., 2], 1.0)
-        xy_s = f * S_T[..., :2] / np.where(z > 1e-9, z, 1.0)[..., None]
-        return np.where(ok_ & (z > 1e-9), np.einsum("nmk,nk->nm", xy_s - xy[rows, None, :], n_f[rows]), -np.inf)
+        return apex_outwardness(
+            np.ascontiguousarray(X), np.ascontiguousarray(ok_), R_c, t_c, np.ascontiguousarray(xy[rows]), n_f[rows]
+        )
 
     rows = np.arange(len(xy))
     out = outwardness(X_cam, ok, rows)
@@ -429,13 +477,15 @@ def _parallax_over_depth(lifted: Lifted, cam: Camera) -> np.ndarray:
     return np.linalg.norm(np.cross(d_T, _unit(lifted.p_T)), axis=1) / lifted.p_T[:, 2]
 
 
-def lift_with_range(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, range_m: float) -> Lifted:
+def lift_with_range(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, range_m: float, frames=None) -> Lifted:
     """Contour points uv_px (n, 2) on the plane z_cam = range_m (metres): no rim
-    curvature (a plane's edge)."""
-    d_C, n_s = edge_frames(cam, uv_px, n_out_px)
+    curvature (a plane's edge). ``frames``: their ``edge_frames`` (d_C, n_s), when known."""
+    d_C, n_s = edge_frames(cam, uv_px, n_out_px) if frames is None else frames
     p_cam = (range_m / d_C[:, 2])[:, None] * d_C
     n = len(uv_px)
-    return _to_apex(cam, p_cam, d_C, n_s, np.zeros(n), np.zeros(n), np.zeros(n, bool))
+    lifted = _to_apex(cam, p_cam, d_C, n_s, np.zeros(n), np.zeros(n), np.zeros(n, bool))
+    lifted.frames = (d_C, n_s)
+    return lifted
 
 
 def _to_apex(cam: Camera, p_cam, d_C, n_s, rho, sigma, fitted) -> Lifted:
@@ -543,12 +593,13 @@ def range_variants(cam: Camera, f: float, outline: Outline):
     farther by its spread, and with a rim of that radius everywhere (``RANGE_DEPTH_SHARE``)."""
     uv, iP, iQ, n_out = outline.uv_px, outline.iP, outline.iQ, outline.n_out_px
     out = []
+    L = outline.lifted
+    frames = L.frames if L.frames is not None else edge_frames(cam, uv, n_out)
     for r in (outline.range_m - outline.spread_m, outline.range_m + outline.spread_m):
         if r > 0:
-            xy = lifted_to_f_plane(lift_with_range(cam, uv, n_out, r), f)
+            xy = lifted_to_f_plane(lift_with_range(cam, uv, n_out, r, frames), f)
             out.append((xy[iP], xy[iQ]))
-    d_C, n_s = edge_frames(cam, uv, n_out)
-    L = outline.lifted
+    d_C, n_s = frames
     rho = np.where(on_border(uv, (cam.height, cam.width)), 0.0, outline.spread_m)
     curved = _to_apex(cam, (L.p_T - cam.t_T_cam) @ cam.R_T_from_cam, d_C, n_s, rho, L.sigma_m, L.fitted)
     xy = lifted_to_f_plane(curved, f)
