@@ -209,10 +209,34 @@ def test_a_nan_image_writes_no_overlay_and_names_the_image(capsys, scene, tmp_pa
     ids=["truth-n0", "truth-C", "paper-C"],
 )
 def test_numpy_warnings_are_one_line(capsys, argv):
+    """Numbers beyond floating point: numpy's warnings (how many depends on numpy's version;
+    some versions raise none here) reach stderr as at most one summary line."""
     code, out, err = run_cli(capsys, *argv, "--json")
     lines = err.splitlines()
-    assert code == 0 and len(lines) == 1 and lines[0].startswith("warning: the arithmetic left the range")
+    assert code == 0 and len(lines) <= 1
+    assert all(line.startswith("warning: the arithmetic left the range") for line in lines)
     assert "RuntimeWarning" not in err and json.loads(out)
+
+
+def test_a_flood_of_numpy_warnings_is_one_line(capsys, monkeypatch):
+    """The summary itself, on warnings raised for certain: a command whose arithmetic
+    overflows many times over prints one line."""
+    import numpy as np
+
+    import ibs_force.cli.truth as truth_cmd
+
+    real = truth_cmd.truth
+
+    def overflowing(*a, **kw):
+        big = np.full(17, 1e300)
+        for k in range(17):
+            _ = big[k:] * big[k:]  # each an overflow RuntimeWarning
+        return real(*a, **kw)
+
+    monkeypatch.setattr(truth_cmd, "truth", overflowing)
+    code, out, err = run_cli(capsys, "truth", "--json")
+    lines = err.splitlines()
+    assert code == 0 and len(lines) == 1 and lines[0].startswith("warning: the arithmetic left the range")
 
 
 @pytest.mark.parametrize(
