@@ -301,3 +301,18 @@ def test_concurrent_saves_into_the_kernels_cache_keep_every_entry(tmp_path):
     index = cache._load_index()
     assert set(index) == {"uint8", "uint16"} and len(set(index.values())) == 2
     assert all(cache.load(k) == ("code for", k) for k in index)
+
+
+def test_the_readme_states_the_tolerances_as_they_are():
+    """The README's accuracy table names each limit and its value: the value must be the
+    constant's in ibs_force/tolerances.py (a limit typed by hand would go stale)."""
+    import re
+    from pathlib import Path
+
+    import ibs_force.tolerances as tol
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    pairs = re.findall(r"`([A-Z][A-Z0-9_]+)` ([0-9.]+(?:e-?[0-9]+)?)", text)
+    assert len(pairs) >= 8
+    for name, value in pairs:
+        assert getattr(tol, name) == float(value), (name, value)
