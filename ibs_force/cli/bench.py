@@ -6,6 +6,8 @@ import time
 
 import numpy as np
 
+from ibs_force.tolerances import FORCE_REL_CONVERGED
+
 
 def _median_time(fn, repeat: int) -> float:
     fn()  # warm up (imports, caches)
@@ -63,11 +65,11 @@ ROWS = [
     ("method3_exact_us", "exact method 3, 1000-vertex contour", "us", ""),
     ("method3_grid_I20_us", "grid method 3, I = 20, same contour", "us", "baseline"),
     ("method3_exact_over_grid", "exact / grid", "", ""),
-    ("method3_grid_converged_I", "  the grid's I from which its error stays below 1e-4 of |F|", "", ""),
+    ("method3_grid_converged_I", f"  the grid's I from which it errs below {FORCE_REL_CONVERGED:g} of |F|", "", ""),
     ("method3_grid_converged_us", "  grid method 3 at that I, same contour", "us", "baseline"),
     ("method3_exact_over_grid_converged", "  exact / grid at equal accuracy", "", "must be < 1"),
     ("method1_cylinder_s", "method 1, cylinder case 9 (mesh + integral)", "s", "must be <= 2 s"),
-    ("method1_cylinder_rel_error", "  its error against exact method 3", "", "converged: < 1e-4"),
+    ("method1_cylinder_rel_error", "  its error against exact method 3", "", f"converged: < {FORCE_REL_CONVERGED:g}"),
     ("estimate_1024_ms", "image to force, 1024 x 1024 8-bit, cylinder case 9", "ms", "must be <= 2 ms"),
     ("estimate_1024_segmentation_ms", "  segmentation (levels)", "ms", ""),
     ("estimate_1024_contour_ms", "  contour (mask, findContours, sub-pixel edges)", "ms", ""),
@@ -139,7 +141,6 @@ def grid_converged_rings(th, contour_xy_f: np.ndarray) -> int:
     f-plane metres, stays below FORCE_REL_CONVERGED of |F| against exact method 3 (the
     grid's error is not monotone in I); the largest I if none."""
     from ibs_force.estimator.method3 import force_exact, force_grid
-    from ibs_force.tolerances import FORCE_REL_CONVERGED
 
     F_exact = force_exact(th, [contour_xy_f])
     errs = [np.max(np.abs(force_grid(th, [contour_xy_f], i) - F_exact)) / np.linalg.norm(F_exact) for i in GRID_RINGS]
