@@ -231,3 +231,22 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
             sig2[k] = mom / mass * cos2[k] - pixel_var
             good[k] = True
     return sig2, good
+
+
+@njit(cache=True, error_model="numpy")
+def block_means(gray, mask, b):
+    """Means of gray (h, w) over blocks of b x b pixels (block (i, j): rows b i .. b i +
+    b - 1, columns b j ..; the last blocks of a side not divisible by b left out), (h // b,
+    w // b) float64; and whether each block holds a pixel of mask (h, w) uint8, same shape
+    uint8 (``faint.faint_parts``)."""
+    hb, wb = gray.shape[0] // b, gray.shape[1] // b
+    out = np.zeros((hb, wb))
+    hit = np.zeros((hb, wb), np.uint8)
+    for i in range(hb * b):
+        bi = i // b
+        for j in range(wb * b):
+            bj = j // b
+            out[bi, bj] += gray[i, j]
+            if mask[i, j]:
+                hit[bi, bj] = 1
+    return out / (b * b), hit

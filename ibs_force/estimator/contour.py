@@ -23,11 +23,14 @@ import numpy as np
 
 from ibs_force.estimator._contour_kernels import ACROSS_BLURRED, FINE_SHIFT, boundary_segments, threshold_plane
 from ibs_force.estimator._levels_kernels import block_samples, fit_plane, refine_space
+from ibs_force.estimator.faint import faint_parts
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
 SHARP_SIGMA_PX = 1.0 / 3.0  # edges blurred by less than this (sigma, px) are sharp: HALF_MIN serves
 HALF_PER_SIGMA = 3.0  # blurred ones: +-(HALF_PER_SIGMA sigma + ACROSS_BLURRED) pixels (half_window)
 HALF_MAX = 8
+SPECK_PX = 8  # an outline of fewer pixels is a speck of noise, not a part (``_without_specks``)
+FAINT_BAND_PX = 2  # faint parts are sought beyond the area sums' window plus this (the blur's tails)
 THRESHOLD_NOISE = 6.0  # the mask's threshold: this many noise deviations above space ...
 THRESHOLD_RANGE = 0.04  # ... and at least this fraction of the way to the bright end
 SPACE_BLOCKS = 4  # space's level is fitted as a plane to blocks of a 4 x 4 grid
@@ -284,6 +287,8 @@ class Silhouette:
     half: int = HALF_MIN
     vertices_px: np.ndarray = None
     ends: np.ndarray = None
+    faint: object = None
+    faint_segments: np.ndarray = None
 
 
 def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
@@ -337,7 +342,11 @@ def _all_fine(shape: tuple) -> np.ndarray:
 
 
 def silhouette(
-    gray: np.ndarray, levels: Levels, psf_sigma_px: float | None = None, fine: np.ndarray | None = None
+    gray: np.ndarray,
+    levels: Levels,
+    psf_sigma_px: float | None = None,
+    fine: np.ndarray | None = None,
+    faint: bool = True,
 ) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
@@ -347,7 +356,9 @@ def silhouette(
     ``fine``: (``fine_blocks_shape``) uint8, 1 for the blocks of 2**FINE_SHIFT pixels
     whose edges are placed to sub-pixel accuracy; in the others each crossing is the
     midpoint of its two pixels (to half a pixel: where the force does not depend on the
-    outline's position). None: everywhere.
+    outline's position). None: everywhere. ``faint``: look for the target's faint parts
+    (``faint.faint_parts``: a dark side, parts darker than space) and join them to the
+    mask, their edges placed to the pixel (``Silhouette.faint_segments``).
     """
     import cv2
 
@@ -366,17 +377,65 @@ def silhouette(
     bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
     sigma_med, sigma_hi = edge_psf_sigma(gray, bpix) if psf_sigma_px is None else (psf_sigma_px, psf_sigma_px)
     half = half_window(sigma_hi)
+    if fine is None:
+        fine = _all_fine(fine_blocks_shape(w, h))
+    elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
+        raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
+    found = faint_parts(gray, levels, _without_specks(mask, contours), half + FAINT_BAND_PX) if faint else None
+    if found is not None:  # the faint parts join the mask; their edges are placed to the pixel
+        mask = mask | found.pixels
+        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+        faint_blocks = _faint_blocks(found.pixels, fine.shape)
+        fine = fine & (1 - faint_blocks)
     scratch = _SCRATCH.get((h, w))
     if scratch is None:  # reused from call to call: the kernel leaves it as it found it
         _SCRATCH.clear()
         scratch = _SCRATCH[(h, w)] = (np.zeros((h + 1, w + 1), np.uint8), np.full((h + 2, w + 2, 2), -1, np.int32))
     table, saddle = _case_table()
     j0 = -1 if half == HALF_MIN else 0  # sharp: the plateau starts at the window's last pixel
-    if fine is None:
-        fine = _all_fine(fine_blocks_shape(w, h))
-    elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
-        raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
     P, Q, fb, X, ends = boundary_segments(
         gray, mask, bpix, table, saddle, half, j0, levels.plane, float(levels.offset), fine, *scratch
     )
-    return Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half, X, ends)
+    sil = Silhouette(P, Q, mask, len(contours), levels, fb, sigma_med, half, X, ends)
+    if found is not None:
+        sil.faint = found
+        sil.faint_segments = _in_blocks(P, faint_blocks) | _in_blocks(Q, faint_blocks)
+    return sil
+
+
+def _without_specks(mask: np.ndarray, contours) -> np.ndarray:
+    """mask (h, w) uint8 less its specks (outlines of fewer than SPECK_PX pixels: noise
+    beyond the threshold, as on a faint part); mask itself where it has none."""
+    import cv2
+
+    specks = [c for c in contours if len(c) < SPECK_PX]
+    if not specks:
+        return mask
+    solid = mask.copy()
+    cv2.drawContours(solid, specks, -1, 0, thickness=cv2.FILLED)
+    cv2.drawContours(solid, specks, -1, 0, thickness=1)
+    return solid
+
+
+def _faint_blocks(faint_px: np.ndarray, shape: tuple) -> np.ndarray:
+    """(rows, columns) uint8 of ``silhouette``'s fine blocks (``shape``): 1 for those within
+    a pixel of a faint part's pixels faint_px (h, w) uint8 (there the crossings are the
+    pixels' midpoints)."""
+    import cv2
+
+    b = 1 << FINE_SHIFT
+    h, w = faint_px.shape
+    rows, cols = shape
+    padded = np.zeros((rows * b, cols * b), np.uint8)
+    padded[:h, :w] = cv2.dilate(faint_px, np.ones((3, 3), np.uint8))
+    return padded.reshape(rows, b, cols, b).max(axis=(1, 3))
+
+
+def _in_blocks(uv_px: np.ndarray, blocks: np.ndarray) -> np.ndarray:
+    """(n,) bool: points uv_px (n, 2) (u, v) pixels in a block that is 1 in blocks
+    (rows, columns) of 2**FINE_SHIFT pixels."""
+    rows, cols = blocks.shape
+    r = np.clip(np.floor(uv_px[:, 1]).astype(np.int64) >> FINE_SHIFT, 0, rows - 1)
+    c = np.clip(np.floor(uv_px[:, 0]).astype(np.int64) >> FINE_SHIFT, 0, cols - 1)
+    return blocks[r, c] > 0

@@ -358,7 +358,7 @@ def _outline_force(cam: Camera, th: Thruster, sil: Silhouette, cut: bool, depth_
     or the range (``_segments_to_f_plane``)."""
     if depth_m is None and range_m is None:
         F, sums, border, V_f, t_proj = _apex_outline(cam, th, sil, cut)
-        needed = cam.intrinsics_cov is not None  # the segments, for the calibration's error
+        needed = cam.intrinsics_cov is not None or sil.faint is not None  # the segments, for their errors
         xy_P, xy_Q = (V_f[sil.ends[:, 0]], V_f[sil.ends[:, 1]]) if needed else (None, None)
         return _Projected(F, sums, border, xy_P, xy_Q, None, t_proj, time.perf_counter())
     xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
@@ -384,8 +384,20 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
         qual.no_space(q, float(np.median(gray[::8, ::8])) / q.full_scale, pr.F)
     else:
         qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
+        if sil.faint is not None:
+            qual.faint_parts(sil, _faint_sum_g(sil, pr, th, cut), pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
+
+
+def _faint_sum_g(sil: Silhouette, pr: _Projected, th: Thruster, cut: bool) -> np.ndarray:
+    """sum |g| (3,), N per px, over the faint parts' segments (``Silhouette.faint_segments``):
+    how far the force may move with their outline (``method3.edge_sensitivity_sums``)."""
+    d_px = sil.Q_px - sil.P_px
+    scale = th.f * th.tan_a0
+    return edge_sensitivity_sums(
+        th, pr.xy_P / scale, pr.xy_Q / scale, np.hypot(d_px[:, 0], d_px[:, 1]), sil.faint_segments, cut
+    )[2]
 
 
 _NO_DISTORTION = np.zeros(0)

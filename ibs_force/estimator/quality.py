@@ -271,6 +271,24 @@ def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut
     _flag_image(q, sil, border_share)
 
 
+def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """The faint parts' part of the error (``estimator.faint``): their outline placed to
+    ``Faint.shift_px``, every segment of it shifted alike (``sum_g_faint``: sum |g| (3,),
+    N per px, over their segments), added to ``force_err_N``; and the flag."""
+    found = sil.faint
+    err_N = found.shift_px * np.abs(sum_g_faint)
+    q.force_err_N = float(q.force_err_N + np.max(err_N))
+    share = float(np.max(err_N) / force_scale(F, th, cut))
+    what = "darker than space (a bright background)" if found.darker else "faint (a dark side)"
+    q.flag(
+        "faint_parts",
+        f"parts of the target {what}, {found.contrast_sigma:.1f} noise deviations from space, were found "
+        f"on {found.box_px} px boxes: their outline is placed to {found.shift_px:.1f} px and may move the "
+        f"force by {100 * share:.2f} % of |F|",
+        share,
+    )
+
+
 def _target_levels(gray, sil: Silhouette, q: Quality):
     """The target's level on every TARGET_STEP-th pixel of its mask: fills in
     ``contrast_sigma`` and ``saturated``; returns the contrast (image units) and the

@@ -1,0 +1,204 @@
+"""Faint parts of the target: what the per-pixel threshold misses.
+
+A dark side a few noise deviations above space, or a part darker than a bright
+background (Earth, stray light), does not pass the mask's threshold pixel by pixel; its
+mean over a block of FAINT_BLOCK_PX x FAINT_BLOCK_PX pixels, whose noise is that many times
+smaller, does. Blocks whose mean stands FAINT_SIGMA of the block means' own noise from
+space's plane, clear of the mask's edges (whose blurred tails are the area sums'
+business), are a faint part's core; its pixels are those of the box-smoothed image beyond
+half the core's contrast (FAINT_BOX_PX; where a straight edge lies, whatever the box) that connect to it.
+Their outline is placed to the pixel (``contour.silhouette`` takes it at the pixels'
+midpoints): ``Faint.shift_px`` is its error, which ``quality`` states. Where no block
+stands out, nothing is done (one pass over the image, compiled).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ibs_force.estimator._levels_kernels import block_means
+
+#: side of the blocks (px) the faint parts are found on: their means' noise is the pixels'
+#: over FAINT_BLOCK_PX
+FAINT_BLOCK_PX = 8
+#: side of the box (px) the faint parts' pixels are smoothed over: at least FAINT_BOX_PX,
+#: wide enough for half the part's contrast to stand FAINT_PIXEL_SIGMA of the smoothed
+#: noise, at most FAINT_BOX_MAX
+FAINT_BOX_PX = 5
+FAINT_PIXEL_SIGMA = 3.0
+FAINT_BOX_MAX = 2 * FAINT_BLOCK_PX + 1
+#: a block is a faint part's if its mean lies this many of the block means' noise
+#: deviations from space's plane (false alarms: about 6e-7 of the blocks of pure noise)
+FAINT_SIGMA = 5.0
+#: a faint part's core covers at least this many blocks (one block alone is a speck)
+FAINT_MIN_BLOCKS = 2
+#: the block means' noise is measured on blocks within FAINT_CLIP of white noise's
+#: deviations from space (a large faint part's own blocks left out), and taken at most
+#: FAINT_NOISE_EXCESS times white noise's (what is left of a faint part inflates it)
+FAINT_CLIP = 10.0
+#: space's plane is refitted without the faint parts' blocks at most this many times
+FAINT_REFITS = 3
+FAINT_NOISE_EXCESS = 2.0
+#: holes of a faint part smaller than this (px) are its noise (``_noise_holes``)
+FAINT_HOLE_PX = FAINT_BLOCK_PX**2
+#: the blocks of space the block means' noise is measured on: at least this many, else
+#: the pixels' noise over FAINT_BOX_PX serves
+FAINT_SPACE_BLOCKS = 16
+
+
+@dataclass(frozen=True)
+class Faint:
+    """Faint parts found: ``pixels`` (h, w) uint8, 1 on the faint parts' pixels (none of
+    the mask's); ``darker``: whether some are darker than space (a bright background);
+    ``contrast_sigma``: their median contrast in pixel noise deviations; ``box_px``: the
+    side of the box their pixels were smoothed over."""
+
+    pixels: np.ndarray
+    darker: bool
+    contrast_sigma: float
+    box_px: int = FAINT_BOX_PX
+
+    @property
+    def shift_px(self) -> float:
+        """Their outline's error, px: the pixels' midpoints (half a pixel) and the half
+        level of a contrast that changes across the part (a quarter of the box)."""
+        return 0.5 + self.box_px / 4
+
+
+def smoothing_box(contrast: float, noise: float) -> int:
+    """The odd box side (px) over which half of ``contrast`` stands FAINT_PIXEL_SIGMA of
+    pixel noise ``noise`` (same units), within FAINT_BOX_PX .. FAINT_BOX_MAX."""
+    side = int(np.ceil(2 * FAINT_PIXEL_SIGMA * noise / max(contrast, 1e-300)))
+    return int(min(max(side | 1, FAINT_BOX_PX), FAINT_BOX_MAX))
+
+
+def _components(binary: np.ndarray, min_size: int) -> np.ndarray:
+    """binary (h, w) uint8 without its 8-connected components smaller than min_size."""
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
+    keep = np.zeros(n, np.uint8)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_size
+    return keep[labels]
+
+
+def _touching(binary: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """The 8-connected components of binary (h, w) uint8 that hold a pixel of seeds."""
+    import cv2
+
+    n, labels = cv2.connectedComponents(binary, connectivity=8)
+    keep = np.zeros(n, np.uint8)
+    keep[np.unique(labels[(seeds > 0) & (binary > 0)])] = 1
+    keep[0] = 0
+    return keep[labels]
+
+
+def _noise_holes(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(h, w) uint8: the holes of the target (pixels or mask, (h, w) uint8) smaller than
+    FAINT_HOLE_PX that meet a faint part's pixels: the smoothed image's noise about the
+    part's half level, not gaps."""
+    import cv2
+
+    free = (1 - (pixels | mask)).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(free, connectivity=4)
+    small = np.zeros(n, bool)
+    small[1:] = stats[1:, cv2.CC_STAT_AREA] < FAINT_HOLE_PX
+    touched = np.zeros(n, bool)
+    touched[np.unique(labels[cv2.dilate(pixels, np.ones((3, 3), np.uint8)) > 0])] = True
+    return (small & touched)[labels].astype(np.uint8)
+
+
+def _core(res: np.ndarray, near: np.ndarray, sigma_b: float) -> tuple[np.ndarray, np.ndarray]:
+    """The blocks whose mean residual res (hb, wb) stands FAINT_SIGMA sigma_b from space,
+    on FAINT_BLOCK_PX blocks or on twice that (their 2 x 2 means, half the noise), clear
+    of the mask's near blocks (hb, wb) bool: (hb, wb) uint8, and the residual at the
+    scale each was found on (hb, wb) (its sign: brighter or darker than space)."""
+    core = (np.abs(res) > FAINT_SIGMA * sigma_b) & ~near
+    hb2, wb2 = res.shape[0] // 2, res.shape[1] // 2
+    r2 = res[: 2 * hb2, : 2 * wb2].reshape(hb2, 2, wb2, 2).mean(axis=(1, 3))
+    n2 = near[: 2 * hb2, : 2 * wb2].reshape(hb2, 2, wb2, 2).any(axis=(1, 3))
+    up = lambda a: a.repeat(2, axis=0).repeat(2, axis=1)  # noqa: E731
+    big = np.zeros_like(core)
+    big[: 2 * hb2, : 2 * wb2] = up((np.abs(r2) > FAINT_SIGMA * 0.5 * sigma_b) & ~n2) & ~core[: 2 * hb2, : 2 * wb2]
+    found = res.copy()
+    found[: 2 * hb2, : 2 * wb2][big[: 2 * hb2, : 2 * wb2]] = up(r2)[big[: 2 * hb2, : 2 * wb2]]
+    return (core | big).astype(np.uint8), found
+
+
+def _one_sided_spread(r: np.ndarray) -> float:
+    """The spread (a Gaussian's sigma, from the median absolute deviation) of residuals r
+    (k,) on the cleaner side of their median: a faint part left among them pulls one side."""
+    r = r - np.median(r)
+    lo, hi = -r[r < 0], r[r > 0]
+    sides = [1.4826 * float(np.median(x)) for x in (lo, hi) if x.size]
+    return min(sides) if sides else 0.0
+
+
+def faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Faint | None:
+    """The target's faint parts (module docstring) beyond ``band_px`` of the mask's
+    pixels (the area sums' window and the blur's reach), or None where there are none.
+
+    gray : (h, w) image; levels : ``contour.Levels``; mask : (h, w) uint8, the
+    per-pixel threshold's target. Pixels of a faint part within band_px of the mask are
+    kept where they lie within band_px of the part beyond it (a dark side that meets the
+    lit one), not along the rest of the mask (the lit edges' blurred tails)."""
+    import cv2
+
+    b = FAINT_BLOCK_PX
+    h, w = gray.shape
+    if h < 4 * b or w < 4 * b:
+        return None
+    band = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    near_px = cv2.dilate(mask, band)
+    means, hit = block_means(gray, near_px, b)
+    near = hit > 0
+    hb, wb = means.shape
+    U, V = np.meshgrid(b * np.arange(wb) + 0.5 * (b - 1), b * np.arange(hb) + 0.5 * (b - 1))
+    plane = np.asarray(levels.plane, np.float64)
+    white = max(levels.noise, levels.quantum) / b  # the block means' noise, white
+    sigma_b = white
+    for k in range(FAINT_REFITS + 1):
+        res = means - (plane[0] + plane[1] * U + plane[2] * V)
+        core, found = _core(res, near, sigma_b)
+        if not core.any() or k == FAINT_REFITS:
+            break
+        # space's plane again, without the faint part's blocks (a large one tilts it)
+        free = ~near & ~(cv2.dilate(core, np.ones((3, 3), np.uint8)) > 0)
+        free &= np.abs(res) < FAINT_CLIP * white
+        if free.sum() < FAINT_SPACE_BLOCKS:
+            break
+        A = np.stack([np.ones(free.sum()), U[free], V[free]], axis=1)
+        plane = np.linalg.lstsq(A, means[free], rcond=None)[0]
+        sigma_b = max(white, min(_one_sided_spread(means[free] - A @ plane), FAINT_NOISE_EXCESS * white))
+    core = _components(core, FAINT_MIN_BLOCKS)
+    if not core.any():
+        return None
+    # the pixels: the box-smoothed image beyond half the core's contrast, sign by sign
+    core_px = cv2.resize(core, (wb * b, hb * b), interpolation=cv2.INTER_NEAREST)
+    core_px = np.pad(core_px, ((0, h - hb * b), (0, w - wb * b)))
+    pixels = np.zeros((h, w), np.uint8)
+    contrasts = []
+    darker = False
+    box = FAINT_BOX_PX
+    for sign in (1.0, -1.0):
+        sel = (core > 0) & (sign * found > 0)
+        if not sel.any():
+            continue
+        c = float(np.median(sign * found[sel]))
+        contrasts.append((sign, c))
+        darker |= sign < 0
+        box = max(box, smoothing_box(c, sigma_b * b))
+    u, v = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
+    smooth = cv2.blur(gray.astype(np.float32), (box, box)) - (plane[0] + plane[1] * u[None, :] + plane[2] * v[:, None])
+    for sign, c in contrasts:  # half the contrast, and clear of the smoothed noise
+        pixels |= (sign * smooth > max(0.5 * c, FAINT_PIXEL_SIGMA * sigma_b * b / box)).astype(np.uint8)
+    pixels &= 1 - mask
+    outer = _touching(pixels & (1 - near_px), core_px)
+    if not outer.any():
+        return None
+    pixels = outer | (pixels & near_px & cv2.dilate(outer, band))
+    pixels |= _noise_holes(pixels, mask)
+    noise = max(levels.noise, levels.quantum)
+    return Faint(pixels, darker, float(np.median([c for _, c in contrasts])) / noise, box)
