@@ -40,6 +40,8 @@ RATIOS = {
     "range_over_apex": ("estimate_offset_range_ms", "estimate_1024_ms"),
     "stream_depth_over_apex": ("stream_depth_ms_per_frame", "stream_apex_ms_per_frame"),
     "stream_range_over_apex": ("stream_range_ms_per_frame", "stream_apex_ms_per_frame"),
+    "stream_4096_roi_over_full": ("stream_4096_roi_ms_per_frame", "stream_4096_full_ms_per_frame"),
+    "stream_2048_roi_over_full": ("stream_2048_roi_ms_per_frame", "stream_2048_full_ms_per_frame"),
     "startup_over_numpy": ("startup_s", "python_numpy_startup_s"),
     "silhouette_90k_over_all_faces": ("silhouette_90k_s", "silhouette_90k_all_faces_s"),
     "sweep_speedup": ("sweep_1_workers_s", "sweep_2_workers_s"),
@@ -113,6 +115,26 @@ ROWS = [
     ("frame_alloc_apex_bytes", "  the same for an apex frame", "B", ""),
     ("stream_one_core_apex_ms_per_frame", "the apex stream in a process bound to one core", "ms", ""),
     ("stream_one_core_depth_ms_per_frame", "  the depth stream, same process", "ms", ""),
+    (
+        "stream_4096_full_ms_per_frame",
+        "a 4096 px stream, the target 5 % of the view, every frame whole",
+        "ms",
+        "baseline",
+    ),
+    (
+        "stream_4096_roi_ms_per_frame",
+        "  the same with its region of interest tracked (roi=True), mean",
+        "ms",
+        "goal <= 4 ms",
+    ),
+    ("stream_4096_roi_p50_ms", "  its latency: median", "ms", ""),
+    ("stream_4096_roi_worst_ms", "  worst frame (a full frame)", "ms", ""),
+    ("stream_4096_roi_over_full", "  region of interest / whole frames", "", ""),
+    ("stream_4096_roi_cropped_share", "  share of its frames estimated on a crop", "", ""),
+    ("stream_4096_roi_dF_over_err", "  largest force change against the whole frame's, over its stated error", "", ""),
+    ("stream_2048_full_ms_per_frame", "a 2048 px stream, the same view, every frame whole", "ms", "baseline"),
+    ("stream_2048_roi_ms_per_frame", "  with its region of interest tracked, mean", "ms", ""),
+    ("stream_2048_roi_over_full", "  region of interest / whole frames", "", ""),
     ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
     ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
     ("startup_over_numpy", "  estimate / baseline", "", ""),
@@ -278,6 +300,7 @@ def bench_estimate(th, repeat: int) -> dict:
     out["offset_over_apex"] = ratio(out, "offset_over_apex")
     out["range_over_apex"] = ratio(out, "range_over_apex")
     out.update(bench_rate(th, cam, frames, 100 if repeat < 100 else 1000))
+    out.update(bench_roi(th, quick=repeat < 100))
     out.update(bench_stream(th, cam, frames, 100 if repeat < 100 else 1000, quick=repeat < 100))
     return out
 
@@ -313,13 +336,15 @@ def bench_offset(th, repeat: int) -> dict:
 OFFSET_RANGE_M = 5.0
 
 
-def stream_latencies(frames: list, cam, th, n_frames: int, range_m=None) -> np.ndarray:
-    """``estimate_stream`` over ``n_frames`` frames (``frames`` repeated): each frame's
-    latency, ms (n_frames,), the first frame's included. An error record is an error here."""
+def stream_latencies(frames: list, cam, th, n_frames: int, range_m=None, roi: bool = False, seen=None) -> np.ndarray:
+    """``estimate_stream`` over ``n_frames`` frames (``frames`` repeated; ``roi``: its
+    region of interest tracked): each frame's latency, ms (n_frames,), the first frame's
+    included; ``seen(k, estimate)`` called on each, if given, off the clock. An error
+    record is an error here."""
     from ibs_force.estimator.stream import FrameError, estimate_stream
 
     feed = (frames[k % len(frames)] for k in range(n_frames))
-    it = estimate_stream(feed, cam, thruster=th, range_m=range_m)
+    it = estimate_stream(feed, cam, thruster=th, range_m=range_m, roi=roi)
     ts = np.empty(n_frames)
     for k in range(n_frames):
         t0 = time.perf_counter()
@@ -327,6 +352,8 @@ def stream_latencies(frames: list, cam, th, n_frames: int, range_m=None) -> np.n
         ts[k] = 1e3 * (time.perf_counter() - t0)
         if isinstance(est, FrameError):
             raise RuntimeError(f"bench frame {k}: {est.error}")
+        if seen is not None:
+            seen(k, est)
     return ts
 
 
@@ -378,6 +405,110 @@ def bench_rate(th, cam, frames: list, n_frames: int) -> dict:
     out["frame_alloc_bytes"], out["frame_alloc_kept_bytes"] = frame_allocation([(img_o, depth_o)], cam_o, th)
     out["frame_alloc_apex_bytes"] = frame_allocation(frames, cam, th)[0]
     out.update(one_core_streams(max(10, n_frames // 10)))
+    return out
+
+
+#: the big-sensor streams: cylinder case 9 through a camera of this focal length (px) at
+#: 4096 px covers about 5 % of the view (so it does at 2048 px, the focal length halved);
+#: frame k of ROI_DRAWS noise draws places it k ROI_DRIFT_PX further (then starts over)
+ROI_FX_4096 = 2432.0
+ROI_DRIFT_PX = (2, 1)
+ROI_DRAWS = 4
+
+
+def view_window(target, pose, cam, pad_px: int = 24):
+    """The window of ``cam``'s view that holds the target at ``pose``: its vertices' box
+    with pad_px around, its corner and size even (a window of a 2x smaller view is whole
+    pixels), as an ``estimator.roi.Crop``, and its camera (``roi.crop_camera``): a big
+    frame's target is rendered at the window's size, then placed into the frame."""
+    import cv2
+
+    from ibs_force.estimator import roi
+
+    p_cam = (pose.to_T(target.V_M) - cam.t_T_cam) @ cam.R_T_from_cam
+    uv = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)[0].reshape(-1, 2)
+    x0, y0 = (np.floor(uv.min(axis=0) - pad_px).astype(int) // 2) * 2
+    x1, y1 = -(-np.ceil(uv.max(axis=0) + pad_px).astype(int) // 2) * 2
+    win = roi.Crop(int(x0), int(y0), int(x1 - x0), int(y1 - y0))
+    return win, roi.crop_camera(cam, win)
+
+
+def roi_camera(size: int):
+    """The big-sensor streams' camera at the apex: ``size`` px square, ``ROI_FX_4096``
+    scaled to it."""
+    from ibs_force.estimator.camera import Camera
+
+    c, fx = (size - 1) / 2, ROI_FX_4096 * size / 4096
+    return Camera((size, size), np.array([[fx, 0.0, c], [0.0, fx, c], [0.0, 0.0, 1.0]]))
+
+
+def roi_scene() -> tuple:
+    """The big-sensor streams' target rendered once, through the window of the 4096 px
+    view that holds it (``view_window``): (the window, its layers (h, w, 2)); a 4096 px
+    render would cost 16 times the window's pixels."""
+    from ibs_force.render.images import target_layers
+    from ibs_force.render.targets import study_target
+    from ibs_force.study import get_case
+
+    pose = get_case("cylinder", 9).pose
+    win, win_cam = view_window(study_target("cylinder"), pose, roi_camera(4096))
+    return win, target_layers(study_target("cylinder"), pose, win_cam, supersample=2)
+
+
+def roi_frames(size: int, n_draws: int, scene: tuple) -> list:
+    """``n_draws`` frames of ``roi_camera(size)`` (4096 or 2048 px), real camera (PSF
+    0.6 px, 0.5 % noise): the window's layers of ``roi_scene`` (2x2-averaged for 2048:
+    the same coverage at half the resolution) placed drifting into frames exposed whole
+    through the sensor."""
+    from ibs_force.render.images import box_downsample, expose_layers
+    from ibs_force.render.sensor import Sensor
+
+    win, layers = scene
+    s = 4096 // size
+    layers, x0, y0 = box_downsample(layers, s), win.x0 // s, win.y0 // s
+    h, w = layers.shape[:2]
+    frames = []
+    for k in range(n_draws):
+        full = np.zeros((size, size, 2), np.float32)
+        u, v = x0 + k * ROI_DRIFT_PX[0], y0 + k * ROI_DRIFT_PX[1]
+        full[v : v + h, u : u + w] = layers
+        frames.append(expose_layers(full, Sensor.real_camera(seed=k)))
+    return frames
+
+
+def bench_roi(th, quick: bool = False) -> dict:
+    """Big sensors in a stream (``estimate_stream(roi=True)``): 4096 and 2048 px frames, the
+    target about 5 % of the view (``roi_frames``), every frame whole against the region of
+    interest tracked, in the same run (``roi_stream_figures``)."""
+    out = {}
+    n_full, n_roi = (ROI_DRAWS, 60) if quick else (30, 300)
+    scene = roi_scene()
+    for size in (4096, 2048):
+        out.update(roi_stream_figures(th, roi_camera(size), roi_frames(size, ROI_DRAWS, scene), n_full, n_roi))
+    return out
+
+
+def roi_stream_figures(th, cam, frames: list, n_full: int, n_roi: int) -> dict:
+    """``frames`` of ``cam`` (``roi_frames``) streamed whole (``n_full`` frames) and with
+    the region of interest tracked (``n_roi``): latency per frame (the first frame's and
+    the periodic full frames' included), the share of frames cropped, and the largest force
+    change against the whole frame's estimate of the same image over its stated error."""
+    size = cam.width
+    whole, crops, moved = {}, [], []
+
+    def full_seen(k, est):
+        whole.setdefault(k % len(frames), (est.force_N, est.force_err_N))
+
+    def roi_seen(k, est):
+        F, err = whole[k % len(frames)]
+        crops.append(est.sil.mask.shape != (size, size))
+        moved.append(float(np.max(np.abs(est.force_N - F))) / err)
+
+    out = _latency_keys(f"{size}_full", stream_latencies(frames, cam, th, n_full, seen=full_seen))
+    out.update(_latency_keys(f"{size}_roi", stream_latencies(frames, cam, th, n_roi, roi=True, seen=roi_seen)))
+    out[f"stream_{size}_roi_over_full"] = ratio(out, f"stream_{size}_roi_over_full")
+    out[f"stream_{size}_roi_cropped_share"] = float(np.mean(crops))
+    out[f"stream_{size}_roi_dF_over_err"] = max(moved)
     return out
 
 
