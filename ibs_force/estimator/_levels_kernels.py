@@ -238,15 +238,28 @@ def block_means(gray, mask, b):
     """Means of gray (h, w) over blocks of b x b pixels (block (i, j): rows b i .. b i +
     b - 1, columns b j ..; the last blocks of a side not divisible by b left out), (h // b,
     w // b) float64; and whether each block holds a pixel of mask (h, w) uint8, same shape
-    uint8 (``faint.faint_parts``)."""
+    uint8 (``faint.faint_parts``). Rows are summed column by column first (contiguous)."""
     hb, wb = gray.shape[0] // b, gray.shape[1] // b
-    out = np.zeros((hb, wb))
-    hit = np.zeros((hb, wb), np.uint8)
-    for i in range(hb * b):
-        bi = i // b
-        for j in range(wb * b):
-            bj = j // b
-            out[bi, bj] += gray[i, j]
-            if mask[i, j]:
-                hit[bi, bj] = 1
-    return out / (b * b), hit
+    n = wb * b
+    out = np.empty((hb, wb))
+    hit = np.empty((hb, wb), np.uint8)
+    col = np.empty(n)
+    colm = np.empty(n, np.uint8)
+    for bi in range(hb):
+        col[:] = 0.0
+        colm[:] = 0
+        for i in range(bi * b, bi * b + b):
+            g = gray[i]
+            m = mask[i]
+            for j in range(n):
+                col[j] += g[j]
+                colm[j] |= m[j]
+        for bj in range(wb):
+            acc = 0.0
+            any_m = 0
+            for j in range(bj * b, bj * b + b):
+                acc += col[j]
+                any_m |= colm[j]
+            out[bi, bj] = acc / (b * b)
+            hit[bi, bj] = 1 if any_m else 0
+    return out, hit

@@ -238,6 +238,31 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
 
 
+def levels_of_space(gray: np.ndarray, space: np.ndarray) -> Levels:
+    """``estimate_levels`` with space given: the pixels where ``space`` (h, w) uint8 is 1
+    (a bright background, Earth or stray light, behind a target darker than it: space is
+    then not the darkest thing in view). Its plane and noise from about 64 x 64 samples
+    of them (``_refine_space``), the threshold as ``estimate_levels``'."""
+    h, w = gray.shape
+    step = max(1, min(h, w) // SAMPLES)
+    uu, vv = _sample_grid(h, w, step)
+    z = gray[::step, ::step].astype(np.float64).ravel()
+    sel = space[::step, ::step].ravel() > 0
+    top = float(np.percentile(z, 99.9))
+    lo = float(np.percentile(z, 0.1))
+    quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
+    zs = z[sel]
+    med = float(np.median(zs))
+    noise0 = max(1.4826 * float(np.median(np.abs(zs - med))), quantum)
+    plane, noise = _refine_space(
+        uu[sel], vv[sel], zs, np.array([med, 0.0, 0.0]), noise0, quantum, GLOW_MAX * (top - lo), (w, h)
+    )
+    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
+    bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
+    offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
+    return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
+
+
 @lru_cache(maxsize=4)
 def _sample_grid(h: int, w: int, step: int) -> tuple:
     """(u, v) (k,) float64 of ``estimate_levels``' samples, every step-th pixel of an h x w
@@ -346,7 +371,7 @@ def silhouette(
     levels: Levels,
     psf_sigma_px: float | None = None,
     fine: np.ndarray | None = None,
-    faint: bool = True,
+    faint: bool | str = True,
 ) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
@@ -358,7 +383,8 @@ def silhouette(
     midpoint of its two pixels (to half a pixel: where the force does not depend on the
     outline's position). None: everywhere. ``faint``: look for the target's faint parts
     (``faint.faint_parts``: a dark side, parts darker than space) and join them to the
-    mask, their edges placed to the pixel (``Silhouette.faint_segments``).
+    mask, their edges placed to the pixel (``Silhouette.faint_segments``); "anywhere":
+    also where the threshold finds nothing (a target all darker than a bright space).
     """
     import cv2
 
@@ -372,6 +398,12 @@ def silhouette(
         mask = np.empty((h, w), np.uint8)
         threshold_plane(gray, float(t0), float(tu), float(tv), mask)
     contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    found = None
+    if not contours and faint == "anywhere":  # the target may be all faint: sought everywhere
+        found = faint_parts(gray, levels, mask, HALF_MIN + FAINT_BAND_PX)
+        if found is not None:
+            mask = mask | found.pixels
+            contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels, np.zeros(0, np.uint8))
     bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
@@ -381,11 +413,15 @@ def silhouette(
         fine = _all_fine(fine_blocks_shape(w, h))
     elif fine.shape != fine_blocks_shape(w, h) or fine.dtype != np.uint8:
         raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
-    found = faint_parts(gray, levels, _without_specks(mask, contours), half + FAINT_BAND_PX) if faint else None
-    if found is not None:  # the faint parts join the mask; their edges are placed to the pixel
-        mask = mask | found.pixels
-        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-        bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+    if faint and found is None:
+        solid = _without_specks(mask, contours)
+        box_px = (*bpix.min(axis=0), *bpix.max(axis=0))  # (u0, v0, u1, v1)
+        found = faint_parts(gray, levels, solid, half + FAINT_BAND_PX, box_px)
+        if found is not None:  # the faint parts join the mask
+            mask = mask | found.pixels
+            contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+            bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+    if found is not None:  # their edges are placed to the pixel
         faint_blocks = _faint_blocks(found.pixels, fine.shape)
         fine = fine & (1 - faint_blocks)
     scratch = _SCRATCH.get((h, w))

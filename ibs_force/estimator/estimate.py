@@ -18,7 +18,7 @@ import numpy as np
 from ibs_force.estimator import quality as qual
 from ibs_force.estimator._runtime import SerialOpenCV, keep_freed_memory
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
-from ibs_force.estimator.contour import Silhouette, estimate_levels, on_border, silhouette
+from ibs_force.estimator.contour import Silhouette, estimate_levels, levels_of_space, on_border, silhouette
 from ibs_force.estimator.method3 import edge_sensitivity_sums, force_from_segments, torque_from_force
 from ibs_force.estimator.quality import Quality
 from ibs_force.estimator.thruster import Thruster
@@ -291,7 +291,12 @@ def _estimate_force(gray, full, cam: Camera, th: Thruster, com_T, threshold, cut
     at_apex = depth_m is None and range_m is None
     levels = estimate_levels(gray, threshold)
     t1 = time.perf_counter()
-    sil = silhouette(gray, levels, fine=_fine_blocks(cam, th) if cut and at_apex else None)
+    fine = _fine_blocks(cam, th) if cut and at_apex else None
+    sil = silhouette(gray, levels, fine=fine)
+    inverted = threshold is None and qual.looks_inverted(sil.mask)
+    if inverted:  # what was taken as space is darker parts of the target: space is the border's level
+        levels = levels_of_space(gray, sil.mask)
+        sil = silhouette(gray, levels, fine=fine, faint="anywhere")
     t2 = time.perf_counter()
     q = Quality(
         psf_sigma_px=sil.psf_sigma_px,
@@ -300,6 +305,8 @@ def _estimate_force(gray, full, cam: Camera, th: Thruster, com_T, threshold, cut
         noise=levels.noise / full,
         full_scale=full,
     )
+    if inverted:
+        qual.bright_space(q, levels.background / full)
     edges = _has_edges(gray, levels, sil, full)
     if edges:
         pr = _outline_force(cam, th, sil, cut, depth_m, range_m)
@@ -358,8 +365,7 @@ def _outline_force(cam: Camera, th: Thruster, sil: Silhouette, cut: bool, depth_
     or the range (``_segments_to_f_plane``)."""
     if depth_m is None and range_m is None:
         F, sums, border, V_f, t_proj = _apex_outline(cam, th, sil, cut)
-        needed = cam.intrinsics_cov is not None or sil.faint is not None  # the segments, for their errors
-        xy_P, xy_Q = (V_f[sil.ends[:, 0]], V_f[sil.ends[:, 1]]) if needed else (None, None)
+        xy_P, xy_Q = V_f[sil.ends[:, 0]], V_f[sil.ends[:, 1]]  # the segments, for their errors
         return _Projected(F, sums, border, xy_P, xy_Q, None, t_proj, time.perf_counter())
     xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
     t_proj = time.perf_counter()
@@ -386,6 +392,7 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
         qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
         if sil.faint is not None:
             qual.faint_parts(sil, _faint_sum_g(sil, pr, th, cut), pr.F, q, th, cut)
+        qual.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
 

@@ -41,6 +41,15 @@ FAINT_CLIP = 10.0
 #: space's plane is refitted without the faint parts' blocks at most this many times
 FAINT_REFITS = 3
 FAINT_NOISE_EXCESS = 2.0
+#: a faint part has an edge: its level falls across its outline by at least this share
+#: (on bands this wide, px, and at least this many pixels outside: ``_with_edges``)
+FAINT_EDGE_STEP = 0.5
+FAINT_EDGE_BAND_PX = 3
+FAINT_EDGE_MIN_PX = 32
+#: faint parts are sought within this share of the target's size around it (at least
+#: FAINT_REACH_MIN_PX): a dark side, a fragment beside the lit ones
+FAINT_REACH = 2.0
+FAINT_REACH_MIN_PX = 128
 #: holes of a faint part smaller than this (px) are its noise (``_noise_holes``)
 FAINT_HOLE_PX = FAINT_BLOCK_PX**2
 #: the blocks of space the block means' noise is measured on: at least this many, else
@@ -95,6 +104,34 @@ def _touching(binary: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     return keep[labels]
 
 
+def _with_edges(parts: np.ndarray, resid: np.ndarray, near_px: np.ndarray) -> np.ndarray:
+    """parts (h, w) uint8 less its 8-connected components without an edge: where the
+    residual from space resid (h, w) falls across their outline (beyond near_px, the
+    mask's surroundings) by less than FAINT_EDGE_STEP of its level inside it, they are a
+    glow that space's plane does not follow (a kink, a curve), not a body's faint side.
+    Judged on bands of FAINT_EDGE_BAND_PX inside and outside; a component with fewer
+    than FAINT_EDGE_MIN_PX outside (along the mask, the image's border) is kept."""
+    import cv2
+
+    n, labels = cv2.connectedComponents(parts, connectivity=8)
+    if n < 2:
+        return parts
+    k = np.ones((2 * FAINT_EDGE_BAND_PX + 1,) * 2, np.uint8)
+    inside = (parts > 0) & (cv2.erode(parts, k, borderValue=1) == 0)
+    grown = cv2.dilate(labels.astype(np.float32), k)  # a label of a component next door
+    outside = (parts == 0) & (near_px == 0) & (grown > 0)
+
+    def mean(sel, lab):
+        count = np.bincount(lab, minlength=n)
+        return np.bincount(lab, resid[sel], minlength=n) / np.maximum(count, 1), count
+
+    m_in, _ = mean(inside, labels[inside])
+    m_out, n_out = mean(outside, grown[outside].astype(np.int64))
+    keep = (np.abs(m_in - m_out) >= FAINT_EDGE_STEP * np.abs(m_in)) | (n_out < FAINT_EDGE_MIN_PX)
+    keep[0] = False
+    return keep[labels].astype(np.uint8)
+
+
 def _noise_holes(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """(h, w) uint8: the holes of the target (pixels or mask, (h, w) uint8) smaller than
     FAINT_HOLE_PX that meet a faint part's pixels: the smoothed image's noise about the
@@ -136,24 +173,58 @@ def _one_sided_spread(r: np.ndarray) -> float:
     return min(sides) if sides else 0.0
 
 
-def faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Faint | None:
+def faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int, box_px=None) -> Faint | None:
     """The target's faint parts (module docstring) beyond ``band_px`` of the mask's
     pixels (the area sums' window and the blur's reach), or None where there are none.
+    ``box_px``: (u0, v0, u1, v1) the mask's bounding box, pixels, inclusive: the parts are
+    sought within FAINT_REACH of its size around it (at least FAINT_REACH_MIN_PX), on
+    the blocks of that region alone; None: the whole image.
 
     gray : (h, w) image; levels : ``contour.Levels``; mask : (h, w) uint8, the
     per-pixel threshold's target. Pixels of a faint part within band_px of the mask are
     kept where they lie within band_px of the part beyond it (a dark side that meets the
     lit one), not along the rest of the mask (the lit edges' blurred tails)."""
+    if box_px is not None:
+        return _faint_near(gray, levels, mask, band_px, box_px)
+    return _faint_parts(gray, levels, mask, band_px)
+
+
+def _faint_near(gray, levels, mask, band_px: int, box_px) -> Faint | None:
+    """``faint_parts`` on the region around ``box_px``, pasted into the image."""
+    import dataclasses
+
+    h, w = gray.shape
+    u0, v0, u1, v1 = (int(x) for x in box_px)
+    reach = max(FAINT_REACH_MIN_PX, int(FAINT_REACH * max(u1 - u0, v1 - v0)))
+    b = FAINT_BLOCK_PX
+    x0, y0 = max(0, (u0 - reach) // b * b), max(0, (v0 - reach) // b * b)
+    x1, y1 = min(w, u1 + reach + 1), min(h, v1 + reach + 1)
+    if x0 == 0 and y0 == 0 and x1 == w and y1 == h:
+        return _faint_parts(gray, levels, mask, band_px)
+    cu, cv = levels.centre
+    local = dataclasses.replace(levels, centre=(cu - x0, cv - y0))  # the same plane, in the region's pixels
+    found = _faint_parts(gray[y0:y1, x0:x1], local, mask[y0:y1, x0:x1], band_px)
+    if found is None:
+        return None
+    p = found.pixels
+    if (x0 > 0 and p[:, 0].any()) or (y0 > 0 and p[0].any()) or (x1 < w and p[:, -1].any()) or (y1 < h and p[-1].any()):
+        return _faint_parts(gray, levels, mask, band_px)  # a part reaches beyond the region: the whole image
+    pixels = np.zeros((h, w), np.uint8)
+    pixels[y0:y1, x0:x1] = found.pixels
+    return dataclasses.replace(found, pixels=pixels)
+
+
+def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Faint | None:
+    """``faint_parts`` over the whole of gray."""
     import cv2
 
     b = FAINT_BLOCK_PX
     h, w = gray.shape
     if h < 4 * b or w < 4 * b:
         return None
-    band = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
-    near_px = cv2.dilate(mask, band)
-    means, hit = block_means(gray, near_px, b)
-    near = hit > 0
+    means, hit = block_means(gray, mask, b)
+    reach = max(1, -(-(band_px - 1) // b))  # blocks clear of these hold no pixel within band_px of the mask
+    near = cv2.dilate(hit, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)) > 0
     hb, wb = means.shape
     U, V = np.meshgrid(b * np.arange(wb) + 0.5 * (b - 1), b * np.arange(hb) + 0.5 * (b - 1))
     plane = np.asarray(levels.plane, np.float64)
@@ -176,6 +247,8 @@ def faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fai
     if not core.any():
         return None
     # the pixels: the box-smoothed image beyond half the core's contrast, sign by sign
+    band = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    near_px = cv2.dilate(mask, band)
     core_px = cv2.resize(core, (wb * b, hb * b), interpolation=cv2.INTER_NEAREST)
     core_px = np.pad(core_px, ((0, h - hb * b), (0, w - wb * b)))
     pixels = np.zeros((h, w), np.uint8)
@@ -191,11 +264,12 @@ def faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fai
         darker |= sign < 0
         box = max(box, smoothing_box(c, sigma_b * b))
     u, v = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
-    smooth = cv2.blur(gray.astype(np.float32), (box, box)) - (plane[0] + plane[1] * u[None, :] + plane[2] * v[:, None])
+    resid = gray.astype(np.float32) - (plane[0] + plane[1] * u[None, :] + plane[2] * v[:, None])
+    smooth = cv2.blur(resid, (box, box))
     for sign, c in contrasts:  # half the contrast, and clear of the smoothed noise
         pixels |= (sign * smooth > max(0.5 * c, FAINT_PIXEL_SIGMA * sigma_b * b / box)).astype(np.uint8)
     pixels &= 1 - mask
-    outer = _touching(pixels & (1 - near_px), core_px)
+    outer = _with_edges(_touching(pixels & (1 - near_px), core_px), resid, near_px)
     if not outer.any():
         return None
     pixels = outer | (pixels & near_px & cv2.dilate(outer, band))

@@ -43,6 +43,10 @@ INVERTED_BORDER = 0.5  # the target covers more than this share of the border ..
 INVERTED_SPACE = 0.1  # ... and space is brighter than this share of full scale, and what is
 # taken as space is the more convex of the two (its largest blob's solidity): inverted?
 INVERTED_SOLIDITY = 0.05  # ... by more than this
+#: what is taken as target covers more than this share of the image's border: space is
+#: brighter than parts of the target (``looks_inverted``), segmented again
+INVERTED_SURROUND = 0.9
+INVERTED_SPECK_PX = 16  # ... and what is taken as space reaches it in specks of fewer pixels only
 #: a camera away from the apex: the outline's vertices without depth fit, share beyond
 #: which a warning says so; share of |F| beyond which depth-dependent corrections get one
 UNFITTED_WARN = 0.05
@@ -110,6 +114,10 @@ class Quality:
         Its part from the camera file's calibration uncertainty (``intrinsics_cov``, or
         ``K_std`` and ``dist_std``), propagated through the estimator, N; None when the
         camera file states no uncertainty (then the error does not include it).
+    force_interval_N : ndarray, shape (2, 3), or None
+        Where the outline may not be the body's edge (``dark_side``): the lowest and the
+        highest value of each force component, N, frame T, a hidden part beyond it could
+        give (``estimator.terminator``); None where the whole outline is seen.
     flag_details : list of Flag
         What was found wrong, one record each, in the order found.
     flags : list of str
@@ -134,6 +142,7 @@ class Quality:
     force_err_N: float = 0.0
     depth_err_N: float = 0.0
     force_err_calib_N: float | None = None
+    force_interval_N: np.ndarray | None = None
     flag_details: list = field(default_factory=list)
 
     @property
@@ -166,6 +175,7 @@ class Quality:
         }
         d["contrast_sigma"] = None if not np.isfinite(self.contrast_sigma) else float(self.contrast_sigma)
         d["dilation_0.01px_N"] = self.dilation_N.tolist()
+        d["force_interval_N"] = None if self.force_interval_N is None else self.force_interval_N.tolist()
         d["flags"] = self.flags
         d["flag_details"] = [f.to_dict() for f in self.flag_details]
         return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}
@@ -289,6 +299,36 @@ def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thr
     )
 
 
+def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """Weak edges (``estimator.terminator``): where the outline may not be the body's
+    edge, the force interval a hidden part beyond them could span
+    (``Quality.force_interval_N``), half its width added to ``force_err_N``, and the flag.
+    xy_P, xy_Q (n, 2): the segments on the f-plane, metres."""
+    from ibs_force.estimator import terminator
+
+    weak, _ = terminator.weak_edges(gray, sil)
+    d = sil.Q_px - sil.P_px
+    L_px = np.hypot(d[:, 0], d[:, 1])
+    if not weak.any() or L_px[weak].sum() < terminator.TERMINATOR_MIN_SHARE * L_px.sum():
+        return
+    width = terminator.mean_width_px(sil)
+    scale = th.f * th.tan_a0
+    sum_g = edge_sensitivity_sums(
+        th, xy_P[weak] / scale, xy_Q[weak] / scale, L_px[weak], np.zeros(int(weak.sum()), bool), cut
+    )[0]
+    dF = width * sum_g  # the weak edges moved out by the width
+    q.force_interval_N = np.stack([np.minimum(F, F + dF), np.maximum(F, F + dF)])
+    q.force_err_N = float(q.force_err_N + 0.5 * np.max(np.abs(dF)))
+    share = float(np.max(np.abs(dF)) / force_scale(F, th, cut))
+    q.flag(
+        "dark_side",
+        f"the target's shading falls to space's level along {100 * L_px[weak].sum() / L_px.sum():.0f} % of its "
+        f"outline (a terminator): the body may go on in the dark; a hidden part as wide as the visible one "
+        f"({width:.1f} px) would move the force by up to {100 * share:.2f} % of |F| (force_interval_N)",
+        share,
+    )
+
+
 def _target_levels(gray, sil: Silhouette, q: Quality):
     """The target's level on every TARGET_STEP-th pixel of its mask: fills in
     ``contrast_sigma`` and ``saturated``; returns the contrast (image units) and the
@@ -339,6 +379,38 @@ def _flag_image(q: Quality, sil: Silhouette, border_share: float) -> None:
         )
 
 
+def looks_inverted(mask: np.ndarray) -> bool:
+    """True if what the mask (h, w) uint8 takes as target covers more than
+    INVERTED_SURROUND of the image's border and what it takes as space lies within it,
+    reaching the border in specks of noise at most: space behind the target is brighter
+    than parts of it, and those were taken as space (or the target fills the view around
+    a dark hole: ``bright_space`` says so)."""
+    border = np.concatenate([mask[0], mask[-1], mask[1:-1, 0], mask[1:-1, -1]])
+    if float(border.mean()) <= INVERTED_SURROUND:
+        return False
+    import cv2
+
+    # what is taken as space reaches the border in specks of noise at most (a target that
+    # fills the view leaves space in its corners), and lies within
+    n, labels, stats, _ = cv2.connectedComponentsWithStats((1 - mask).astype(np.uint8), connectivity=8)
+    edge = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    edge = edge[(edge > 0)]
+    if np.any(stats[edge, cv2.CC_STAT_AREA] >= INVERTED_SPECK_PX):
+        return False
+    return bool(n > 1 and stats[1:, cv2.CC_STAT_AREA].max() >= INVERTED_SPECK_PX)
+
+
+def bright_space(q: Quality, level_share: float) -> None:
+    """The flag of a segmentation redone with space at the image border's level
+    (``looks_inverted`` held for the first)."""
+    q.flag(
+        "bright_space",
+        f"space is brighter than parts of the target ({100 * level_share:.1f} % of full scale at the image's "
+        "border): those parts are taken as darker than space; if the target instead fills the view around a "
+        "dark hole, the force is wrong",
+    )
+
+
 def _solidity(mask: np.ndarray) -> float:
     """Pixels over convex-hull area of the largest blob of a 0/1 mask, holes counted out
     (1 for none): a target is mostly convex, space around it is not."""
@@ -364,25 +436,33 @@ def diagnose_lift(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool) 
     L_n = np.linalg.norm(Q_n - P_n, axis=1)
     fb = np.zeros(len(P_n), bool)
 
-    def sums(shift_f):  # sum g shift and sum (g shift)^2 over the segments, shift (n,) f-plane metres
+    def per_shift(shift_f):  # each segment's length in units of its shift (n,), f-plane metres
         shift_n = shift_f / scale
-        L = np.where(shift_n > 0, L_n / np.where(shift_n > 0, shift_n, 1.0), np.inf)
-        sg, sg2, _ = edge_sensitivity_sums(th, P_n, Q_n, L, fb, cut)
+        return np.where(shift_n > 0, L_n / np.where(shift_n > 0, shift_n, 1.0), np.inf)
+
+    def sums(shift_f):  # sum g shift and sum (g shift)^2 over the segments, shift (n,) f-plane metres
+        sg, sg2, _ = edge_sensitivity_sums(th, P_n, Q_n, per_shift(shift_f), fb, cut)
         return sg, sg2
 
     if outline.mode == "depth":
         err = _depth_error(outline, F, q, cam, th, cut, normF, sums)
     else:
-        from ibs_force.estimator.offset import range_variants
+        from ibs_force.estimator.offset import RANGE_BOUND_SIGMAS, range_segment_shifts, range_variants
 
-        dev = [np.abs(force_from_segments(th, a, b, cut=cut) - F) for a, b in range_variants(cam, th.f, outline)]
-        err = np.max(dev[:-1], axis=0) + dev[-1] if len(dev) > 1 else dev[-1]
+        variants = range_variants(cam, th.f, outline)
+        dev = [np.abs(force_from_segments(th, a, b, cut=cut) - F) for a, b in variants]
+        uniform = np.max(dev[:-1], axis=0) if len(dev) > 1 else np.zeros(3)
+        # each part of the outline at its own depth: every segment at its worst, sum |g shift|
+        _, _, worst = edge_sensitivity_sums(
+            th, P_n, Q_n, per_shift(range_segment_shifts(outline, variants[:-1])), ~fb, cut
+        )
+        err = np.maximum(uniform, worst / RANGE_BOUND_SIGMAS) + dev[-1]
         share = float(np.max(err)) / normF
         q.flag(
             "range_only",
             f"range only: the outline is taken on the plane {outline.range_m:g} m ahead of the camera; "
-            f"with its depth unknown by +-{outline.spread_m:.2g} m (and rims that may slide) the force "
-            f"is uncertain by {100 * share:.2f} % of |F|",
+            f"with its depth unknown by +-{outline.spread_m:.2g} m (the whole outline's, or each part's on its "
+            f"own) and rims that may slide, the force is uncertain by {100 * share:.2f} % of |F|",
             share,
         )
     q.depth_err_N = float(np.max(err))

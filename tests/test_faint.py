@@ -1,0 +1,102 @@
+"""Faint parts (``estimator.faint``): a dark side a few noise deviations above space, and
+faces darker than a bright background, kept in the silhouette; a glow space's plane does
+not follow, and plain noise, not taken for one.
+
+Each scene goes through the sensor model (blur, read noise, stray light, bits); the
+truth is method 1 on the mesh. The figure of merit is the error with the faint parts
+against the error without them (the per-pixel mask alone, ``faint_parts`` switched off),
+and the true error against the stated one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyrender")
+
+from ibs_force.estimator import contour  # noqa: E402
+from ibs_force.estimator.estimate import estimate  # noqa: E402
+from ibs_force.estimator.thruster import Thruster  # noqa: E402
+from ibs_force.honesty.scenes import Part, build_target  # noqa: E402
+from ibs_force.render.images import Lighting, render_target  # noqa: E402
+from ibs_force.render.sensor import Sensor  # noqa: E402
+from ibs_force.render.targets import method1  # noqa: E402
+from ibs_force.study import Pose, abs_error, rel_error, validation_camera  # noqa: E402
+
+TH = Thruster()
+SIZE = 512
+#: the honesty standard: the true error within 3x the stated 1-sigma
+WITHIN = 3.0
+
+
+def _target(kind: str, extents_m: tuple):
+    return build_target([Part(kind, extents_m, (0.0, 0.0, 0.0), tuple(map(tuple, np.eye(3))))], kind)
+
+
+def _run(target, pose, lighting, sensor, monkeypatch=None):
+    cam = validation_camera(SIZE, TH.alpha0_deg)
+    img = render_target(target, pose, cam, supersample=4, lighting=lighting, sensor=sensor)
+    if monkeypatch is not None:
+        monkeypatch.setattr(contour, "faint_parts", lambda *a, **k: None)
+    return estimate(img, cam, thruster=TH)
+
+
+def _errors(target, pose, lighting, sensor, monkeypatch):
+    ref = method1(TH, target, pose).force_N
+    est = _run(target, pose, lighting, sensor)
+    with monkeypatch.context() as m:
+        without = _run(target, pose, lighting, sensor, m)
+    return est, rel_error(est.force_N, ref, TH), rel_error(without.force_N, ref, TH), abs_error(est.force_N, ref)
+
+
+# a cylinder lit across the line of sight: half of it in the dark, at 5 % ambient of a
+# level 0.8 (0.04 of full scale) under read noise 0.01: 4 noise deviations, below the
+# per-pixel threshold's 6
+CYLINDER = (_target("cylinder", (0.35, 1.1)), Pose((0.1, -0.05, 7.0), (20.0, 70.0, 10.0)))
+SIDE_SUN = Lighting("sun", 0.8, (1.0, 0.1, 0.15), 0.05)
+
+
+def test_a_dark_side_at_four_noise_deviations_is_kept(monkeypatch):
+    target, pose = CYLINDER
+    sensor = Sensor(psf_sigma_px=0.6, noise=0.01, black_level=0.03, bits=12, seed=3)
+    est, err, err_without, err_N = _errors(target, pose, SIDE_SUN, sensor, monkeypatch)
+    assert err_without > 0.05  # the dark side carries a large share: the test can fail
+    assert err < 0.1 * err_without
+    assert err_N <= WITHIN * est.force_err_N
+    flag = {f.name: f for f in est.quality.flag_details}["faint_parts"]
+    assert "dark side" in flag.message and err <= flag.share
+
+
+def test_faces_darker_than_a_bright_background_are_kept(monkeypatch):
+    target = _target("box", (0.9, 0.6, 0.5))
+    pose = Pose((-0.1, 0.1, 7.5), (30.0, 40.0, 15.0))
+    # the dark faces at 0.05 x 0.7 of full scale, space at 0.10 behind them
+    sensor = Sensor(psf_sigma_px=0.6, noise=0.008, background=0.10, bits=12, seed=5)
+    est, err, err_without, err_N = _errors(
+        target, pose, Lighting("sun", 0.7, (0.3, -1.0, 0.2), 0.05), sensor, monkeypatch
+    )
+    assert err_without > 0.05
+    assert err < 0.1 * err_without
+    assert err_N <= WITHIN * est.force_err_N
+    flag = {f.name: f for f in est.quality.flag_details}["faint_parts"]
+    assert "darker than space" in flag.message
+
+
+def test_a_glow_space_s_plane_does_not_follow_is_not_a_part():
+    """Stray light clipped at the black level across the frame: a kink, not a plane. Its
+    bright half has no edge: it is not joined to the target."""
+    target, pose = CYLINDER
+    sensor = Sensor(psf_sigma_px=0.6, noise=0.002, background=0.0, gradient=0.03, gradient_deg=40.0, bits=16, seed=2)
+    est = _run(target, pose, Lighting("uniform", 0.8), sensor)
+    assert est.sil.faint is None
+    assert "faint_parts" not in est.quality.flags
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_noise_alone_makes_no_faint_part(seed):
+    """A uniformly lit target under read noise and stray light: nothing faint to find
+    (false alarms of the block means: about 6e-7 per block)."""
+    target, pose = CYLINDER
+    sensor = Sensor(psf_sigma_px=0.8, noise=0.02, background=0.05, bits=8, seed=seed)
+    est = _run(target, pose, Lighting("uniform", 0.6), sensor)
+    assert est.sil.faint is None
