@@ -100,3 +100,18 @@ def test_noise_alone_makes_no_faint_part(seed):
     sensor = Sensor(psf_sigma_px=0.8, noise=0.02, background=0.05, bits=8, seed=seed)
     est = _run(target, pose, Lighting("uniform", 0.6), sensor)
     assert est.sil.faint is None
+
+
+@pytest.mark.parametrize("sun_dir_T", [(1.0, 0.1, 0.15), (0.0, 1.0, 0.2)])
+def test_an_unseen_dark_side_is_flagged_with_an_interval(sun_dir_T):
+    """No ambient light and black space: the dark half of the cylinder cannot be seen at
+    all. The answer is not confident: flagged ``dark_side``, and its interval starts at
+    the visible force, below the truth's z component (hidden parts only add to it)."""
+    target, pose = CYLINDER
+    ref = method1(TH, target, pose).force_N
+    est = _run(target, pose, Lighting("sun", 0.8, sun_dir_T, 0.0), Sensor.real_camera(seed=1))
+    assert rel_error(est.force_N, ref, TH) > 0.05  # a large miss: what the flag is for
+    assert "dark_side" in est.quality.flags
+    lo, hi = est.quality.force_interval_N
+    assert lo[2] == pytest.approx(est.force_N[2]) and lo[2] < ref[2] and hi[2] > lo[2]
+    assert est.to_dict()["quality"]["force_interval_N"] == est.quality.force_interval_N.tolist()
