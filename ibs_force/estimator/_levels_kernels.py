@@ -234,21 +234,23 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
 
 
 @njit(cache=True, error_model="numpy")
-def block_means(gray, mask, b):
-    """Means of gray (h, w) over blocks of b x b pixels (block (i, j): rows b i .. b i +
-    b - 1, columns b j ..; the last blocks of a side not divisible by b left out), (h // b,
-    w // b) float64; and whether each block holds a pixel of mask (h, w) uint8, same shape
-    uint8 (``faint.faint_parts``). Rows are summed column by column first (contiguous)."""
+def block_means(gray, mask, b, row_step):
+    """Means of gray (h, w) over blocks of b x b pixels, read on every row_step-th row
+    (block (i, j): rows b i, b i + row_step, .. < b i + b, columns b j .. b j + b - 1; the
+    last blocks of a side not divisible by b left out), (h // b, w // b) float64; and
+    whether each block holds a pixel of mask (h, w) uint8 on those rows, same shape uint8
+    (``faint.faint_parts``). Rows are summed column by column first (contiguous)."""
     hb, wb = gray.shape[0] // b, gray.shape[1] // b
     n = wb * b
     out = np.empty((hb, wb))
     hit = np.empty((hb, wb), np.uint8)
     col = np.empty(n)
     colm = np.empty(n, np.uint8)
+    rows = (b + row_step - 1) // row_step
     for bi in range(hb):
         col[:] = 0.0
         colm[:] = 0
-        for i in range(bi * b, bi * b + b):
+        for i in range(bi * b, bi * b + b, row_step):
             g = gray[i]
             m = mask[i]
             for j in range(n):
@@ -260,6 +262,6 @@ def block_means(gray, mask, b):
             for j in range(bj * b, bj * b + b):
                 acc += col[j]
                 any_m |= colm[j]
-            out[bi, bj] = acc / (b * b)
+            out[bi, bj] = acc / (rows * b)
             hit[bi, bj] = 1 if any_m else 0
     return out, hit

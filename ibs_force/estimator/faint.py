@@ -23,6 +23,9 @@ from ibs_force.estimator._levels_kernels import block_means
 #: side of the blocks (px) the faint parts are found on: their means' noise is the pixels'
 #: over FAINT_BLOCK_PX
 FAINT_BLOCK_PX = 8
+#: the block means read every FAINT_ROW_STEP-th row (half the memory read; their noise
+#: the pixels' over sqrt(FAINT_BLOCK_PX^2 / FAINT_ROW_STEP))
+FAINT_ROW_STEP = 2
 #: side of the box (px) the faint parts' pixels are smoothed over: at least FAINT_BOX_PX,
 #: wide enough for half the part's contrast to stand FAINT_PIXEL_SIGMA of the smoothed
 #: noise, at most FAINT_BOX_MAX
@@ -222,13 +225,15 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
     h, w = gray.shape
     if h < 4 * b or w < 4 * b:
         return None
-    means, hit = block_means(gray, mask, b)
+    means, hit = block_means(gray, mask, b, FAINT_ROW_STEP)
     reach = max(1, -(-(band_px - 1) // b))  # blocks clear of these hold no pixel within band_px of the mask
     near = cv2.dilate(hit, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)) > 0
     hb, wb = means.shape
-    U, V = np.meshgrid(b * np.arange(wb) + 0.5 * (b - 1), b * np.arange(hb) + 0.5 * (b - 1))
+    U = np.broadcast_to(b * np.arange(wb) + 0.5 * (b - 1), (hb, wb))  # the blocks' centres, px
+    V = np.broadcast_to((b * np.arange(hb) + 0.5 * (b - 1))[:, None], (hb, wb))
     plane = np.asarray(levels.plane, np.float64)
-    white = max(levels.noise, levels.quantum) / b  # the block means' noise, white
+    per_block = np.sqrt(b * b / FAINT_ROW_STEP)  # pixels' noise over the block means'
+    white = max(levels.noise, levels.quantum) / per_block  # the block means' noise, white
     sigma_b = white
     for k in range(FAINT_REFITS + 1):
         res = means - (plane[0] + plane[1] * U + plane[2] * V)
@@ -262,12 +267,12 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
         c = float(np.median(sign * found[sel]))
         contrasts.append((sign, c))
         darker |= sign < 0
-        box = max(box, smoothing_box(c, sigma_b * b))
+        box = max(box, smoothing_box(c, sigma_b * per_block))
     u, v = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
     resid = gray.astype(np.float32) - (plane[0] + plane[1] * u[None, :] + plane[2] * v[:, None])
     smooth = cv2.blur(resid, (box, box))
     for sign, c in contrasts:  # half the contrast, and clear of the smoothed noise
-        pixels |= (sign * smooth > max(0.5 * c, FAINT_PIXEL_SIGMA * sigma_b * b / box)).astype(np.uint8)
+        pixels |= (sign * smooth > max(0.5 * c, FAINT_PIXEL_SIGMA * sigma_b * per_block / box)).astype(np.uint8)
     pixels &= 1 - mask
     outer = _with_edges(_touching(pixels & (1 - near_px), core_px), resid, near_px)
     if not outer.any():

@@ -20,6 +20,10 @@ import numpy as np
 #: bright level (TERMINATOR_BRIGHT percentile of its pixels) above space
 TERMINATOR_SHARE = 0.2
 TERMINATOR_BRIGHT = 90.0
+#: the target's levels are read on about SAMPLES of its pixels; where even its
+#: TERMINATOR_DIM-th percentile stands above the weak level, no edge is looked at
+SAMPLES = 16384
+TERMINATOR_DIM = 1.0
 #: weak edges matter where they hold at least this share of the outline's length
 TERMINATOR_MIN_SHARE = 0.02
 
@@ -60,10 +64,14 @@ def weak_edges(gray: np.ndarray, sil) -> tuple[np.ndarray, float]:
     """(n,) bool, the weak edges (module docstring), and the target's bright level above
     space (image units)."""
     lv = sil.levels
-    sample = gray[sil.mask > 0]
+    none = np.zeros(len(sil.P_px), bool)
+    step = max(1, int(np.sqrt(gray.size / SAMPLES)))
+    sample = gray[::step, ::step][sil.mask[::step, ::step] > 0]
     if sample.size == 0:
-        return np.zeros(len(sil.P_px), bool), 0.0
-    bright = float(np.percentile(sample[:: max(1, sample.size // 4096)], TERMINATOR_BRIGHT)) - lv.background
+        return none, 0.0
+    dim, bright = np.percentile(sample, [TERMINATOR_DIM, TERMINATOR_BRIGHT]) - lv.background
+    if dim >= TERMINATOR_SHARE * bright:  # evenly lit: no edge can be weak
+        return none, float(bright)
     level = target_side_levels(gray, sil, sil.half + 1.0)
     weak = level < TERMINATOR_SHARE * bright  # (NaN: not weak)
     if sil.faint_segments is not None:
