@@ -179,10 +179,12 @@ def camera_words(args, plan: Plan) -> str:
 
 def cmd_honesty(args) -> int:
     """``validate --honesty N``: N random scenes of ``--seed`` (``ibs_force.honesty``), how the
-    stated error holds over them: a summary, ``--json``, ``--plot`` and ``--report``."""
+    stated error holds over them: a summary, ``--json``, ``--plot`` and ``--report``. With
+    ``--range-only``: N scenes whose camera is away from the apex, each given one range."""
     from ibs_force.cli.common import SEED_MAX, _check_int, thruster_from_args
     from ibs_force.cli.console import progress
-    from ibs_force.honesty.report import confident_wrong, honesty_page, honesty_png, reproducer, summarize
+    from ibs_force.honesty.page import honesty_page, honesty_png
+    from ibs_force.honesty.report import confident_wrong, reproducer, summarize
     from ibs_force.honesty.run import run_honesty
     from ibs_force.outputs import check_output_paths, write_all
 
@@ -191,12 +193,14 @@ def cmd_honesty(args) -> int:
     _check_int(args.supersample, 1, 8, "--supersample")
     if not 64 <= args.size <= 4096:
         raise UserError("--size must lie between 64 and 4096 pixels")
-    if args.camera_offset is not None or args.range_only:
-        raise UserError("--honesty draws each scene's camera itself: drop --camera-offset and --range-only")
+    if args.camera_offset is not None:
+        raise UserError("--honesty draws each scene's camera itself: drop --camera-offset")
     th = thruster_from_args(args)
     check_output_paths((("--plot", args.plot), ("--report", args.report)))
     with progress("random scenes", args.honesty) as tick:
-        rows = run_honesty(args.honesty, args.seed, th, args.size, args.supersample, progress=tick)
+        rows = run_honesty(
+            args.honesty, args.seed, th, args.size, args.supersample, progress=tick, range_only=args.range_only
+        )
     summary = summarize(rows)
     outputs = {}
     if args.plot is not None:
@@ -204,7 +208,9 @@ def cmd_honesty(args) -> int:
     if args.report is not None:
         from ibs_force.cli.stamp import provenance
 
-        title = f"{args.honesty} scenes of seed {args.seed}, {args.size} x {args.size} px"
+        title = f"{args.honesty} scenes of seed {args.seed}, {args.size} x {args.size} px" + (
+            ", each camera away from the apex given one range" if args.range_only else ""
+        )
         outputs[args.report] = honesty_page(provenance(args.argv), title, summary, rows, args.supersample).encode()
     write_all(outputs)
     wrong = [{"index": r["index"], "reproducer": reproducer(r, args.supersample)} for r in confident_wrong(rows)]
@@ -216,23 +222,28 @@ def cmd_honesty(args) -> int:
 
 
 def print_honesty(args, summary: dict, wrong: list) -> None:
-    """The honesty run's summary for a person."""
+    """The honesty run's summary for a person: the goals (``honesty.page.goal_rows``), the
+    confident wrong answers' reproducers and how often each flag fired."""
     from ibs_force.cli.console import console
+    from ibs_force.honesty.page import goal_rows
 
     con, s = console(), summary
-    within = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["within"].items())
-    con.print(f"{s['scenes']} scenes of seed {args.seed} at {args.size} px, {s['failed']} refused by the estimator")
-    con.print(f"true error within the stated 1-sigma times: {within}")
-    con.print(f"median true / stated: {s['median_ratio']:.3g}; flagged: {100 * s['flagged_share']:.1f} %")
+    within = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["within"].items() if v is not None)
+    how = ", cameras away from the apex given one range" if args.range_only else ""
     con.print(
-        f"confident wrong (> 3x stated, no flag): {s['confident_wrong']} against method 1, "
-        f"{s['confident_wrong_silhouette']} against exact method 3 on the mesh's projection"
+        f"{s['scenes']} scenes of seed {args.seed} at {args.size} px{how}, {s['failed']} refused by the estimator"
+    )
+    con.print(f"true error within the stated 1-sigma times: {within or '-'}")
+    for figure, value, goal_text, met in goal_rows(s):
+        con.print(f"{figure}: {value} (goal {goal_text}: {met})")
+    con.print(
+        f"confident wrong against exact method 3 on the mesh's projection: {s['confident_wrong_silhouette']}; "
+        f"truth uncertain (not judged): {s['truth_uncertain']}"
     )
     for w in wrong:
         con.print(f'  scene {w["index"]}: python -c "{w["reproducer"]}"')
     for name, v in s["flags"].items():
-        bound = f", its share bounds the truth on {v['bounded']} of {v['with_share']}" if v["with_share"] else ""
-        con.print(f"flag {name}: {v['fired']} scenes{bound}")
+        con.print(f"flag {name}: {v['fired']} scenes")
     for path in (args.plot, args.report):
         if path is not None:
             con.print(f"wrote {path}")
@@ -346,7 +357,8 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--range-only",
         action="store_true",
-        help="with --camera-offset: estimate from one range (the CoM's) instead of the depth image",
+        help="with --camera-offset: estimate from one range (the CoM's) instead of the depth image; "
+        "with --honesty: N scenes whose camera is away from the apex, each given one range",
     )
     add_lighting_options(p)
     add_depth_options(p)

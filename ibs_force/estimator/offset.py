@@ -517,6 +517,11 @@ def lifted_to_f_plane(lifted: Lifted, f: float) -> np.ndarray:
 #: the outline's half-width there (a body about as deep as it is wide), and a rim of that
 #: radius (a curved body's rim slides by it)
 RANGE_DEPTH_SHARE = 1.0
+#: the range model's bound, every part of the outline at its own depth within the spread
+#: (``range_segment_shifts``: each segment at its worst, to first order), is taken as this
+#: many sigmas: the parts of a body are seldom all at their worst at once, and a bound
+#: stated as one sigma would say far more than the error is
+RANGE_BOUND_SIGMAS = 3.0
 #: the rim correction's own error, share of the shift it makes (the radius's accuracy on
 #: the study's sphere and cylinder, with and without depth noise, with a margin), at least;
 #: more where the long and the NOISE_WINDOW fits' radii part
@@ -605,6 +610,21 @@ def range_variants(cam: Camera, f: float, outline: Outline):
     xy = lifted_to_f_plane(curved, f)
     out.append((xy[iP], xy[iQ]))
     return out
+
+
+def range_segment_shifts(outline: Outline, moved) -> np.ndarray:
+    """Per segment (n,), f-plane metres: the largest move of its midpoint along its normal
+    among the outlines ``moved`` (each (xy_P, xy_Q): the same segments lifted at another
+    depth, ``range_variants``' nearer and farther ones). A vertex's lift depends on its own
+    depth alone, so this is how far the segment moves when its ends' depth is off by the
+    spread while the rest of the outline's is not."""
+    d = outline.xy_Q - outline.xy_P
+    n = np.c_[d[:, 1], -d[:, 0]] / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-300)[:, None]
+    shift = np.zeros(len(d))
+    for P, Q in moved:
+        mid = 0.5 * ((P - outline.xy_P) + (Q - outline.xy_Q))
+        shift = np.maximum(shift, np.abs(np.einsum("ij,ij->i", mid, n)))
+    return shift
 
 
 def depth_shifts(outline: Outline, cam: Camera, f: float):

@@ -123,8 +123,9 @@ class Quality:
     flags : list of str
         (Read only, from ``flag_details``.) The records' short names, each once
         (``no_space_visible``, ``inverted``, ``noise_only``, ``saturated``,
-        ``thin_parts``, ``low_contrast``, ``border``, ``cut_out_of_view``,
-        ``distortion``, ``no_target``; a camera away from the apex: ``hidden_parts``,
+        ``thin_parts``, ``faint_parts``, ``bright_space``, ``dark_side``,
+        ``low_contrast``, ``border``, ``cut_out_of_view``, ``distortion``,
+        ``no_target``; a camera away from the apex: ``hidden_parts``,
         ``depth_gaps``, ``depth_mismatch``, ``range_only``).
     warnings : list of str
         (Read only, from ``flag_details``.) The records' sentences, one each.

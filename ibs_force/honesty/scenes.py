@@ -60,6 +60,8 @@ class Scene:
     pose : ``study.Pose``. lighting : ``render.images.Lighting``. sensor :
     ``render.sensor.Sensor``. camera_T : camera centre (3,) m in T, or None at the apex.
     depth : ``render.sensor.DepthSensor`` for a camera away from the apex, else None.
+    range_only : that camera reports one range (the CoM's along its axis: ``run.com_range_m``)
+    instead of its depth image.
     """
 
     seed: int
@@ -71,6 +73,7 @@ class Scene:
     sensor: object
     camera_T: tuple | None
     depth: object
+    range_only: bool = False
 
     def target(self):
         """The composite mesh as a ``render.targets.Target`` (closed, outward, not convex)."""
@@ -100,6 +103,7 @@ class Scene:
             "bits": s.bits,
             "camera_T_m": None if self.camera_T is None else list(self.camera_T),
             "depth_noise_m": None if self.depth is None else self.depth.noise_m,
+            "range_only": self.range_only,
         }
 
 
@@ -194,10 +198,12 @@ def _camera(rng: np.random.Generator, com_z_m: float):
     return c_T, depth
 
 
-def draw_scene(seed: int, index: int, size_px: int = 512, alpha0_deg: float = 7.0) -> Scene:
+def draw_scene(seed: int, index: int, size_px: int = 512, alpha0_deg: float = 7.0, range_only: bool = False) -> Scene:
     """Scene ``index`` of ``seed`` at ``size_px`` (the same scene for any size). The pose
     puts the CoM within ``LATERAL_SHARE`` of the beam's radius (half-angle ``alpha0_deg``)
-    at ``RANGE_Z_M`` from the apex, the target's size from a third to twice that radius."""
+    at ``RANGE_Z_M`` from the apex, the target's size from a third to twice that radius.
+    ``range_only``: a camera away from the apex reports one range instead of its depth
+    image (the same scene otherwise; nothing changes at the apex)."""
     from ibs_force.study import Pose
 
     rng = np.random.default_rng((int(seed), int(index)))
@@ -215,4 +221,15 @@ def draw_scene(seed: int, index: int, size_px: int = 512, alpha0_deg: float = 7.
     )
     lighting, sensor = _lighting(rng), _sensor(rng)
     camera_T, depth = _camera(rng, z)
-    return Scene(int(seed), int(index), int(size_px), tuple(parts), pose, lighting, sensor, camera_T, depth)
+    return Scene(
+        int(seed),
+        int(index),
+        int(size_px),
+        tuple(parts),
+        pose,
+        lighting,
+        sensor,
+        camera_T,
+        depth,
+        bool(range_only and camera_T is not None),
+    )
