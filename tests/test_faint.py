@@ -115,3 +115,32 @@ def test_an_unseen_dark_side_is_flagged_with_an_interval(sun_dir_T):
     lo, hi = est.quality.force_interval_N
     assert lo[2] == pytest.approx(est.force_N[2]) and lo[2] < ref[2] and hi[2] > lo[2]
     assert est.to_dict()["quality"]["force_interval_N"] == est.quality.force_interval_N.tolist()
+
+
+def test_a_depth_image_sees_the_dark_side_the_image_loses(monkeypatch):
+    """A camera 0.5 m beside the apex with a depth image: the dark half of the cylinder
+    (no ambient light) is not in the image but is in the depth's returns; the outline
+    follows them there (``depth_outline``), and the answer is honest."""
+    from ibs_force.estimator import estimate as estimate_module
+    from ibs_force.render.sensor import DepthSensor
+    from ibs_force.study import offset_camera
+
+    target, pose = CYLINDER
+    cam = offset_camera(SIZE, TH.alpha0_deg, (0.5, 0.0, 0.0), pose.com_T)
+    lighting = Lighting("sun", 0.8, (1.0, 0.1, 0.15), 0.0)
+    img, depth_m = render_target(
+        target, pose, cam, supersample=4, lighting=lighting, sensor=Sensor.real_camera(seed=4), depth=DepthSensor()
+    )
+    ref = method1(TH, target, pose).force_N
+    est = estimate(img, cam, thruster=TH, depth=depth_m)
+    assert "depth_outline" in est.quality.flags
+    assert abs_error(est.force_N, ref) <= WITHIN * est.force_err_N
+    with monkeypatch.context() as m:  # the image alone: the dark half is lost, or the depth refused
+        m.setattr(estimate_module, "depth_beyond", lambda *a: None)
+        try:
+            err_without = rel_error(estimate(img, cam, thruster=TH, depth=depth_m).force_N, ref, TH)
+        except ValueError:
+            err_without = None
+    err = rel_error(est.force_N, ref, TH)
+    assert err < 0.01  # the dark half carries about a third of the force
+    assert err_without is None or err < 0.2 * err_without

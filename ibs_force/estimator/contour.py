@@ -314,6 +314,7 @@ class Silhouette:
     ends: np.ndarray = None
     faint: object = None
     faint_segments: np.ndarray = None
+    depth_segments: np.ndarray = None
 
 
 def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
@@ -372,6 +373,7 @@ def silhouette(
     psf_sigma_px: float | None = None,
     fine: np.ndarray | None = None,
     faint: bool | str = True,
+    extra_px: np.ndarray | None = None,
 ) -> Silhouette:
     """Sub-pixel silhouette edges of a grey image (see module docstring).
 
@@ -385,6 +387,8 @@ def silhouette(
     (``faint.faint_parts``: a dark side, parts darker than space) and join them to the
     mask, their edges placed to the pixel (``Silhouette.faint_segments``); "anywhere":
     also where the threshold finds nothing (a target all darker than a bright space).
+    ``extra_px``: (h, w) uint8 pixels of the target seen otherwise (a depth image's returns
+    where the image loses it: ``depth_outline``), joined alike (``Silhouette.depth_segments``).
     """
     import cv2
 
@@ -421,6 +425,12 @@ def silhouette(
             mask = mask | found.pixels
             contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
             bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+    if extra_px is not None:  # parts a depth image sees (``depth_outline``)
+        mask = mask | extra_px
+        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+        extra_blocks = _faint_blocks(extra_px, fine.shape)
+        fine = fine & (1 - extra_blocks)
     if found is not None:  # their edges are placed to the pixel
         faint_blocks = _faint_blocks(found.pixels, fine.shape)
         fine = fine & (1 - faint_blocks)
@@ -437,6 +447,8 @@ def silhouette(
     if found is not None:
         sil.faint = found
         sil.faint_segments = _in_blocks(P, faint_blocks) | _in_blocks(Q, faint_blocks)
+    if extra_px is not None:
+        sil.depth_segments = _in_blocks(P, extra_blocks) | _in_blocks(Q, extra_blocks)
     return sil
 
 

@@ -19,6 +19,7 @@ from ibs_force.estimator import quality as qual
 from ibs_force.estimator._runtime import SerialOpenCV, keep_freed_memory
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
 from ibs_force.estimator.contour import Silhouette, estimate_levels, levels_of_space, on_border, silhouette
+from ibs_force.estimator.depth_outline import depth_beyond
 from ibs_force.estimator.method3 import edge_sensitivity_sums, force_from_segments, torque_from_force
 from ibs_force.estimator.quality import Quality
 from ibs_force.estimator.thruster import Thruster
@@ -297,6 +298,10 @@ def _estimate_force(gray, full, cam: Camera, th: Thruster, com_T, threshold, cut
     if inverted:  # what was taken as space is darker parts of the target: space is the border's level
         levels = levels_of_space(gray, sil.mask)
         sil = silhouette(gray, levels, fine=fine, faint="anywhere")
+    if depth_m is not None:  # the depth as a second eye: returns where the image loses the target
+        extra = depth_beyond(depth_m, sil.mask)
+        if extra is not None:
+            sil = silhouette(gray, levels, fine=fine, faint="anywhere" if inverted else True, extra_px=extra)
     t2 = time.perf_counter()
     q = Quality(
         psf_sigma_px=sil.psf_sigma_px,
@@ -391,20 +396,21 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
     else:
         qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
         if sil.faint is not None:
-            qual.faint_parts(sil, _faint_sum_g(sil, pr, th, cut), pr.F, q, th, cut)
+            qual.faint_parts(sil, _segment_sum_g(sil, pr, th, cut, sil.faint_segments), pr.F, q, th, cut)
+        if sil.depth_segments is not None:
+            qual.depth_outline(_segment_sum_g(sil, pr, th, cut, sil.depth_segments), pr.F, q, th, cut)
         qual.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
 
 
-def _faint_sum_g(sil: Silhouette, pr: _Projected, th: Thruster, cut: bool) -> np.ndarray:
-    """sum |g| (3,), N per px, over the faint parts' segments (``Silhouette.faint_segments``):
-    how far the force may move with their outline (``method3.edge_sensitivity_sums``)."""
+def _segment_sum_g(sil: Silhouette, pr: _Projected, th: Thruster, cut: bool, which: np.ndarray) -> np.ndarray:
+    """sum |g| (3,), N per px, over the segments ``which`` (n,) bool (a faint part's, a
+    depth image's returns'): how far the force may move with their outline
+    (``method3.edge_sensitivity_sums``)."""
     d_px = sil.Q_px - sil.P_px
     scale = th.f * th.tan_a0
-    return edge_sensitivity_sums(
-        th, pr.xy_P / scale, pr.xy_Q / scale, np.hypot(d_px[:, 0], d_px[:, 1]), sil.faint_segments, cut
-    )[2]
+    return edge_sensitivity_sums(th, pr.xy_P / scale, pr.xy_Q / scale, np.hypot(d_px[:, 0], d_px[:, 1]), which, cut)[2]
 
 
 _NO_DISTORTION = np.zeros(0)

@@ -123,7 +123,7 @@ class Quality:
     flags : list of str
         (Read only, from ``flag_details``.) The records' short names, each once
         (``no_space_visible``, ``inverted``, ``noise_only``, ``saturated``,
-        ``thin_parts``, ``faint_parts``, ``bright_space``, ``dark_side``,
+        ``thin_parts``, ``faint_parts``, ``bright_space``, ``dark_side``, ``depth_outline``,
         ``low_contrast``, ``border``, ``cut_out_of_view``, ``distortion``,
         ``no_target``; a camera away from the apex: ``hidden_parts``,
         ``depth_gaps``, ``depth_mismatch``, ``range_only``).
@@ -296,6 +296,25 @@ def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thr
         f"parts of the target {what}, {found.contrast_sigma:.1f} noise deviations from space, were found "
         f"on {found.box_px} px boxes: their outline is placed to {found.shift_px:.1f} px and may move the "
         f"force by {100 * share:.2f} % of |F|",
+        share,
+    )
+
+
+def depth_outline(sum_g_depth: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """The part of the outline the depth image saw where the image lost the target
+    (``estimator.depth_outline``): its edges placed to ``DEPTH_OUTLINE_SHIFT_PX``, every
+    segment shifted alike (``sum_g_depth``: sum |g| (3,), N per px), added to
+    ``force_err_N``; and the flag."""
+    from ibs_force.estimator.depth_outline import DEPTH_OUTLINE_SHIFT_PX
+
+    err_N = DEPTH_OUTLINE_SHIFT_PX * np.abs(sum_g_depth)
+    q.force_err_N = float(q.force_err_N + np.max(err_N))
+    share = float(np.max(err_N) / force_scale(F, th, cut))
+    q.flag(
+        "depth_outline",
+        f"the depth image sees the target where the image does not (a dark side): the outline follows "
+        f"its returns there, placed to {DEPTH_OUTLINE_SHIFT_PX:g} px, which may move the force by "
+        f"{100 * share:.2f} % of |F|",
         share,
     )
 

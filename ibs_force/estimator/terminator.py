@@ -4,12 +4,13 @@ Under a sun the target's shading falls towards space's level on its way to the l
 (a cylinder's lit side, a face at grazing light); where it reaches the level of space,
 the body goes on unseen, in the dark. An edge whose target side, just beyond the area
 sums' window, stands less than TERMINATOR_SHARE of the target's bright level above space
-is such a weak edge (the faint parts' own outlines excepted: they were found, and placed,
-in ``estimator.faint``). Beyond the weak edges the hidden part is taken as no wider than
-the visible silhouette's mean width (twice its area over its outline's length): the
-force it could add is the weak edges' sensitivity (``method3.edge_sensitivity_sums``)
-times that width, and the estimate states the interval from the visible force to the
-visible force plus that (``Quality.force_interval_N``).
+is such a weak edge (the faint parts' and the depth's returns' own outlines excepted: they
+were found, and placed, in ``estimator.faint`` and ``estimator.depth_outline``). Beyond the
+weak edges the hidden part is taken as no wider than the visible silhouette's mean width
+(twice its area over its outline's length): the force it could add is the weak edges'
+sensitivity (``method3.edge_sensitivity_sums``) times that width, and the estimate states
+the interval from the visible force to the visible force plus that
+(``Quality.force_interval_N``).
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ def weak_edges(gray: np.ndarray, sil) -> tuple[np.ndarray, float]:
         return none, float(bright)
     level = target_side_levels(gray, sil, sil.half + 1.0)
     weak = level < TERMINATOR_SHARE * bright  # (NaN: not weak)
-    if sil.faint_segments is not None:
-        weak &= ~sil.faint_segments
+    for seen in (sil.faint_segments, sil.depth_segments):  # found otherwise, and placed
+        if seen is not None:
+            weak &= ~seen
     return weak, bright
 
 
