@@ -5,7 +5,7 @@ camera cannot see. Where the depth image registered to the image has returns at 
 target's depth beyond the image's mask, attached to it, and the image's target lies within
 the returns (else the depth image is not this image's: ``depth_agreement`` refuses it),
 those returns join the silhouette (``depth_beyond``); their outline is the returns' edge,
-placed to the pixel (``DEPTH_OUTLINE_SHIFT_PX``), and ``quality.depth_outline`` states it.
+placed to the pixel (``DEPTH_OUTLINE_SHIFT_PX``), and ``unseen.depth_outline`` states it.
 """
 
 from __future__ import annotations

@@ -16,6 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from ibs_force.estimator import quality as qual
+from ibs_force.estimator import unseen
 from ibs_force.estimator._runtime import SerialOpenCV, keep_freed_memory
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
 from ibs_force.estimator.contour import Silhouette, estimate_levels, levels_of_space, on_border, silhouette
@@ -396,10 +397,10 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
     else:
         qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
         if sil.faint is not None:
-            qual.faint_parts(sil, _segment_sum_g(sil, pr, th, cut, sil.faint_segments), pr.F, q, th, cut)
+            unseen.faint_parts(sil, _segment_sum_g(sil, pr, th, cut, sil.faint_segments), pr.F, q, th, cut)
         if sil.depth_segments is not None:
-            qual.depth_outline(_segment_sum_g(sil, pr, th, cut, sil.depth_segments), pr.F, q, th, cut)
-        qual.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
+            unseen.depth_outline(_segment_sum_g(sil, pr, th, cut, sil.depth_segments), pr.F, q, th, cut)
+        unseen.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
 

@@ -8,7 +8,7 @@ space's plane, clear of the mask's edges (whose blurred tails are the area sums'
 business), are a faint part's core; its pixels are those of the box-smoothed image beyond
 half the core's contrast (FAINT_BOX_PX; where a straight edge lies, whatever the box) that connect to it.
 Their outline is placed to the pixel (``contour.silhouette`` takes it at the pixels'
-midpoints): ``Faint.shift_px`` is its error, which ``quality`` states. Where no block
+midpoints): ``Faint.shift_px`` is its error, which ``unseen.faint_parts`` states. Where no block
 stands out, nothing is done (one pass over the image, compiled).
 """
 

@@ -1,0 +1,81 @@
+"""The error of an outline the per-pixel edges did not give: parts found on block means
+(``estimator.faint``), parts a depth image saw where the image lost them
+(``estimator.depth_outline``), and edges beyond which the body may go on unseen
+(``estimator.terminator``). Each adds its part to ``Quality.force_err_N`` and a flag
+stating the share of |F| it may move the force by (``quality.Quality``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ibs_force.estimator.contour import Silhouette
+from ibs_force.estimator.method3 import edge_sensitivity_sums
+from ibs_force.estimator.quality import Quality, force_scale
+from ibs_force.estimator.thruster import Thruster
+
+
+def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """The faint parts' part of the error (``estimator.faint``): their outline placed to
+    ``Faint.shift_px``, every segment of it shifted alike (``sum_g_faint``: sum |g| (3,),
+    N per px, over their segments), added to ``force_err_N``; and the flag."""
+    found = sil.faint
+    err_N = found.shift_px * np.abs(sum_g_faint)
+    q.force_err_N = float(q.force_err_N + np.max(err_N))
+    share = float(np.max(err_N) / force_scale(F, th, cut))
+    what = "darker than space (a bright background)" if found.darker else "faint (a dark side)"
+    q.flag(
+        "faint_parts",
+        f"parts of the target {what}, {found.contrast_sigma:.1f} noise deviations from space, were found "
+        f"on {found.box_px} px boxes: their outline is placed to {found.shift_px:.1f} px and may move the "
+        f"force by {100 * share:.2f} % of |F|",
+        share,
+    )
+
+
+def depth_outline(sum_g_depth: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """The part of the outline the depth image saw where the image lost the target
+    (``estimator.depth_outline``): its edges placed to ``DEPTH_OUTLINE_SHIFT_PX``, every
+    segment shifted alike (``sum_g_depth``: sum |g| (3,), N per px), added to
+    ``force_err_N``; and the flag."""
+    from ibs_force.estimator.depth_outline import DEPTH_OUTLINE_SHIFT_PX
+
+    err_N = DEPTH_OUTLINE_SHIFT_PX * np.abs(sum_g_depth)
+    q.force_err_N = float(q.force_err_N + np.max(err_N))
+    share = float(np.max(err_N) / force_scale(F, th, cut))
+    q.flag(
+        "depth_outline",
+        f"the depth image sees the target where the image does not (a dark side): the outline follows "
+        f"its returns there, placed to {DEPTH_OUTLINE_SHIFT_PX:g} px, which may move the force by "
+        f"{100 * share:.2f} % of |F|",
+        share,
+    )
+
+
+def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """Weak edges (``estimator.terminator``): where the outline may not be the body's
+    edge, the force interval a hidden part beyond them could span
+    (``Quality.force_interval_N``), half its width added to ``force_err_N``, and the flag.
+    xy_P, xy_Q (n, 2): the segments on the f-plane, metres."""
+    from ibs_force.estimator import terminator
+
+    weak, _ = terminator.weak_edges(gray, sil)
+    d = sil.Q_px - sil.P_px
+    L_px = np.hypot(d[:, 0], d[:, 1])
+    if not weak.any() or L_px[weak].sum() < terminator.TERMINATOR_MIN_SHARE * L_px.sum():
+        return
+    width = terminator.mean_width_px(sil)
+    scale = th.f * th.tan_a0
+    sum_g = edge_sensitivity_sums(
+        th, xy_P[weak] / scale, xy_Q[weak] / scale, L_px[weak], np.zeros(int(weak.sum()), bool), cut
+    )[0]
+    dF = width * sum_g  # the weak edges moved out by the width
+    q.force_interval_N = np.stack([np.minimum(F, F + dF), np.maximum(F, F + dF)])
+    q.force_err_N = float(q.force_err_N + 0.5 * np.max(np.abs(dF)))
+    share = float(np.max(np.abs(dF)) / force_scale(F, th, cut))
+    q.flag(
+        "dark_side",
+        f"the target's shading falls to space's level along {100 * L_px[weak].sum() / L_px.sum():.0f} % of its "
+        f"outline (a terminator): the body may go on in the dark; a hidden part as wide as the visible one "
+        f"({width:.1f} px) would move the force by up to {100 * share:.2f} % of |F| (force_interval_N)",
+        share,
+    )
