@@ -38,6 +38,9 @@ def _bit(mask, r, c):
 PLATEAU_SHARP = 2
 PLATEAU_BLURRED = 3
 ACROSS_BLURRED = 1
+#: the plateau is the target's where the window's pixels next to it stand above it by less
+#: than this share of the contrast (and half the threshold: noise)
+PLATEAU_DROP = 0.25
 
 
 @njit(cache=True, error_model="numpy")
@@ -82,6 +85,14 @@ def _area_sum(img, r, c, dr, dc, half, j0, bgp, thr):
     fg = (sv - b * sj) / npl  # the line at j = 0
     contrast = fg - bg
     if not (contrast > thr and far - bg < thr and far - bg < 0.5 * contrast):
+        return 0.0, False
+    # the window's pixels next to the plateau stand above it: the level falls beyond the
+    # window (a second edge: a part thinner than the window and its plateau)
+    inner = max(
+        _px(img, r - sgn * half * dr, c - sgn * half * dc, bgp),
+        _px(img, r - sgn * (half - 1) * dr, c - sgn * (half - 1) * dc, bgp),
+    )
+    if inner - fg > max(PLATEAU_DROP * contrast, 0.5 * thr):
         return 0.0, False
     slope = -b  # change of the target's level per pixel towards the edge
     if abs(slope) * (half + 1) > 0.25 * contrast:
