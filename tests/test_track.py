@@ -22,8 +22,9 @@ from ibs_force.render.sensor import DepthSensor
 from ibs_force.study import validation_camera
 from ibs_force.tracking import track
 from ibs_force.tracking.filter import smooth
+from ibs_force.tracking.kinematics import spin
 from ibs_force.tracking.motion import Tumble, inertia_of, quat_to_R
-from ibs_force.tracking.registration import R_to_rotvec, spin
+from ibs_force.tracking.registration import R_to_rotvec
 from ibs_force.tracking.sequence import add_glint, box_target, render_sequence, sequence_files, truth_arrays
 from ibs_force.tracking.table import read_table
 
@@ -91,7 +92,8 @@ def test_spin_about_a_principal_axis_is_the_closed_form():
 
 def test_smoother_error_is_honest_on_white_noise():
     """A smooth force with white noise of the stated sigma: about 68 % of the smoothed
-    values within their 1 sigma of the truth (55-80 % over 3 x 400 values), the sum's
+    values within their posterior's 1 sigma of the truth (55-80 % over 3 x 400 values),
+    the stated 1 sigma the frames' own (their errors taken as fully correlated), the sum's
     independent error that of white noise, the smoothed sum off the measured one by
     little, and a 20-sigma outlier left out by name."""
     from ibs_force.tracking.filter import smooth_rejecting
@@ -102,8 +104,11 @@ def test_smoother_error_is_honest_on_white_noise():
     sig = np.full(400, 2e-6)
     z = F + sig[:, None] * rng.standard_normal(F.shape)
     sm = smooth(t, z, sig, np.ones(400, bool))
-    share = np.mean(np.abs(sm.force_N - F) <= sm.force_sd_N)
+    share = np.mean(np.abs(sm.force_N - F) <= sm.force_sd_indep_N)  # the posterior's, the errors independent
     assert 0.55 <= share <= 0.80, share
+    # the stated sigma takes the errors as fully correlated: the smoother of the frames' sigma
+    assert np.all(sm.force_sd_N >= sm.force_sd_indep_N)
+    np.testing.assert_allclose(sm.force_sd_N, 2e-6, rtol=0.01)
     indep, corr = sm.sum_errors(np.ones((400, 1)))
     np.testing.assert_allclose(indep[:, 0], np.sqrt(400) * 2e-6, rtol=0.05)  # the sum of white noise's
     assert np.all(corr[:, 0] >= 0.95 * 400 * 2e-6)  # fully correlated: no averaging down
@@ -149,6 +154,23 @@ def test_a_glint_is_left_out_and_the_impulse_holds(apex_run, apex_track):
     assert np.all(np.abs(dJ) < np.array(apex_track.summary["impulse_err_Ns_xyz"])), dJ
     est = apex_track.estimates[GLINT].force_N
     assert np.max(np.abs(r.estimates[GLINT].force_N - est)) > 5 * apex_track.estimates[GLINT].force_err_N  # it mattered
+
+
+def test_a_frame_half_out_of_view_is_left_out(apex_run, apex_track):
+    """One frame whose target is shifted so that it crosses the image's left border (half
+    of it out of view): that frame, and only it, left out with its reason; the impulse
+    moves by less than its sigma."""
+    images = list(apex_run.images)
+    img = images[GLINT]
+    cols = np.nonzero((img > (int(img.min()) + int(img.max())) / 2).any(axis=0))[0]
+    shift = (cols[0] + cols[-1]) // 2  # the target's middle onto column 0
+    out = np.full_like(img, img.min())
+    out[:, : img.shape[1] - shift] = img[:, shift:]
+    images[GLINT] = out
+    r = track(images, apex_run.camera, FPS)
+    assert [x["frame"] for x in r.rejected] == [GLINT], r.rejected
+    dJ = np.array(r.summary["impulse_Ns"]) - np.array(apex_track.summary["impulse_Ns"])
+    assert np.all(np.abs(dJ) < np.array(apex_track.summary["impulse_err_Ns_xyz"])), dJ
 
 
 def test_a_frame_without_the_target_is_left_out_by_its_flag(apex_run):
@@ -212,16 +234,35 @@ def test_angular_impulse_about_the_found_com(depth_run, depth_track):
     assert s["angular_impulse_err_Nms"] < 0.2 * np.linalg.norm(L_true)
 
 
+def test_a_depth_frame_without_returns_costs_the_spin_not_the_force(depth_run, depth_track):
+    """A depth image with no return in one frame: the run still gives the force and the
+    impulse (as without it), and a warning naming the frame instead of spin and CoM."""
+    depths = list(depth_run.depths)
+    depths[10] = np.full_like(depths[10], np.nan)
+    r = track(depth_run.images, depth_run.camera, FPS, depth=depths)
+    assert any("depth frame 10" in w for w in r.summary["warnings"]), r.summary["warnings"]
+    assert "com_T_m" not in r.summary and "spin_rate_rad_s" not in r.summary
+    np.testing.assert_array_equal(r.summary["impulse_Ns"], depth_track.summary["impulse_Ns"])
+
+
 def test_a_fixed_spin_axis_does_not_fix_the_com():
     """About a fixed axis the CoM's place along it is unseen: no CoM, a warning, no torque."""
-    from ibs_force.tracking.registration import Motions, RankError, com_from_motions
+    from ibs_force.tracking.kinematics import Motions, RankError, com_from_motions
 
     t = np.arange(10) / FPS
     R = np.array([[[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]] for a in 0.1 * np.arange(10)])
     c = np.array([0.1, 0.2, 7.0])
-    m = Motions(R, c - np.einsum("nij,j->ni", R, c), np.zeros((9, 3)), np.zeros(9))
+    ref = np.r_[0, np.arange(9)]  # each frame registered to the one before
+    dR = np.einsum("nij,nkj->nik", R, R[ref])
+    m = Motions(ref, dR, c - dR @ c, R, c - R @ c, np.zeros((9, 3)), np.zeros(10))
     with pytest.raises(RankError):
         com_from_motions(m, t)
+    tilt = R_T_from_M_krylov(0, 30, 0)  # a tumble: the axis tilted half-way
+    R2 = np.concatenate([R[:5], np.einsum("ij,njk->nik", tilt, R[5:])])
+    dR2 = np.einsum("nij,nkj->nik", R2, R2[ref])
+    c0, v, _ = com_from_motions(Motions(ref, dR2, c - dR2 @ c, R2, c - R2 @ c, np.zeros((9, 3)), np.zeros(10)), t)
+    np.testing.assert_allclose(c0, c, atol=1e-9)  # then it is seen
+    np.testing.assert_allclose(v, 0, atol=1e-8)
 
 
 def test_cli_track_writes_the_summary_and_the_table(tmp_path, depth_run, cli):

@@ -7,7 +7,14 @@ model (state: the component, its rate and its second derivative; white jerk of s
 density q) weighs each frame by exactly that stated variance, takes frames at any times,
 treats a left-out frame as a missing measurement (its value then comes from its
 neighbours, with the larger variance that has), and its variance is the posterior's
-under the model, not a fit's scatter. A local regression would need a window chosen by
+under the model, not a fit's scatter.
+
+That posterior takes the frames' errors as independent, and they are not: a frame's
+error comes mostly from its silhouette's edges, which change little from one frame to
+the next, so neighbouring frames err alike and smoothing does not average it down. A
+smoothed value's stated 1 sigma is therefore the larger of the posterior's and the
+smoother applied to the frames' stated errors (their errors taken as fully correlated,
+as for the sums below). A local regression would need a window chosen by
 hand and gives no clean variance across overlapping windows. q, the one free number, is
 chosen per component by maximum likelihood of the innovations (a grid of ``Q_GRID``
 values): the data say how fast the force changes, not a constant typed here.
@@ -40,10 +47,10 @@ REJECT_SIGMA = 5.0
 #: maximum likelihood is taken over: from an all but constant force to one that jumps
 #: from frame to frame
 Q_GRID = 10.0 ** np.arange(-18.0, 2.01, 1.0 / 3.0)
+#: the search over it: every Q_COARSE-th value first, then those about the best
+Q_COARSE = 3
 #: the diffuse prior's variance (normalised units): the first frames set the state
 DIFFUSE = 1e6
-#: frames processed at once when a sum's variance is computed (memory: n x CHUNK states)
-CHUNK = 256
 
 
 def _transition(dt: float, q: np.ndarray):
@@ -59,14 +66,15 @@ def _transition(dt: float, q: np.ndarray):
     return Phi, q[:, None, None] * Q1
 
 
-def _kalman(t_s, Z, r, valid, q, smooth: bool = True):
+def _kalman(t_s, Z, r, valid, q, smooth: bool = True, gains: bool = False):
     """Forward filter and RTS smoother of channels c with columns m.
 
     t_s (n,) times (the caller's unit: ``smooth`` gives frame intervals); Z (n, c, m)
     measurements; r (n, c) their variances; valid (n, c) bool; q (c,) white-jerk
     densities. Returns the smoothed positions (n, c, m), their variances (n, c) and the
     log-likelihood of the innovations (c,) (the first 3 valid frames of each channel,
-    which the diffuse prior leaves free, left out)."""
+    which the diffuse prior leaves free, left out); with ``gains``, also the linear
+    map's gains (``Gains``)."""
     n, c, m = Z.shape
     x = np.zeros((c, 3, m))
     P = np.broadcast_to(DIFFUSE * np.eye(3), (c, 3, 3)).copy()
@@ -94,11 +102,50 @@ def _kalman(t_s, Z, r, valid, q, smooth: bool = True):
     if not smooth:
         return None, None, loglik
     xs, Ps = xf.copy(), Pf.copy()
+    Cs = np.empty((max(n - 1, 0), c, 3, 3))
     for k in range(n - 2, -1, -1):
         Cg = np.einsum("cij,kj,ckl->cil", Pf[k], Phis[k + 1], np.linalg.inv(Pp[k + 1]))
+        Cs[k] = Cg
         xs[k] = xf[k] + np.einsum("cij,cjm->cim", Cg, xs[k + 1] - xp[k + 1])
         Ps[k] = Pf[k] + np.einsum("cij,cjk,clk->cil", Cg, Ps[k + 1] - Pp[k + 1], Cg)
+    if gains:
+        Ks = (Pp[:, :, :, 0] / (Pp[:, :, 0, 0] + r)[:, :, None]) * valid[:, :, None]
+        return xs[:, :, 0, :], Ps[:, :, 0, 0], loglik, Gains(Phis, Ks, Cs)
     return xs[:, :, 0, :], Ps[:, :, 0, 0], loglik
+
+
+@dataclass
+class Gains:
+    """The smoother's gains, which make it a linear map z -> x_s: the transitions ``Phi``
+    (n, 3, 3) (frame k-1 to k; row 0 unused), the filter's gains ``K`` (n, c, 3) (zero
+    where a frame is missing) and the smoother's ``C`` (n - 1, c, 3, 3)."""
+
+    Phi: np.ndarray
+    K: np.ndarray
+    C: np.ndarray
+
+    def adjoint(self, W: np.ndarray, j: int) -> np.ndarray:
+        """A_j^T W (n, m) for weights W (n, m) on channel j's smoothed positions: the
+        derivatives of sum_k W[k] . x_s[k] with respect to each measurement, by the
+        map's transposed recursions (one pass each way). The map: f_k = M_k f_(k-1) +
+        K_k z_k with M_k = (I - K_k H) Phi_k; s_k = (I - C_k Phi_(k+1)) f_k + C_k s_(k+1);
+        x_s[k] = H s_k (H = e_0^T)."""
+        n, m = W.shape
+        K, C = self.K[:, j], self.C[:, j]
+        lam = np.zeros((n, 3, m))  # d/ds_k
+        lam[0, 0] = W[0]
+        for k in range(1, n):
+            lam[k] = C[k - 1].T @ lam[k - 1]
+            lam[k, 0] += W[k]
+        g = np.zeros((n, m))
+        mu = lam[n - 1]  # d/df_k, from s_k and f_(k+1)
+        g[n - 1] = K[n - 1] @ mu
+        for k in range(n - 2, -1, -1):
+            back = mu.copy()
+            back[0] -= K[k + 1] @ mu
+            mu = lam[k] - (C[k] @ self.Phi[k + 1]).T @ lam[k] + self.Phi[k + 1].T @ back
+            g[k] = K[k] @ mu
+        return g
 
 
 def _scales(z: np.ndarray, sig: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -115,19 +162,20 @@ def _scales(z: np.ndarray, sig: np.ndarray, valid: np.ndarray) -> np.ndarray:
 @dataclass
 class Smooth:
     """The smoothed force: ``force_N`` (n, 3) N and ``force_sd_N`` (n, 3) its 1-sigma per
-    component (frame T); ``chi`` (n,) each used frame's largest standardised residual
-    (NaN where left out); ``q`` (3,) the chosen white-jerk densities (N^2 / s^5)."""
+    component (frame T: see the module docstring), ``force_sd_indep_N`` (n, 3) the
+    posterior's alone (the frames' errors independent); ``chi`` (n,) each used frame's largest
+    standardised residual (NaN where left out); ``q`` (3,) the chosen white-jerk
+    densities (N^2 / s^5)."""
 
     force_N: np.ndarray
     force_sd_N: np.ndarray
+    force_sd_indep_N: np.ndarray
     chi: np.ndarray
     q: np.ndarray
     t_s: np.ndarray
     r: np.ndarray
     valid: np.ndarray
-    dt_s: float
-    scale: np.ndarray
-    qn: np.ndarray
+    gains: Gains
 
     def adjoint(self, W: np.ndarray) -> np.ndarray:
         """u (3, n, m): u[i] = A_i^T W, the derivatives of the weighted sums
@@ -136,17 +184,7 @@ class Smooth:
         linear map of component i (x_s = A_i z for the chosen q)."""
         n = len(self.t_s)
         W = np.asarray(W, float).reshape(n, -1)
-        tau = (self.t_s - self.t_s[0]) / self.dt_s
-        out = np.zeros((3, n, W.shape[1]))
-        for i in range(3):
-            v = self.valid[:, i]
-            for a in range(0, n, CHUNK):
-                cols = np.arange(a, min(n, a + CHUNK))
-                Z = np.zeros((n, 1, len(cols)))
-                Z[cols, 0, np.arange(len(cols))] = 1.0
-                xs, _, _ = _kalman(tau, Z, self.r[:, i : i + 1] / self.scale[i] ** 2, v[:, None], self.qn[i : i + 1])
-                out[i, cols] = np.where(v[cols, None], xs[:, 0, :].T @ W, 0.0)
-        return out
+        return np.stack([np.where(self.valid[:, i, None], self.gains.adjoint(W, i), 0.0) for i in range(3)])
 
     def sum_errors(self, W: np.ndarray):
         """1-sigma errors (3, m) of the weighted sums sum_k W[k, j] F_s[k, i]: (independent,
@@ -155,6 +193,25 @@ class Smooth:
         u = self.adjoint(W)
         sig = np.sqrt(self.r).T[:, :, None]  # (3, n, 1)
         return np.sqrt(((u * sig) ** 2).sum(axis=1)), np.abs(u * sig).sum(axis=1)
+
+
+def _likeliest(tau, zn, rn, v, grids: np.ndarray) -> np.ndarray:
+    """Per component, the q of its grid (grids (3, g)) of the largest likelihood (3,)."""
+    g = grids.shape[1]
+    rep = np.repeat(np.arange(3), g)
+    _, _, ll = _kalman(tau, zn[:, rep, None], rn[:, rep], v[:, rep], grids.reshape(-1), smooth=False)
+    return np.argmax(ll.reshape(3, g), axis=1)
+
+
+def _best_q(tau, zn, rn, v) -> np.ndarray:
+    """Each component's q of ``Q_GRID`` (normalised units) of the largest likelihood:
+    over every third value first, then over the values either side of the best of those
+    (the likelihood is single-peaked in log q)."""
+    coarse = Q_GRID[::Q_COARSE]
+    j = Q_COARSE * _likeliest(tau, zn, rn, v, np.tile(coarse, (3, 1)))
+    lo = np.clip(j - Q_COARSE + 1, 0, len(Q_GRID) - 2 * Q_COARSE + 1)
+    idx = lo[:, None] + np.arange(2 * Q_COARSE - 1)
+    return Q_GRID[idx[np.arange(3), _likeliest(tau, zn, rn, v, Q_GRID[idx])]]
 
 
 def smooth(t_s, force_N, sigma_N, valid) -> Smooth:
@@ -184,17 +241,16 @@ def smooth(t_s, force_N, sigma_N, valid) -> Smooth:
     zn, rn = z / s, (sig / s) ** 2
     dt = float(np.median(np.diff(t_s))) if n > 1 else 1.0
     tau = (t_s - t_s[0]) / dt
-    g = len(Q_GRID)
-    qn = np.tile(Q_GRID, 3)  # channels: component-major, the grid within
-    rep = np.repeat(np.arange(3), g)
-    _, _, ll = _kalman(tau, zn[:, rep, None], rn[:, rep], v[:, rep], qn, smooth=False)
-    q_best = np.array([qn[i * g + int(np.argmax(ll[i * g : (i + 1) * g]))] for i in range(3)])
-    xs, Ps, _ = _kalman(tau, zn[:, :, None], rn, v, q_best)
+    q_best = _best_q(tau, zn, rn, v)
+    xs, Ps, _, gains = _kalman(tau, zn[:, :, None], rn, v, q_best, gains=True)
     F, var = xs[:, :, 0] * s, Ps * s**2
     resid_var = np.maximum(sig**2 - var, 1e-300)
     chi = np.where(v[:, 0], np.max(np.abs(z - F) / np.sqrt(resid_var), axis=1), np.nan)
     q_SI = q_best * s**2 / dt**5
-    return Smooth(F, np.sqrt(np.maximum(var, 0.0)), chi, q_SI, t_s, sig**2, np.array(v), dt, s, q_best)
+    xs_sig, _, _ = _kalman(tau, (sig / s)[:, :, None], rn, v, q_best)  # the smoother applied to the errors
+    sd_indep = np.sqrt(np.maximum(var, 0.0))
+    sd = np.maximum(sd_indep, np.abs(xs_sig[:, :, 0]) * s)
+    return Smooth(F, sd, sd_indep, chi, q_SI, t_s, sig**2, np.array(v), gains)
 
 
 def smooth_rejecting(t_s, force_N, sigma_N, valid, threshold: float = REJECT_SIGMA):

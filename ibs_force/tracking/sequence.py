@@ -3,8 +3,10 @@
 Each frame is rendered at its time ``k / fps`` (``motion.Tumble``); the truth table holds,
 per frame, the time, the pose (CoM in T, attitude quaternion R_T_from_M), the angular
 velocity (frame T) and method 1's mesh-truth force and torque about the true CoM (frame
-T). A glint, a saturated specular flash blooming over the target's edge, can be put into
-chosen frames (``add_glint``): the tracker must find and leave them out.
+T). Each frame's sensor noise and depth noise are new draws (their seeds stepped by the
+frame's index), as a camera's are. A glint, a saturated specular flash blooming over the
+target's edge, can be put into chosen frames (``add_glint``): the tracker must find and
+leave them out.
 
 On disk (``sequence_files``): ``frames/frame_NNNN.png``, ``depth/frame_NNNN.npy`` (float32
 metres, NaN: no return), ``camera.json`` and ``truth.csv`` (or ``.parquet``).
@@ -12,7 +14,7 @@ metres, NaN: no return), ``camera.json`` and ``truth.csv`` (or ``.parquet``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -75,20 +77,7 @@ def add_glint(img: np.ndarray, radius_px: float = GLINT_RADIUS_PX) -> np.ndarray
     return out
 
 
-def render_sequence(
-    target,
-    motion: Tumble,
-    camera,
-    n_frames: int,
-    fps: float,
-    *,
-    thruster=None,
-    sensor=None,
-    depth=None,
-    glints=(),
-    supersample: int = 4,
-    progress=None,
-) -> Sequence:
+def render_sequence(target, motion: Tumble, camera, n_frames: int, fps: float, *, progress=None, **kw) -> Sequence:
     """Render ``n_frames`` of ``target`` moving by ``motion`` through ``camera`` at ``fps``.
 
     Parameters
@@ -99,19 +88,61 @@ def render_sequence(
     n_frames : int
     fps : float
         Frames per second; frame k is at t = k / fps seconds.
+    progress : callable, optional
+        Called once per frame rendered.
+    **kw
+        ``thruster``, ``sensor``, ``depth``, ``lighting``, ``glints``, ``supersample``:
+        see ``frames``.
+
+    Returns
+    -------
+    Sequence
+    """
+    images, depths = [], [] if kw.get("depth") is not None else None
+    gen = frames(target, motion, camera, n_frames, fps, **kw)
+    while True:
+        try:
+            img, z = next(gen)
+        except StopIteration as stop:
+            truth = stop.value
+            break
+        images.append(img)
+        if depths is not None:
+            depths.append(z)
+        if progress is not None:
+            progress()
+    return Sequence(images, depths, camera, float(fps), truth)
+
+
+def frames(
+    target,
+    motion: Tumble,
+    camera,
+    n_frames: int,
+    fps: float,
+    *,
+    thruster=None,
+    sensor=None,
+    depth=None,
+    lighting=None,
+    glints=(),
+    supersample: int = 4,
+):
+    """The frames of ``render_sequence`` one at a time (a long run need not be held in
+    memory): yields (image (h, w), depth image (h, w) float32 metres or None) per frame,
+    and returns the truth table (``truth_columns``, with the ``glint`` column).
+
     thruster : Thruster, optional
         For the truth (method 1); default the study's.
     sensor : render.sensor.Sensor, optional
     depth : render.sensor.DepthSensor, optional
         With it, a depth image per frame.
+    lighting : render.images.Lighting, optional
+        Default uniform.
     glints : iterable of int
         Frames given a glint (``add_glint``); marked in the truth's ``glint`` column.
-    progress : callable, optional
-        Called once per frame rendered.
-
-    Returns
-    -------
-    Sequence
+    supersample : int
+        The renderer's sub-samples per pixel along each axis.
     """
     from ibs_force.estimator.thruster import Thruster
     from ibs_force.render.images import render_target
@@ -123,24 +154,24 @@ def render_sequence(
     glints = {int(g) for g in glints}
     if any(not 0 <= g < n_frames for g in glints):
         raise ValueError(f"glint frames must lie in 0-{n_frames - 1}")
-    th = thruster or Thruster()
+    th, sensor = thruster or Thruster(), sensor or Sensor()
     t_s = np.arange(n_frames) / fps
     R, com_T, omega_T = motion.states(t_s)
-    images, depths, F, T = [], [] if depth is not None else None, [], []
+    F, T = [], []
+    light = {} if lighting is None else {"lighting": lighting}
     for k, pose in enumerate(motion.poses(t_s)):
-        img = render_target(target, pose, camera, supersample=supersample, sensor=sensor or Sensor(), depth=depth)
-        if depth is not None:
-            img, z = img
-            depths.append(z)
-        images.append(add_glint(img) if k in glints else img)
+        # each frame's noise its own draw: the sensors' seeds stepped by the frame's index
+        sens = replace(sensor, seed=sensor.seed + k)
+        dep = None if depth is None else replace(depth, seed=depth.seed + k)
+        img = render_target(target, pose, camera, supersample=supersample, sensor=sens, depth=dep, **light)
+        img, z = img if depth is not None else (img, None)
         m1 = method1(th, target, pose)
         F.append(m1.force_N)
         T.append(m1.torque_Nm)
-        if progress is not None:
-            progress()
+        yield (add_glint(img) if k in glints else img), z
     truth = truth_columns(t_s, com_T, R, omega_T, np.array(F), np.array(T))
     truth["glint"] = np.array([int(k in glints) for k in range(n_frames)])
-    return Sequence(images, depths, camera, float(fps), truth)
+    return truth
 
 
 def truth_columns(t_s, com_T, R, omega_T, force_N, torque_Nm) -> dict:
@@ -164,20 +195,31 @@ def truth_arrays(truth: dict, name: str) -> np.ndarray:
     return np.stack([np.asarray(truth[name.format(a)], float) for a in "xyz"], axis=1)
 
 
+def frame_files(k: int, img: np.ndarray, depth_m, out_dir) -> dict:
+    """{path: bytes} of frame k's files under ``out_dir``: ``frames/frame_NNNN.png`` and,
+    with a depth image, ``depth/frame_NNNN.npy``."""
+    from pathlib import Path
+
+    from ibs_force.outputs import depth_bytes, png_bytes
+
+    out = Path(out_dir)
+    files = {out / "frames" / f"frame_{k:04d}.png": png_bytes(img)}
+    if depth_m is not None:
+        p = out / "depth" / f"frame_{k:04d}.npy"
+        files[p] = depth_bytes(depth_m, p)
+    return files
+
+
 def sequence_files(seq: Sequence, out_dir, table: str = "truth.csv") -> dict:
     """{path: bytes} of a sequence's files under ``out_dir`` (see the module docstring),
     for ``outputs.write_all``."""
     from pathlib import Path
 
     from ibs_force.estimator.camera import camera_bytes
-    from ibs_force.outputs import depth_bytes, png_bytes
     from ibs_force.tracking.table import table_bytes
 
     out = Path(out_dir)
     files = {out / "camera.json": camera_bytes(seq.camera), out / table: table_bytes(seq.truth, table)}
     for k, img in enumerate(seq.images):
-        files[out / "frames" / f"frame_{k:04d}.png"] = png_bytes(img)
-        if seq.depths is not None:
-            p = out / "depth" / f"frame_{k:04d}.npy"
-            files[p] = depth_bytes(seq.depths[k], p)
+        files.update(frame_files(k, img, None if seq.depths is None else seq.depths[k], out))
     return files

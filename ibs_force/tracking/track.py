@@ -1,11 +1,12 @@
 """A tumbling target over time: per-frame estimates, smoothed, with their impulse.
 
 ``track(frames, camera, fps)`` estimates the force in every frame (``ibs_force.estimate``),
-leaves out the frames that cannot be trusted (flagged ``border``, ``cut_out_of_view`` or
-``no_target``, and those that disagree with their neighbours, ``filter.REJECT_SIGMA``),
+leaves out the frames that cannot be trusted (those the estimate refuses, those flagged
+``border``, ``cut_out_of_view`` or ``no_target``, and those that disagree with their
+neighbours, ``filter.REJECT_SIGMA``),
 smooths the rest (``filter``) and sums the impulse, sum_k F_k / fps, over every frame (a
 left-out frame counts with its smoothed value). With depth images, the body's rotation
-frame to frame gives its spin and its CoM (``registration``), so the torque about the CoM,
+frame to frame gives its spin and its CoM (``kinematics``), so the torque about the CoM,
 T = -c x F (the beam's force lines pass through its apex), needs no given CoM, and the
 CoM's uncertainty is carried into the torque's and the angular impulse's.
 """
@@ -34,7 +35,7 @@ DEPTH_SUFFIXES = (".npy", ".png")
 class TrackResult:
     """``table``: per-frame columns (name -> (n,) array); ``summary``: JSON-ready dict (see
     ``track``); ``rejected``: [{"frame", "reason"}]; ``estimates``: the per-frame
-    ``Estimate``s."""
+    ``Estimate``s (None for a frame the estimate refused)."""
 
     table: dict
     summary: dict
@@ -69,24 +70,28 @@ def _cross_matrix(a: np.ndarray) -> np.ndarray:
 def _com_track(com, depths, camera, t_s, summary):
     """The CoM per frame (n, 3) m and its covariance per frame (n, 3, 3), and (c0, v) with
     their covariance (6, 6): the given ``com`` (fixed (3,) or per frame (n, 3), no
-    uncertainty), else from the depth images (``registration``), else None."""
-    from ibs_force.tracking import registration as reg
+    uncertainty), else from the depth images (``kinematics``), else None."""
+    from ibs_force.tracking import kinematics as kin
 
     n = len(t_s)
     tau = t_s - t_s[0]
     motions = None
     if depths is not None:
-        motions = reg.chain_motions(depths, camera, t_s)
-        rate, axis = reg.spin(motions.omega_T)
-        summary.update(spin_rate_rad_s=rate, spin_axis_T=axis.tolist())
+        try:
+            motions = kin.register_frames(depths, camera, t_s)
+        except ValueError as exc:  # a frame the registration cannot take: no spin, no CoM
+            summary["warnings"].append(f"the depth images give no spin and no CoM: {exc}")
+        else:
+            rate, axis = kin.spin(motions.omega_T)
+            summary.update(spin_rate_rad_s=rate, spin_axis_T=axis.tolist())
     if com is not None:
         c = np.broadcast_to(np.asarray(com, float), (n, 3)).copy()
         return c, np.zeros((n, 3, 3)), None, motions
     if motions is None:
         return None, None, None, None
     try:
-        c0, v, cov = reg.com_from_motions(motions, t_s)
-    except reg.RankError as exc:
+        c0, v, cov = kin.com_from_motions(motions, t_s)
+    except kin.RankError as exc:
         summary["warnings"].append(str(exc))
         return None, None, None, motions
     J = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), tau[:, None, None] * np.eye(3)], axis=2)  # (n, 3, 6)
@@ -128,7 +133,8 @@ def _angular_impulse(sm, c, cov_c, cov_fit, fps: float, t_s):
 
 
 def _estimates(frames, depths, camera, th):
-    """Each frame's ``Estimate`` and the reason to leave it out by its flags (or None)."""
+    """Each frame's ``Estimate`` (None where the estimate refused the frame) and the
+    reason to leave it out (or None): the estimate's refusal, or its flags."""
     from ibs_force.estimator.estimate import estimate
 
     ests, reasons = [], []
@@ -137,7 +143,9 @@ def _estimates(frames, depths, camera, th):
         try:
             est = estimate(img, camera, thruster=th, **kw)
         except ValueError as exc:
-            raise ValueError(f"frame {k}: {exc}") from None
+            ests.append(None)
+            reasons.append(f"no estimate: {exc}")
+            continue
         ests.append(est)
         bad = [f for f in est.quality.flag_details if f.name in REJECT_FLAGS]
         reasons.append(None if not bad else f"flagged {bad[0].name}: {bad[0].message}")
@@ -209,11 +217,12 @@ def track(frames, camera, fps: float, *, depth=None, thruster=None, com=None, th
     t0 = time.perf_counter()
     ests, reasons = _estimates(frames, depths, cam, th)
     t1 = time.perf_counter()
-    z = np.array([e.force_N for e in ests])
-    sig = np.array([max(e.force_err_N, 1e-300) for e in ests])
+    z = np.array([np.zeros(3) if e is None else e.force_N for e in ests])  # a refused frame: missing
+    sig = np.array([1.0 if e is None else max(e.force_err_N, 1e-300) for e in ests])
     usable = np.array([r is None for r in reasons])
     if usable.sum() < 5:
-        raise ValueError(f"only {usable.sum()} of {n} frames are usable: a run needs at least 5")
+        first = next((f" (frame {k}: {r})" for k, r in enumerate(reasons) if r is not None), "")
+        raise ValueError(f"only {usable.sum()} of {n} frames are usable: a run needs at least 5{first}")
     sm, out = smooth_rejecting(t_s, z, sig, usable, threshold)
     for k, chi in out:
         extra = f" (its flags: {', '.join(ests[k].quality.flags)})" if ests[k].quality.flags else ""
@@ -260,6 +269,7 @@ def _table(t_s, z, sig, sm, usable, out) -> dict:
     table["force_err_N"] = sig
     _columns(table, "force_s_{}_N", sm.force_N)
     _columns(table, "force_s_sd_{}_N", sm.force_sd_N)
+    _columns(table, "force_s_sd_indep_{}_N", sm.force_sd_indep_N)
     table["used"] = used.astype(int)
     table["chi"] = sm.chi
     return table
