@@ -394,3 +394,18 @@ def test_calibration_uncertainty_from_a_camera_away_from_the_apex():
         assert ref > 1e-4 * np.linalg.norm(est.force_N)  # the uncertainty matters here
         assert est.quality.force_err_calib_N == pytest.approx(ref, rel=0.1), kw
         assert est.force_err_N >= est.quality.force_err_calib_N
+
+
+def test_a_degenerate_depth_profile_fit_is_no_fit():
+    """Honesty scene 7:78 (a camera 0.5 m beside the apex, depth 3.5-4.3 m): one vertex's
+    profile fit put its depth at 1e18 m, and the estimate raised "behind the beam's apex".
+    A fit outside its own samples' depth range is replaced by the nearest sample: an
+    answer, honest."""
+    pytest.importorskip("pyrender")
+    from ibs_force.estimator.thruster import Thruster
+    from ibs_force.honesty.run import run_scene
+    from ibs_force.honesty.scenes import draw_scene
+
+    row = run_scene(draw_scene(7, 78, 512), Thruster())
+    assert row["failed"] is None
+    assert row["ratio"] <= 3.0

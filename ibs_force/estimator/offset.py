@@ -353,6 +353,19 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
         # the depth's error: the spread of the samples there are, at least UNFITTED_SHARE of it
         spread = np.where(ok, np.abs(a - near[:, None]), 0.0).max(axis=1)
         a0_sig = np.where(fitted, a0_sig, np.maximum(spread, UNFITTED_SHARE * np.abs(near)))
+    # a fit far outside its own samples' depths (a degenerate profile) is no fit: the nearest sample
+    a_ok = np.where(ok, a, np.inf)
+    a_lo = a_ok.min(axis=1)
+    a_hi = np.where(ok, a, -np.inf).max(axis=1)
+    a_lo, a_hi = np.where(np.isfinite(a_lo), a_lo, np.nan), np.where(np.isfinite(a_hi), a_hi, np.nan)
+    span = np.nan_to_num(a_hi - a_lo, nan=0.0) + FIT_SLACK_SHARE * np.nan_to_num(a_hi, nan=0.0)
+    wild = np.isfinite(a_lo) & ~((a0 >= a_lo - span) & (a0 <= a_hi + span))
+    if wild.any():
+        nearest = a[np.arange(len(a)), np.argmax(ok, axis=1)]
+        a0[wild] = nearest[wild]
+        rho[wild] = 0.0
+        a0_sig[wild] = np.maximum(a_hi - a_lo, UNFITTED_SHARE * np.abs(nearest))[wild]
+        fitted = fitted & ~wild
     if np.any(np.isnan(a0)):  # no depth at all: the nearest vertex's
         good = ~np.isnan(a0)
         if not good.any():
@@ -486,6 +499,11 @@ def lift_with_range(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, range_
     lifted = _to_apex(cam, p_cam, d_C, n_s, np.zeros(n), np.zeros(n), np.zeros(n, bool))
     lifted.frames = (d_C, n_s)
     return lifted
+
+
+#: a vertex's fitted depth lies within its samples' depth range widened by that range and
+#: this share of their depth (``lift_with_depth``); beyond, the fit is degenerate
+FIT_SLACK_SHARE = 0.1
 
 
 def _to_apex(cam: Camera, p_cam, d_C, n_s, rho, sigma, fitted) -> Lifted:
