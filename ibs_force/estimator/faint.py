@@ -156,15 +156,20 @@ def _core(res: np.ndarray, near: np.ndarray, sigma_b: float) -> tuple[np.ndarray
     of the mask's near blocks (hb, wb) bool: (hb, wb) uint8, and the residual at the
     scale each was found on (hb, wb) (its sign: brighter or darker than space)."""
     core = (np.abs(res) > FAINT_SIGMA * sigma_b) & ~near
-    hb2, wb2 = res.shape[0] // 2, res.shape[1] // 2
-    r2 = res[: 2 * hb2, : 2 * wb2].reshape(hb2, 2, wb2, 2).mean(axis=(1, 3))
-    n2 = near[: 2 * hb2, : 2 * wb2].reshape(hb2, 2, wb2, 2).any(axis=(1, 3))
-    up = lambda a: a.repeat(2, axis=0).repeat(2, axis=1)  # noqa: E731
-    big = np.zeros_like(core)
-    big[: 2 * hb2, : 2 * wb2] = up((np.abs(r2) > FAINT_SIGMA * 0.5 * sigma_b) & ~n2) & ~core[: 2 * hb2, : 2 * wb2]
-    found = res.copy()
-    found[: 2 * hb2, : 2 * wb2][big[: 2 * hb2, : 2 * wb2]] = up(r2)[big[: 2 * hb2, : 2 * wb2]]
-    return (core | big).astype(np.uint8), found
+    h2, w2 = 2 * (res.shape[0] // 2), 2 * (res.shape[1] // 2)
+    r, n = res[:h2, :w2], near[:h2, :w2]
+    r2 = 0.25 * (r[0::2, 0::2] + r[1::2, 0::2] + r[0::2, 1::2] + r[1::2, 1::2])
+    n2 = n[0::2, 0::2] | n[1::2, 0::2] | n[0::2, 1::2] | n[1::2, 1::2]
+    big2 = (np.abs(r2) > FAINT_SIGMA * 0.5 * sigma_b) & ~n2
+    found = res
+    if big2.any():
+        up = lambda a: a.repeat(2, axis=0).repeat(2, axis=1)  # noqa: E731
+        big = np.zeros_like(core)
+        big[:h2, :w2] = up(big2) & ~core[:h2, :w2]
+        found = res.copy()
+        found[:h2, :w2][big[:h2, :w2]] = up(r2)[big[:h2, :w2]]
+        core |= big
+    return core.astype(np.uint8), found
 
 
 def _one_sided_spread(r: np.ndarray) -> float:
@@ -248,6 +253,8 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
         A = np.stack([np.ones(free.sum()), U[free], V[free]], axis=1)
         plane = np.linalg.lstsq(A, means[free], rcond=None)[0]
         sigma_b = max(white, min(_one_sided_spread(means[free] - A @ plane), FAINT_NOISE_EXCESS * white))
+    if not core.any():
+        return None
     core = _components(core, FAINT_MIN_BLOCKS)
     if not core.any():
         return None

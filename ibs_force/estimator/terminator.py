@@ -23,7 +23,7 @@ TERMINATOR_SHARE = 0.2
 TERMINATOR_BRIGHT = 90.0
 #: the target's levels are read on about SAMPLES of its pixels; where even its
 #: TERMINATOR_DIM-th percentile stands above the weak level, no edge is looked at
-SAMPLES = 16384
+SAMPLES = 4096
 TERMINATOR_DIM = 1.0
 #: weak edges matter where they hold at least this share of the outline's length
 TERMINATOR_MIN_SHARE = 0.02
