@@ -198,7 +198,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     z, lo, top, pts, q50 = block_samples(gray, step, nb, gray.dtype == np.uint8)  # every step-th pixel
     lo, top = float(lo), float(top)
     uu, vv = _sample_grid(h, w, step)
-    quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
+    quantum = _quantum(gray, lo, top)
     centre = ((w - 1) / 2.0, (h - 1) / 2.0)
     if threshold is not None:  # (checked by ``validators.check_threshold``)
         below = z[z < threshold]
@@ -233,6 +233,17 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
             tilt_max,
             (w, h),
         )
+    return _levels_of_plane(plane, noise, top, quantum, centre)
+
+
+def _quantum(gray: np.ndarray, lo: float, top: float) -> float:
+    """One grey step of the data: 1 for integers, a 4096th of the range (lo .. top) for floats."""
+    return 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
+
+
+def _levels_of_plane(plane, noise: float, top: float, quantum: float, centre: tuple) -> Levels:
+    """``Levels`` of space's plane (3,) and noise: the threshold THRESHOLD_NOISE noise
+    deviations above it and at least THRESHOLD_RANGE of the way to the bright end top."""
     bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
     offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
     return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
@@ -248,19 +259,15 @@ def levels_of_space(gray: np.ndarray, space: np.ndarray) -> Levels:
     uu, vv = _sample_grid(h, w, step)
     z = gray[::step, ::step].astype(np.float64).ravel()
     sel = space[::step, ::step].ravel() > 0
-    top = float(np.percentile(z, 99.9))
-    lo = float(np.percentile(z, 0.1))
-    quantum = 1.0 if np.issubdtype(gray.dtype, np.integer) else max((top - lo) / 4096.0, 1e-12)
+    lo, top = (float(x) for x in np.percentile(z, [0.1, 99.9]))
+    quantum = _quantum(gray, lo, top)
     zs = z[sel]
     med = float(np.median(zs))
     noise0 = max(1.4826 * float(np.median(np.abs(zs - med))), quantum)
     plane, noise = _refine_space(
         uu[sel], vv[sel], zs, np.array([med, 0.0, 0.0]), noise0, quantum, GLOW_MAX * (top - lo), (w, h)
     )
-    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
-    bg = float(plane[0] + plane[1] * centre[0] + plane[2] * centre[1])
-    offset = max(THRESHOLD_NOISE * noise, THRESHOLD_RANGE * (top - bg), 0.5 * quantum)
-    return Levels(bg, bg + offset, noise, float(plane[1]), float(plane[2]), centre, top, quantum)
+    return _levels_of_plane(plane, noise, top, quantum, ((w - 1) / 2.0, (h - 1) / 2.0))
 
 
 @lru_cache(maxsize=4)
@@ -406,11 +413,10 @@ def silhouette(
     if not contours and faint == "anywhere":  # the target may be all faint: sought everywhere
         found = faint_parts(gray, levels, mask, HALF_MIN + FAINT_BAND_PX)
         if found is not None:
-            mask = mask | found.pixels
-            contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+            mask, contours = _joined(mask, found.pixels)
     if not contours:
         return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels, np.zeros(0, np.uint8))
-    bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+    bpix = _boundary_pixels(contours)
     sigma_med, sigma_hi = edge_psf_sigma(gray, bpix) if psf_sigma_px is None else (psf_sigma_px, psf_sigma_px)
     half = half_window(sigma_hi)
     if fine is None:
@@ -422,13 +428,11 @@ def silhouette(
         box_px = (*bpix.min(axis=0), *bpix.max(axis=0))  # (u0, v0, u1, v1)
         found = faint_parts(gray, levels, solid, half + FAINT_BAND_PX, box_px)
         if found is not None:  # the faint parts join the mask
-            mask = mask | found.pixels
-            contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-            bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+            mask, contours = _joined(mask, found.pixels)
+            bpix = _boundary_pixels(contours)
     if extra_px is not None:  # parts a depth image sees (``depth_outline``)
-        mask = mask | extra_px
-        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-        bpix = np.concatenate(contours).reshape(-1, 2).astype(np.int64)
+        mask, contours = _joined(mask, extra_px)
+        bpix = _boundary_pixels(contours)
         extra_blocks = _faint_blocks(extra_px, fine.shape)
         fine = fine & (1 - extra_blocks)
     if found is not None:  # their edges are placed to the pixel
@@ -450,6 +454,19 @@ def silhouette(
     if extra_px is not None:
         sil.depth_segments = _in_blocks(P, extra_blocks) | _in_blocks(Q, extra_blocks)
     return sil
+
+
+def _joined(mask: np.ndarray, pixels: np.ndarray) -> tuple:
+    """The mask (h, w) uint8 with ``pixels`` (h, w) uint8 joined, and its contours."""
+    import cv2
+
+    mask = mask | pixels
+    return mask, cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)[0]
+
+
+def _boundary_pixels(contours) -> np.ndarray:
+    """The contours' pixels (k, 2) int64 (x, y), one array."""
+    return np.concatenate(contours).reshape(-1, 2).astype(np.int64)
 
 
 def _without_specks(mask: np.ndarray, contours) -> np.ndarray:

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ibs_force.estimator.faint import components_touching
+
 #: share of the image's target pixels (read on every STEP-th pixel, DEPTH_GAP_PX clear of
-#: its edges) that must have returns
-#: for the depth image to be taken as a second eye (a shifted one has fewer)
+#: its edges) that must have returns for the depth image to be taken as a second eye (a
+#: shifted one has fewer)
 DEPTH_COVER_MIN = 0.98
 STEP = 2
 #: returns count as the target's within this margin of its depth range (the depth's 1st to
@@ -36,8 +38,8 @@ DEPTH_OUTLINE_SHIFT_PX = 1.0
 def depth_beyond(depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
     """(h, w) uint8: the depth image's returns at the target's depth beyond the image's
     mask (h, w) uint8 and attached to it, and in its holes, or None (none, too few, or a
-    depth image that does not hold the image's target). depth_m (h, w) z-depth, metres (0, negative and
-    non-finite: no return)."""
+    depth image that does not hold the image's target). depth_m (h, w) z-depth, metres
+    (0, negative and non-finite: no return)."""
     import cv2
 
     returns = depth_m > 0  # (NaN compares False)
@@ -60,13 +62,8 @@ def depth_beyond(depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
     hole[outer] = False
     hole[0] = False
     holes = near & hole[labels]  # the image's holes where the depth has the target: not gaps
-    beyond = (near & (grown == 0)).astype(np.uint8)  # clear of the image's edges
-    n, labels = cv2.connectedComponents(beyond, connectivity=8)
-    touch = cv2.dilate(grown, np.ones((3, 3), np.uint8)) > 0
-    keep = np.zeros(n, bool)
-    keep[np.unique(labels[touch & (beyond > 0)])] = True  # attached to the target
-    keep[0] = False
-    beyond = keep[labels]
+    beyond = (near & (grown == 0)).astype(np.uint8)  # clear of the image's edges ...
+    beyond = components_touching(beyond, cv2.dilate(grown, np.ones((3, 3), np.uint8))) > 0  # ... and attached
     if int(beyond.sum()) + int(holes.sum()) < DEPTH_EXTRA_MIN_PX:
         return None
     # the band between the mask and the parts beyond it: returns there are the target's too

@@ -397,21 +397,12 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
     else:
         qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
         if sil.faint is not None:
-            unseen.faint_parts(sil, _segment_sum_g(sil, pr, th, cut, sil.faint_segments), pr.F, q, th, cut)
+            unseen.faint_parts(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         if sil.depth_segments is not None:
-            unseen.depth_outline(_segment_sum_g(sil, pr, th, cut, sil.depth_segments), pr.F, q, th, cut)
+            unseen.depth_outline(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         unseen.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
-
-
-def _segment_sum_g(sil: Silhouette, pr: _Projected, th: Thruster, cut: bool, which: np.ndarray) -> np.ndarray:
-    """sum |g| (3,), N per px, over the segments ``which`` (n,) bool (a faint part's, a
-    depth image's returns'): how far the force may move with their outline
-    (``method3.edge_sensitivity_sums``)."""
-    d_px = sil.Q_px - sil.P_px
-    scale = th.f * th.tan_a0
-    return edge_sensitivity_sums(th, pr.xy_P / scale, pr.xy_Q / scale, np.hypot(d_px[:, 0], d_px[:, 1]), which, cut)[2]
 
 
 _NO_DISTORTION = np.zeros(0)

@@ -96,7 +96,7 @@ def _components(binary: np.ndarray, min_size: int) -> np.ndarray:
     return keep[labels]
 
 
-def _touching(binary: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+def components_touching(binary: np.ndarray, seeds: np.ndarray) -> np.ndarray:
     """The 8-connected components of binary (h, w) uint8 that hold a pixel of seeds."""
     import cv2
 
@@ -281,7 +281,7 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
     for sign, c in contrasts:  # half the contrast, and clear of the smoothed noise
         pixels |= (sign * smooth > max(0.5 * c, FAINT_PIXEL_SIGMA * sigma_b * per_block / box)).astype(np.uint8)
     pixels &= 1 - mask
-    outer = _with_edges(_touching(pixels & (1 - near_px), core_px), resid, near_px)
+    outer = _with_edges(components_touching(pixels & (1 - near_px), core_px), resid, near_px)
     if not outer.any():
         return None
     pixels = outer | (pixels & near_px & cv2.dilate(outer, band))

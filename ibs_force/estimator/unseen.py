@@ -14,14 +14,31 @@ from ibs_force.estimator.quality import Quality, force_scale
 from ibs_force.estimator.thruster import Thruster
 
 
-def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
-    """The faint parts' part of the error (``estimator.faint``): their outline placed to
-    ``Faint.shift_px``, every segment of it shifted alike (``sum_g_faint``: sum |g| (3,),
-    N per px, over their segments), added to ``force_err_N``; and the flag."""
-    found = sil.faint
-    err_N = found.shift_px * np.abs(sum_g_faint)
+def _sums(sil: Silhouette, xy_P, xy_Q, th: Thruster, cut: bool, which: np.ndarray) -> tuple:
+    """``method3.edge_sensitivity_sums`` over the segments ``which`` (n,) bool, xy_P, xy_Q
+    (n, 2) on the f-plane, metres: (sum g, sum g^2, sum |g|), each (3,), N per px."""
+    d = sil.Q_px[which] - sil.P_px[which]
+    scale = th.f * th.tan_a0
+    k = int(np.count_nonzero(which))
+    return edge_sensitivity_sums(
+        th, xy_P[which] / scale, xy_Q[which] / scale, np.hypot(d[:, 0], d[:, 1]), np.ones(k, bool), cut
+    )
+
+
+def _shifted_alike(sil, which, shift_px: float, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> float:
+    """The segments ``which`` (n,) bool all shifted by ``shift_px``: that error added to
+    ``force_err_N``; returns its share of |F|."""
+    err_N = shift_px * np.abs(_sums(sil, xy_P, xy_Q, th, cut, which)[2])
     q.force_err_N = float(q.force_err_N + np.max(err_N))
-    share = float(np.max(err_N) / force_scale(F, th, cut))
+    return float(np.max(err_N) / force_scale(F, th, cut))
+
+
+def faint_parts(sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """The faint parts' part of the error (``estimator.faint``): their outline
+    (``Silhouette.faint_segments``; xy_P, xy_Q (n, 2) on the f-plane, metres) placed to
+    ``Faint.shift_px``, every segment of it shifted alike, added to ``force_err_N``; and the flag."""
+    found = sil.faint
+    share = _shifted_alike(sil, sil.faint_segments, found.shift_px, xy_P, xy_Q, F, q, th, cut)
     what = "darker than space (a bright background)" if found.darker else "faint (a dark side)"
     q.flag(
         "faint_parts",
@@ -32,16 +49,14 @@ def faint_parts(sil: Silhouette, sum_g_faint: np.ndarray, F, q: Quality, th: Thr
     )
 
 
-def depth_outline(sum_g_depth: np.ndarray, F, q: Quality, th: Thruster, cut: bool) -> None:
+def depth_outline(sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
     """The part of the outline the depth image saw where the image lost the target
-    (``estimator.depth_outline``): its edges placed to ``DEPTH_OUTLINE_SHIFT_PX``, every
-    segment shifted alike (``sum_g_depth``: sum |g| (3,), N per px), added to
-    ``force_err_N``; and the flag."""
+    (``estimator.depth_outline``, ``Silhouette.depth_segments``; xy_P, xy_Q (n, 2) on the
+    f-plane, metres): its edges placed to ``DEPTH_OUTLINE_SHIFT_PX``, every segment
+    shifted alike, added to ``force_err_N``; and the flag."""
     from ibs_force.estimator.depth_outline import DEPTH_OUTLINE_SHIFT_PX
 
-    err_N = DEPTH_OUTLINE_SHIFT_PX * np.abs(sum_g_depth)
-    q.force_err_N = float(q.force_err_N + np.max(err_N))
-    share = float(np.max(err_N) / force_scale(F, th, cut))
+    share = _shifted_alike(sil, sil.depth_segments, DEPTH_OUTLINE_SHIFT_PX, xy_P, xy_Q, F, q, th, cut)
     q.flag(
         "depth_outline",
         f"the depth image sees the target where the image does not (a dark side): the outline follows "
@@ -64,11 +79,7 @@ def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cu
     if not weak.any() or L_px[weak].sum() < terminator.TERMINATOR_MIN_SHARE * L_px.sum():
         return
     width = terminator.mean_width_px(sil)
-    scale = th.f * th.tan_a0
-    sum_g = edge_sensitivity_sums(
-        th, xy_P[weak] / scale, xy_Q[weak] / scale, L_px[weak], np.zeros(int(weak.sum()), bool), cut
-    )[0]
-    dF = width * sum_g  # the weak edges moved out by the width
+    dF = width * _sums(sil, xy_P, xy_Q, th, cut, weak)[0]  # the weak edges moved out by the width
     q.force_interval_N = np.stack([np.minimum(F, F + dF), np.maximum(F, F + dF)])
     q.force_err_N = float(q.force_err_N + 0.5 * np.max(np.abs(dF)))
     share = float(np.max(np.abs(dF)) / force_scale(F, th, cut))

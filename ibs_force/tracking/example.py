@@ -53,7 +53,7 @@ def render(out_dir, size_px: int = 1024, n_frames: int | None = None, progress=N
     from ibs_force.estimator.camera import camera_bytes
     from ibs_force.outputs import write_all
     from ibs_force.tracking.scenes import envisat_scene
-    from ibs_force.tracking.sequence import frame_files, frames
+    from ibs_force.tracking.sequence import each_frame, frame_files, frames
     from ibs_force.tracking.table import table_bytes
 
     out = Path(out_dir)
@@ -64,17 +64,14 @@ def render(out_dir, size_px: int = 1024, n_frames: int | None = None, progress=N
         (out / sub).mkdir(parents=True, exist_ok=True)
     gen = frames(sc.body.target, sc.motion, sc.camera, sc.n_frames, sc.fps, thruster=sc.thruster, sensor=sc.sensor,
                  depth=sc.depth, lighting=sc.lighting)  # fmt: skip
-    t0, k = time.perf_counter(), 0
-    while True:
-        try:
-            img, z = next(gen)
-        except StopIteration as stop:
-            truth = stop.value
-            break
+    t0 = time.perf_counter()
+
+    def write(k, img, z):
         write_all(frame_files(k, img, z, out))
-        k += 1
         if progress is not None:
-            progress(k, sc.n_frames)
+            progress(k + 1, sc.n_frames)
+
+    truth = each_frame(gen, write)
     info = scene_info(sc)
     info["render_s_per_frame"] = (time.perf_counter() - t0) / sc.n_frames
     write_all({

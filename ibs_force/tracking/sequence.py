@@ -99,19 +99,29 @@ def render_sequence(target, motion: Tumble, camera, n_frames: int, fps: float, *
     Sequence
     """
     images, depths = [], [] if kw.get("depth") is not None else None
-    gen = frames(target, motion, camera, n_frames, fps, **kw)
-    while True:
-        try:
-            img, z = next(gen)
-        except StopIteration as stop:
-            truth = stop.value
-            break
+
+    def keep(k, img, z):
         images.append(img)
         if depths is not None:
             depths.append(z)
         if progress is not None:
             progress()
+
+    truth = each_frame(frames(target, motion, camera, n_frames, fps, **kw), keep)
     return Sequence(images, depths, camera, float(fps), truth)
+
+
+def each_frame(gen, on_frame):
+    """``on_frame(k, image, depth)`` for each frame k of a ``frames`` generator, in order;
+    returns the generator's truth table."""
+    k = 0
+    while True:
+        try:
+            img, z = next(gen)
+        except StopIteration as stop:
+            return stop.value
+        on_frame(k, img, z)
+        k += 1
 
 
 def frames(
