@@ -3,7 +3,7 @@
 The Python API (physics and conventions: docs/physics.md in the repository):
 
 * ``estimate(image, camera, *, thruster=None, com=None, cut=True, threshold=None,
-  depth=None, range_m=None)`` -> ``Estimate``: force (N) and torque (N m) in the thruster
+  depth=None, range_m=None, levels=None)`` -> ``Estimate``: force (N) and torque (N m) in the thruster
   frame T from one image, its stated error and what was found wrong (``Estimate.quality``);
   bad arguments raise TypeError or ValueError naming them;
 * ``load_camera(path)`` -> ``Camera``: a camera file;

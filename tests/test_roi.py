@@ -7,10 +7,10 @@ camera of that window: the frame's with its principal point moved, distortion an
 kept), placed at a shift per frame into the frame (a target moving across the view), then
 exposed over the whole frame. The target covers about 5 % of the view.
 
-What a crop changes: nothing but space's statistics (``contour.estimate_levels`` on the
-crop's pixels, not the frame's). Each cropped frame is held to the full frame estimated
-with the crop's levels within FORCE_SAME_REL (the crop read exactly as the frame), and to
-the full frame as it is within LEVELS_FORCE_ERR_SHARE of its stated error.
+What a crop changes: nothing but space's statistics (the last full frame's levels, given
+to ``estimate`` as ``levels``, not the frame's own). Each cropped frame is held to the full
+frame estimated with those levels within FORCE_SAME_REL (the crop read exactly as the
+frame), and to the full frame as it is within LEVELS_FORCE_ERR_SHARE of its stated error.
 """
 
 from __future__ import annotations
@@ -38,8 +38,9 @@ FX = 608.0
 #: the crop's answers against the full frame's estimated with the crop's levels: the same
 #: sums, their vertices in other pixel coordinates (rounding)
 FORCE_SAME_REL = 1e-9
-#: against the full frame as it is: the crop's levels are another sample of the same space
-#: than the frame's (on noisy frames; on clean ones a few edge pixels among the samples),
+#: against the full frame as it is: the last full frame's levels are another sample of the
+#: same space than the frame's (on noisy frames; on clean ones the same, or a few pixels of
+#: the target's edge among the samples of a frame where it moved),
 #: which moves every edge alike by a small share of a pixel: the force by a small share of
 #: its stated 1-sigma error, the error by the share its noise estimate moves (a few % from
 #: the MAD of about a thousand samples of space)
@@ -126,17 +127,7 @@ def assert_same(roi, full, rel=FORCE_SAME_REL, err_rel=None):
     assert roi.n_contours == full.n_contours
 
 
-def with_levels(monkeypatch, image, cam, levels, depth=None, range_m=None):
-    """The full frame estimated with the given space's statistics (a ``contour.Levels`` in
-    the frame's pixels) in place of its own."""
-    import ibs_force.estimator.estimate as est_mod
-
-    with monkeypatch.context() as m:
-        m.setattr(est_mod, "estimate_levels", lambda *a, **k: levels)
-        return estimate(image, cam, thruster=TH, depth=depth, range_m=range_m)
-
-
-def checked(monkeypatch, feed, cam, rel=FORCE_SAME_REL, err_rel=None, range_m=None):
+def checked(feed, cam, rel=FORCE_SAME_REL, err_rel=None, range_m=None):
     """The stream with and without the region of interest, each frame held as the module
     docstring says (a full frame of the ROI stream: the full stream's, bit for bit; a
     cropped one: the full frame with its levels within rel, err_rel). Returns (full, roi,
@@ -151,7 +142,9 @@ def checked(monkeypatch, feed, cam, rel=FORCE_SAME_REL, err_rel=None, range_m=No
             assert_same(r, f, rel=0.0)
             continue
         image, depth = frame if isinstance(frame, tuple) else (frame, None)
-        ref = with_levels(monkeypatch, image, cam, r.sil.levels, depth, None if depth is not None else range_m)
+        ref = estimate(
+            image, cam, thruster=TH, depth=depth, range_m=None if depth is not None else range_m, levels=r.sil.levels
+        )
         assert_same(r, ref, rel, err_rel)
         d = float(np.max(np.abs(r.force_N - f.force_N)))
         assert d <= LEVELS_FORCE_ERR_SHARE * f.force_err_N
@@ -162,10 +155,10 @@ def checked(monkeypatch, feed, cam, rel=FORCE_SAME_REL, err_rel=None, range_m=No
 
 
 # --- the same answers --------------------------------------------------------------------------
-def test_a_moving_target_is_followed_and_its_forces_are_the_full_frames(apex_scene, monkeypatch):
+def test_a_moving_target_is_followed_and_its_forces_are_the_full_frames(apex_scene):
     shifts = [(-6 * k, -5 * k) for k in range(40)]  # 310 px across: more than a crop's size
     frames = frames_of(apex_scene["pinhole"], shifts)
-    full, roi, _ = checked(monkeypatch, frames, apex_scene["pinhole"][0])
+    full, roi, _ = checked(frames, apex_scene["pinhole"][0])
     crops = [cropped(e) for e in roi]
     assert crops[0] is False and crops[ROI_FULL_EVERY] is False  # the first, and the periodic check
     assert sum(crops) == len(frames) - 2  # followed: the target's box moves by more than a crop holds
@@ -176,30 +169,31 @@ def test_a_moving_target_is_followed_and_its_forces_are_the_full_frames(apex_sce
     assert np.ptp([e.force_N[2] for e in full]) > 0.5 * np.max([e.force_N[2] for e in full])  # it leaves the beam
 
 
-def test_noisy_frames_differ_by_space_statistics_only(apex_scene, monkeypatch):
-    """On noisy frames the crop's levels are its own sample of space: the full frame
-    estimated with them gives the crop's answer; the plain full frame's differs from it by
-    a small share of the stated error. Space across the frame is the last full frame's."""
+def test_noisy_frames_differ_by_space_statistics_only(apex_scene):
+    """On noisy frames the last full frame's levels are another sample of space than each
+    frame's own: the full frame estimated with them gives the crop's answer; the plain full
+    frame's differs from it by a small share of the stated error. Space, its noise
+    included, is the last full frame's."""
     shifts = [(-3 * k, 2 * k) for k in range(8)]
     frames = frames_of(apex_scene["pinhole"], shifts, sensor=lambda k: Sensor.real_camera(seed=k))
-    full, roi, worst = checked(monkeypatch, frames, apex_scene["pinhole"][0])
+    full, roi, worst = checked(frames, apex_scene["pinhole"][0])
     assert [cropped(e) for e in roi] == [False] + [True] * 7
     assert worst > 0  # the difference is there (and bounded: ``checked``)
-    for r in roi[1:]:
+    for r, f in zip(roi[1:], full[1:]):
         assert (r.quality.background, r.quality.gradient) == (full[0].quality.background, full[0].quality.gradient)
-        assert r.quality.noise != full[0].quality.noise  # the crop's own
+        assert r.quality.noise == full[0].quality.noise != f.quality.noise  # the last full frame's, not its own
 
 
-def test_a_distorted_lens_is_cropped_exactly(apex_scene, monkeypatch):
+def test_a_distorted_lens_is_cropped_exactly(apex_scene):
     cam = apex_scene["lens"][0]
     assert cam.distorted
     frames = frames_of(apex_scene["lens"], [(4 * k, -3 * k) for k in range(10)])
-    full, roi, _ = checked(monkeypatch, frames, cam)
+    full, roi, _ = checked(frames, cam)
     assert sum(cropped(e) for e in roi) == len(frames) - 1
     assert not any("distortion" in f.quality.flags for f in full)
 
 
-def test_an_image_and_depth_stream_is_cropped_alike(monkeypatch):
+def test_an_image_and_depth_stream_is_cropped_alike():
     """A camera 0.5 m beside the apex with its depth image (noisy): each pair cropped alike,
     held to the full frames within the rim radii's ties (DEPTH_TIES_REL); and its images
     alone with one range."""
@@ -219,24 +213,24 @@ def test_an_image_and_depth_stream_is_cropped_alike(monkeypatch):
         img[y0 + dy : y0 + dy + h, x0 + dx : x0 + dx + w] = img_w
         depth[y0 + dy : y0 + dy + h, x0 + dx : x0 + dx + w] = depth_w
         feed.append((img, depth))
-    full, roi, _ = checked(monkeypatch, feed, cam, DEPTH_TIES_REL, DEPTH_TIES_ERR_REL)
+    full, roi, _ = checked(feed, cam, DEPTH_TIES_REL, DEPTH_TIES_ERR_REL)
     assert sum(cropped(e) for e in roi) == len(feed) - 1
     depth_sides = [max(e.sil.mask.shape) for e in roi[1:]]
     for r, f in zip(roi, full):
         assert r.cut_depth_m == pytest.approx(f.cut_depth_m, rel=FORCE_SAME_REL)
         assert f.quality.depth_err_N > 0 and "range_only" not in f.quality.flags
     # the images alone, with one range: no depth read, the crop's reach is the image's
-    full, roi, _ = checked(monkeypatch, [img for img, _ in feed], cam, range_m=6.0)
+    full, roi, _ = checked([img for img, _ in feed], cam, range_m=6.0)
     assert sum(cropped(e) for e in roi) == len(feed) - 1
     assert all("range_only" in f.quality.flags for f in full)
     assert max(max(e.sil.mask.shape) for e in roi[1:]) < min(depth_sides)  # a smaller margin
 
 
 # --- when a frame is estimated whole -----------------------------------------------------------
-def test_a_target_leaving_the_crop_gets_a_full_frame(apex_scene, monkeypatch):
+def test_a_target_leaving_the_crop_gets_a_full_frame(apex_scene):
     shifts = [(0, 0), (2, 0), (4, 0), (150, 40), (152, 40), (154, 40)]  # a jump beyond the crop at frame 3
     frames = frames_of(apex_scene["pinhole"], shifts)
-    full, roi, _ = checked(monkeypatch, frames, apex_scene["pinhole"][0])
+    full, roi, _ = checked(frames, apex_scene["pinhole"][0])
     assert [cropped(e) for e in roi] == [False, True, True, False, True, True]
 
 
@@ -249,11 +243,11 @@ def test_a_full_frame_every_n_frames(apex_scene):
     assert not any(cropped(e) for e in every)
 
 
-def test_a_new_flag_gets_a_full_frame(apex_scene, monkeypatch):
+def test_a_new_flag_gets_a_full_frame(apex_scene):
     """Frames 2 and 3's target saturates: frame 2's crop flags what the last full frame did
     not, frame 4's no longer does: each estimated whole (frame 3 cropped, as frame 2)."""
     frames = frames_of(apex_scene["pinhole"], [(k, 0) for k in range(5)], bright={2: 1.6, 3: 1.6})
-    full, roi, _ = checked(monkeypatch, frames, apex_scene["pinhole"][0])
+    full, roi, _ = checked(frames, apex_scene["pinhole"][0])
     assert "saturated" in full[2].quality.flags and "saturated" not in full[1].quality.flags
     assert [cropped(e) for e in roi] == [False, True, False, True, False]
 
@@ -323,3 +317,63 @@ def test_crops_are_aligned_within_the_frame_and_their_cameras_kept():
     mask = np.zeros((200, 300), np.uint8)
     mask[30:170, 30:270] = 1
     assert roi.clear_of_border(mask, 30) and not roi.clear_of_border(mask, 31)
+
+
+# --- space's levels given ----------------------------------------------------------------------
+def test_levels_given_are_used_and_checked(apex_scene):
+    """``estimate(levels=...)``: the levels the estimate measures itself, given back, give
+    the same answer bit for bit; another frame's levels give that frame's segmentation; what
+    cannot be space's levels is refused, naming the argument."""
+    from dataclasses import replace
+
+    frames = frames_of(apex_scene["pinhole"], [(0, 0), (5, 3)], sensor=lambda k: Sensor.real_camera(seed=k))
+    cam = apex_scene["pinhole"][0]
+    own = estimate(frames[0], cam, thruster=TH)
+    again = estimate(frames[0], cam, thruster=TH, levels=own.sil.levels)
+    assert np.array_equal(again.force_N, own.force_N) and again.force_err_N == own.force_err_N
+    other = estimate(frames[1], cam, thruster=TH, levels=own.sil.levels)
+    assert other.sil.levels == own.sil.levels
+    assert not np.array_equal(other.force_N, estimate(frames[1], cam, thruster=TH).force_N)
+    with pytest.raises(TypeError, match="levels must be a contour.Levels"):
+        estimate(frames[0], cam, levels={"background": 3.0})
+    with pytest.raises(ValueError, match="levels or threshold, not both"):
+        estimate(frames[0], cam, levels=own.sil.levels, threshold=20.0)
+    with pytest.raises(ValueError, match="finite figures"):
+        estimate(frames[0], cam, levels=replace(own.sil.levels, noise=float("nan")))
+    with pytest.raises(ValueError, match="must lie above space"):
+        estimate(frames[0], cam, levels=replace(own.sil.levels, threshold=own.sil.levels.background - 1))
+
+
+def test_estimate_roi_on_the_command_line(apex_scene, tmp_path, cli):
+    """``ibs-force estimate FOLDER --roi``: one record per frame, those after the first
+    estimated on a crop with the first frame's levels, each force the Python stream's with
+    ``roi=True`` (the same pixels: PNG files keep uint8 frames as they are); without --roi
+    the plain frames'; --roi on one image is refused with exit status 2."""
+    import json
+
+    import cv2
+
+    from ibs_force.estimator.camera import camera_bytes
+
+    cam = apex_scene["pinhole"][0]
+    frames = frames_of(
+        apex_scene["pinhole"], [(2 * k, -k) for k in range(4)], sensor=lambda k: Sensor.real_camera(seed=k)
+    )
+    (tmp_path / "frames").mkdir()
+    for k, img in enumerate(frames):
+        cv2.imwrite(str(tmp_path / "frames" / f"f{k}.png"), img)
+    (tmp_path / "cam.json").write_bytes(camera_bytes(cam))
+    code, out, err = cli("estimate", tmp_path / "frames", "--camera", tmp_path / "cam.json", "--roi")
+    assert code == 0, err
+    recs = [json.loads(line) for line in out.splitlines()]
+    want = list(estimate_stream(frames, cam, thruster=TH, roi=True))
+    assert [cropped(e) for e in want] == [False, True, True, True]
+    for rec, e in zip(recs, want, strict=True):
+        np.testing.assert_allclose(rec["force_N"], e.force_N, rtol=0, atol=1e-12 * np.linalg.norm(e.force_N))
+    code, out, _ = cli("estimate", tmp_path / "frames", "--camera", tmp_path / "cam.json")
+    plain = [estimate(img, cam, thruster=TH) for img in frames]
+    for rec, e in zip((json.loads(line) for line in out.splitlines()), plain, strict=True):
+        np.testing.assert_allclose(rec["force_N"], e.force_N, rtol=0, atol=1e-12 * np.linalg.norm(e.force_N))
+    assert any(not np.array_equal(a.force_N, b.force_N) for a, b in zip(want[1:], plain[1:]))  # the levels differ
+    code, out, err = cli("estimate", tmp_path / "frames" / "f0.png", "--camera", tmp_path / "cam.json", "--roi")
+    assert code == 2 and out == "" and "--roi" in err and len(err.strip().splitlines()) == 1

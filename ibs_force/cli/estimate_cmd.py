@@ -72,6 +72,8 @@ def _check_sources(args, many: bool) -> None:
 
     if many and args.overlay is not None:
         raise UserError("--overlay draws one image: give one image, not a stream of frames")
+    if args.roi and not many:
+        raise UserError("--roi tracks a region of interest over a stream: give several images, a folder or a video")
     if args.format is not None and not many:
         raise UserError(
             "--format is for a stream of frames (several images, a folder or a video); one image prints --json"
@@ -220,6 +222,7 @@ def _estimate_stream(args, cam, th, com) -> int:
             progress=advance,
             range_m=args.range,
             depths=depths,
+            roi=args.roi,
         )
     total = done + refused
     lines = []
@@ -274,6 +277,13 @@ def add_parser(sub) -> None:
         metavar="R",
         help="a camera away from the apex without depth: the target's distance along the optical "
         "axis, metres (the outline taken on that plane; its error stated)",
+    )
+    p.add_argument(
+        "--roi",
+        action="store_true",
+        help="a stream on a big sensor: each frame estimated on a region around the last one's target, "
+        "with the last full frame's levels of space (a full frame every 30 frames, or when the target nears "
+        "the region's border)",
     )
     add_beam_options(p)
     p.set_defaults(func=cmd_estimate)

@@ -306,16 +306,20 @@ def run_stream(
     progress=None,
     range_m: float | None = None,
     depths=None,
+    roi: bool = False,
 ) -> tuple[int, int]:
     """Estimate every frame, one record each, in order: (frames estimated, frames refused).
     A refused frame (unreadable, the wrong size, ``--threshold`` beyond its full scale) is
     a record with its error, and the stream goes on; error records are held until a frame
     is estimated, so that a stream of which no frame can be estimated writes nothing and
     is refused (a UserError naming the first frame and why). ``depths``: each frame's depth
-    image (``depth_frames``; a missing or refused one is that frame's error record)."""
+    image (``depth_frames``; a missing or refused one is that frame's error record).
+    ``roi``: a tracked region of interest (``estimator.stream.RegionTracker``)."""
     from ibs_force.cli.estimate_cmd import checked_gray
     from ibs_force.estimator.estimate import estimate
+    from ibs_force.estimator.stream import ROI_FULL_EVERY, RegionTracker
 
+    tracker = RegionTracker(cam, th, cut, ROI_FULL_EVERY) if roi else None
     done = refused = 0
     held = []
     for k, src, t, img in frames:
@@ -324,9 +328,11 @@ def run_stream(
                 raise img
             gray = checked_gray(img, cam, "image", threshold)
             depth_m = None if depths is None else read_frame_depth(depths(k, src), cam)
-            est = estimate(
-                gray, cam, thruster=th, com=com, threshold=threshold, cut=cut, depth=depth_m, range_m=range_m
-            )
+            kw = dict(thruster=th, com=com, threshold=threshold, cut=cut)
+            if tracker is None:
+                est = estimate(gray, cam, depth=depth_m, range_m=range_m, **kw)
+            else:
+                est = tracker.frame(gray, depth_m, None if depth_m is not None else range_m, kw)
             rec = record(k, src, t, est)
         except ValueError as exc:
             rec = record(k, src, t, error=" ".join(str(exc).split()))

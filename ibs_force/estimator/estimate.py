@@ -31,6 +31,7 @@ from ibs_force.estimator.validators import (
     check_depth_or_range,
     check_force,
     check_image,
+    check_levels,
     check_threshold,
     check_thruster,
 )
@@ -201,6 +202,7 @@ def estimate(
     threshold: float | None = None,
     depth=None,
     range_m: float | None = None,
+    levels=None,
 ) -> Estimate:
     """Force (and torque) of the ion beam on the target an image shows.
 
@@ -235,6 +237,11 @@ def estimate(
         For a camera away from the apex without depth: the target's distance along the
         optical axis, metres (the outline taken on that plane, its error stated). It must
         place the target beyond the thruster's exit (z_T >= ``Thruster.zN``).
+    levels : contour.Levels, optional
+        Space's levels (its plane, noise and the mask's threshold, image units, the plane
+        about ``levels.centre`` in this image's pixels) to use instead of measuring them
+        on the image: an earlier frame's (``Estimate.sil.levels``) in a stream, where
+        space does not change from frame to frame. Not with ``threshold``.
 
     Returns
     -------
@@ -249,11 +256,13 @@ def estimate(
     TypeError
         An argument of the wrong kind: ``camera`` neither a Camera nor a path, ``thruster``
         not a Thruster, ``image``, ``depth`` or ``com`` not numbers, ``threshold`` or
-        ``range_m`` not a number, ``cut`` not a bool (``validators``).
+        ``range_m`` not a number, ``cut`` not a bool, ``levels`` not a ``Levels``
+        (``validators``).
     ValueError
         An argument whose value cannot be right: a camera or image file that cannot be
         read, an image of another shape or size than the camera's or with NaN pixels,
-        ``com`` not 3 finite values, ``threshold`` outside (0, full scale), ``range_m``
+        ``com`` not 3 finite values, ``threshold`` outside (0, full scale) or given with
+        ``levels``, ``levels`` whose figures cannot be space's, ``range_m``
         not positive or short of the thruster's exit, ``depth`` or ``range_m`` beyond
         a shepherd's working distance (``validators.WORKING_DEPTH_MAX_M``: another unit
         than metres), ``depth`` not registered to the image (its size, or its returns'
@@ -280,18 +289,21 @@ def estimate(
         com_T = check_com(com)
         cut = check_cut(cut)
         threshold = check_threshold(threshold, full)
+        levels = check_levels(levels, threshold)
         depth_m, range_m = check_depth_or_range(depth, range_m, cam, th)
-        est = _estimate_force(gray, full, cam, th, com_T, threshold, cut, depth_m, range_m, t0)
+        est = _estimate_force(gray, full, cam, th, com_T, threshold, cut, depth_m, range_m, t0, levels)
     source = "apex" if depth_m is None and range_m is None else ("depth" if range_m is None else "range")
     check_force(est.force_N, th, cut, source)
     return est
 
 
-def _estimate_force(gray, full, cam: Camera, th: Thruster, com_T, threshold, cut: bool, depth_m, range_m, t0):
+def _estimate_force(gray, full, cam: Camera, th: Thruster, com_T, threshold, cut: bool, depth_m, range_m, t0, levels):
     """``estimate``'s work on checked arguments (``gray`` (h, w) of full scale ``full``;
-    t0: when it started, perf_counter): the stages, and their times."""
+    t0: when it started, perf_counter; ``levels``: space's, or None to measure them): the
+    stages, and their times."""
     at_apex = depth_m is None and range_m is None
-    levels = estimate_levels(gray, threshold)
+    if levels is None:
+        levels = estimate_levels(gray, threshold)
     t1 = time.perf_counter()
     fine = _fine_blocks(cam, th) if cut and at_apex else None
     sil = silhouette(gray, levels, fine=fine)

@@ -245,6 +245,9 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
         core, found = _core(res, near, sigma_b)
         if not core.any() or k == FAINT_REFITS:
             break
+        if not _components(core, FAINT_MIN_BLOCKS).any():
+            break  # lone blocks only (noise's tail on a big frame): too few to tilt the plane, and no part
+
         # space's plane again, without the faint part's blocks (a large one tilts it)
         free = ~near & ~(cv2.dilate(core, np.ones((3, 3), np.uint8)) > 0)
         free &= np.abs(res) < FAINT_CLIP * white

@@ -13,7 +13,9 @@ through the camera of the crop (its principal point moved by the crop's offset: 
 for a distorted lens too, ``roi``), their depth images cropped alike, so that a big
 sensor's frame costs what the target's outline costs, not what its pixels do. A frame is
 estimated whole again every ``roi_full_every`` frames, and whenever its crop's estimate
-cannot stand for the frame's (``_Tracker``).
+cannot stand for the frame's (``RegionTracker``). A crop is estimated with the last full
+frame's levels of space (``estimate``'s ``levels``): space's plane, noise and threshold are
+measured on the whole frame, and the crop's answer is the whole frame's with those levels.
 """
 
 from __future__ import annotations
@@ -90,9 +92,10 @@ def estimate_stream(
         stays clear of the crop's border by what the estimate reads (``roi.EDGE_REACH_PX``,
         ``roi.DEPTH_REACH_PX``), it raises nothing, and its data's full scale and its
         flags are the last full frame's (else the frame is estimated whole). Its force,
-        error and flags are then the full frame's, but for space's statistics, taken on
-        the crop (``contour.estimate_levels``: the same space sampled elsewhere; the force
-        moves by a small share of its stated error) and, with a depth image, the rim
+        error and flags are then those of the whole frame estimated with the last full
+        frame's levels of space (``estimate``'s ``levels``: space does not change from
+        frame to frame; the force moves by a small share of its stated error against the
+        frame's own levels) but, with a depth image, for the rim
         radii's medians over equidistant vertices, whose ties the pixel coordinates'
         rounding breaks (``offset._smooth_along``: a crop's coordinates round otherwise);
         space's level at the frame's centre and its change across the frame
@@ -100,7 +103,7 @@ def estimate_stream(
         (``cut_out_of_view``, ``distortion``) the frame's camera's. What lies outside the
         crop and does not touch the target (another object, a star; the pixels' values:
         a NaN there) is not read until the next full frame. A cropped frame's ``sil``
-        holds the outline and space's plane (``levels``) in the frame's pixels, its mask
+        holds the outline and the last full frame's ``levels`` in the frame's pixels, its mask
         the crop's (the mask's shape tells a cropped frame from a full one). Default
         False: every frame whole, as ``estimate`` would.
     roi_full_every : int
@@ -125,24 +128,18 @@ def estimate_stream(
         raise TypeError(f"roi_full_every must be a whole number of frames, got {type(roi_full_every).__name__}")
     if roi_full_every < 1:
         raise ValueError(f"roi_full_every must be at least 1 frame, got {roi_full_every}")
-    tracker = _Tracker(cam, th, cut, int(roi_full_every)) if roi else None
+    tracker = RegionTracker(cam, th, cut, int(roi_full_every)) if roi else None
     kw = dict(thruster=th, com=com, cut=cut, threshold=threshold)
     for k, frame in enumerate(frames):
         image, depth = _split(frame)
         rng = None if depth is not None else range_m
         try:
-            est = None
-            if tracker is not None:
-                image = _read(image, io.read_image)  # once, for the crop and the whole frame
-                est = tracker.cropped(image, _read(depth, io.read_depth), rng, kw)
-            if est is None:  # (a depth image's path as it was: estimate's messages name it)
+            if tracker is None:
                 est = estimate(image, cam, depth=depth, range_m=rng, **kw)
-                if tracker is not None:
-                    tracker.whole(est, depth)
+            else:  # the image read once, for the crop and the whole frame
+                est = tracker.frame(_read(image, io.read_image), _read(depth, io.read_depth), rng, kw, depth)
             yield est
         except (TypeError, ValueError, OSError) as exc:
-            if tracker is not None:
-                tracker.lost()
             yield FrameError(k, type(exc).__name__, str(exc))
 
 
@@ -165,10 +162,11 @@ def _frame_sized(a, cam) -> bool:
     return isinstance(a, np.ndarray) and a.ndim in (2, 3) and a.shape[:2] == (h, w)
 
 
-class _Tracker:
+class RegionTracker:
     """The region of interest of a stream (``estimate_stream``'s ``roi``): the crop of the
     next frame (None: estimate it whole), the last frame estimated whole and the frames
-    since."""
+    since. ``frame`` estimates the next frame; ``cam``, ``th``: checked; ``kw``: the
+    other arguments of ``estimate``."""
 
     def __init__(self, cam, th, cut: bool, full_every: int):
         self.cam, self.th, self.cut, self.full_every = cam, th, cut, full_every
@@ -180,6 +178,22 @@ class _Tracker:
     def reach_px(depth) -> int:
         """How far from its silhouette a frame's estimate reads: with a depth image or not."""
         return roi_.DEPTH_REACH_PX if depth is not None else roi_.EDGE_REACH_PX
+
+    def frame(self, image, depth, range_m, kw: dict, depth_given=None) -> Estimate:
+        """The frame's estimate: on the crop where that stands for the frame's
+        (``cropped``), else on the whole frame (``depth_given``: its depth image as the
+        caller gave it, a path kept for ``estimate``'s messages; default ``depth``). A
+        frame that raises leaves the next one to be estimated whole."""
+        try:
+            est = self.cropped(image, depth, range_m, kw)
+            if est is None:
+                given = depth if depth_given is None else depth_given
+                est = estimate(image, self.cam, depth=given, range_m=range_m, **kw)
+                self.whole(est, depth)
+            return est
+        except (TypeError, ValueError, OSError):
+            self.lost()
+            raise
 
     def whole(self, est: Estimate, depth) -> None:
         """After a frame estimated whole: the next frame's crop around its silhouette."""
@@ -201,23 +215,28 @@ class _Tracker:
         crop, cam_c = self.crop, roi_.crop_camera(self.cam, self.crop)
         if cam_c is None or not _frame_sized(image, self.cam) or not (depth is None or _frame_sized(depth, self.cam)):
             return None
-        try:
+        full_levels, off = self.full.sil.levels, crop.offset_px
+        levels = replace(full_levels, centre=tuple(float(c) for c in np.subtract(full_levels.centre, off)))
+        try:  # space's levels the last full frame's (they hold its threshold), in the crop's pixels
             est = estimate(
-                crop.of(image), cam_c, depth=None if depth is None else crop.of(depth), range_m=range_m, **kw
+                crop.of(image),
+                cam_c,
+                depth=None if depth is None else crop.of(depth),
+                range_m=range_m,
+                **{**kw, "threshold": None, "levels": levels},
             )
         except (TypeError, ValueError, OSError):
             return None
         reach = self.reach_px(depth)
         if not self._stands(est, cam_c, reach):
             return None
-        sil, off = est.sil, crop.offset_px
-        centre = tuple(float(c) for c in np.add(sil.levels.centre, off))  # the same plane, in the frame's pixels
+        sil = est.sil
         est.sil = replace(
             sil,
             P_px=sil.P_px + off,
             Q_px=sil.Q_px + off,
             vertices_px=sil.vertices_px + off,
-            levels=replace(sil.levels, centre=centre),
+            levels=full_levels,
         )
         self.since += 1
         self.crop = roi_.next_crop(crop, est.sil.vertices_px, reach, self.cam)

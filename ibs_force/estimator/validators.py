@@ -196,6 +196,30 @@ def check_threshold(threshold, full_scale: float):
     return threshold
 
 
+def check_levels(levels, threshold):
+    """Space's levels given for an image: None (measured on the image), or a
+    ``contour.Levels`` whose figures are finite, with noise >= 0 and a grey step > 0; not
+    together with ``threshold`` (the levels hold the mask's threshold).
+
+    TypeError for what is not a ``Levels``; ValueError for figures that cannot be space's,
+    or both given."""
+    if levels is None:
+        return None
+    from ibs_force.estimator.contour import Levels
+
+    if not isinstance(levels, Levels):
+        kind = type(levels).__name__
+        raise TypeError(f"levels must be a contour.Levels (an earlier estimate's sil.levels) or None, got {kind}")
+    if threshold is not None:
+        raise ValueError("give levels or threshold, not both: the levels hold the mask's threshold")
+    figures = (levels.background, levels.threshold, levels.noise, levels.slope_u, levels.slope_v, *levels.centre)
+    if not all(math.isfinite(float(x)) for x in figures) or levels.noise < 0 or not levels.quantum > 0:
+        raise ValueError(f"levels must hold finite figures, noise >= 0 and a grey step > 0, got {levels}")
+    if not levels.threshold > levels.background:
+        raise ValueError(f"levels: the threshold ({levels.threshold:g}) must lie above space ({levels.background:g})")
+    return levels
+
+
 def check_depth_image(depth_m, cam: Camera, name: str = "depth image") -> np.ndarray:
     """The depth image, (h, w) z-depth in metres registered to the camera's image, as a
     float array (kept as given: 0, negative and non-finite values are no return, read so
