@@ -141,6 +141,7 @@ def test_bench_json_quick(cli):
     assert d["method3_grid_converged_I"] > 20  # ... which the grid at I = 20 does not reach on this contour
     assert d["method1_cylinder_rel_error"] < FORCE_REL_CONVERGED
     assert d["stream_frames"] == 100 and np.isfinite(d["stream_ms_per_frame"])
+    assert d["track_frames"] > 0 and 0 < d["track_ms_per_frame"] < math.inf  # the tracker ran on its frames
     assert d["startup_s"] > d["python_numpy_startup_s"]
     assert d["silhouette_90k_over_all_faces"] < 1  # the silhouette builder beats the union of every face
     import platform
@@ -171,6 +172,7 @@ CHECKED_BY_A_CALL = {
     ("render", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
     ("validate", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
     ("render-board", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
+    ("render-sequence", "--black-level"): ("max(0.02, 4 x noise)", "test_the_black_level_defaults_to_the_noise"),
     ("estimate", "--threshold"): ("automatic", "test_estimate_threshold_and_format_defaults"),
     ("estimate", "--format"): ("JSON lines", "test_estimate_threshold_and_format_defaults"),
     ("sweep", "--workers"): ("one per core", "test_sweep_workers_and_max_tasks_defaults"),
@@ -265,6 +267,16 @@ def test_the_black_level_defaults_to_the_noise(cli, tmp_path):
     assert render("--noise", "0.01") == render("--noise", "0.01", "--black-level", "0.04")
     assert render("--noise", "0.002") == render("--noise", "0.002", "--black-level", "0.02")
     assert render("--noise", "0.002") != render("--noise", "0.002", "--black-level", "0.03")
+
+    def sequence(*opts):  # render-sequence's frames take the same default
+        out = tmp_path / f"seq{len(list(tmp_path.iterdir()))}"
+        argv = ("render-sequence", "--out", out, "--frames", "1", "--size", "64x64", "--seed", "3", "--quiet")
+        code, _, err = cli(*argv, *opts)
+        assert code == 0, err
+        return (out / "frames" / "frame_0000.png").read_bytes()
+
+    assert sequence("--noise", "0.01") == sequence("--noise", "0.01", "--black-level", "0.04")
+    assert sequence("--noise", "0.01") != sequence("--noise", "0.01", "--black-level", "0.05")
 
 
 def test_estimate_threshold_and_format_defaults(cli, tmp_path):

@@ -135,6 +135,12 @@ ROWS = [
     ("stream_2048_full_ms_per_frame", "a 2048 px stream, the same view, every frame whole", "ms", "baseline"),
     ("stream_2048_roi_ms_per_frame", "  with its region of interest tracked, mean", "ms", ""),
     ("stream_2048_roi_over_full", "  region of interest / whole frames", "", ""),
+    (
+        "track_ms_per_frame",
+        "ibs_force.track of 1024 px frames with depth (camera 0.5 m beside the apex), per frame beyond the estimates",
+        "ms",
+        "goal <= 10 ms",
+    ),
     ("startup_s", "one-image estimate, a new process, wall", "s", "goal <= 0.8 s"),
     ("python_numpy_startup_s", "  baseline: python -c 'import numpy'", "s", "baseline"),
     ("startup_over_numpy", "  estimate / baseline", "", ""),
@@ -173,6 +179,7 @@ def grid_converged_rings(th, contour_xy_f: np.ndarray) -> int:
 
 
 def run_bench(repeat: int = 200, quick: bool = False) -> dict:
+    from ibs_force.cli.bench_track import bench_track
     from ibs_force.estimator.method3 import force_exact, force_grid
     from ibs_force.estimator.thruster import Thruster
     from ibs_force.render.targets import method1, study_target
@@ -201,6 +208,7 @@ def run_bench(repeat: int = 200, quick: bool = False) -> dict:
     ref = force_exact(th, [study_silhouette_f(case, th.f)])
     out["method1_cylinder_rel_error"] = rel_error(m1().force_N, ref, th)
     out.update(bench_estimate(th, repeat))
+    out.update(bench_track(quick))
     out.update(bench_silhouette(th, quick))
     out["_rows"] = list(ROWS)
     return out

@@ -13,7 +13,7 @@ def _check_args(args):
     drift (3,), box extents (3,), camera offset or None, glint frames)."""
     from pathlib import Path
 
-    from ibs_force.cli.common import _check_int, _floats
+    from ibs_force.cli.common import _check_int, _floats, camera_offset_from_args
     from ibs_force.tracking.table import TABLE_SUFFIXES
 
     _check_int(args.frames, 1, 100000, "--frames")
@@ -33,8 +33,27 @@ def _check_args(args):
     glints = [int(g) for g in args.glint or []]
     if any(not 0 <= g < args.frames for g in glints):
         raise UserError(f"--glint frames must lie in 0-{args.frames - 1}")
-    off = _floats(args.camera_offset, 3, "--camera-offset") if args.camera_offset else None
-    return (*vals, ext, off, glints)
+    if not (math.isfinite(args.exposure) and 0 <= args.exposure <= 1.0 / args.fps):
+        raise UserError(
+            f"--exposure must lie between 0 and the frame interval 1 / fps = {1.0 / args.fps:g} s, "
+            f"got {args.exposure:g}"
+        )
+    return (*vals, ext, camera_offset_from_args(args), glints)
+
+
+def _sensors(args, off):
+    """The options' (lighting, sensor, depth sensor or None): a depth image with
+    ``--depth`` or a camera away from the apex (``off``)."""
+    from ibs_force.cli.common import _check_int, depth_sensor_from_args, sensor_from_args
+    from ibs_force.cli.image_cmds import lighting_from_args
+
+    _check_int(args.supersample, 1, 8, "--supersample")
+    lighting, sensor = lighting_from_args(args), sensor_from_args(args)
+    if not (args.depth or off is not None):
+        if args.depth_noise or args.depth_step:
+            raise UserError("--depth-noise and --depth-step shape the depth image: add --depth")
+        return lighting, sensor, None
+    return lighting, sensor, depth_sensor_from_args(args)
 
 
 def _inertia(args, target):
@@ -72,37 +91,48 @@ def cmd_render_sequence(args) -> int:
     if w != h:
         raise UserError("--size must be square (NxN): the validation cameras are")
     th = thruster_from_args(args)
+    lighting, sensor, depth = _sensors(args, off)
     if args.target == "box":
         target = box_target(ext)
     else:
         from ibs_force.cli.truth import resolve_target
 
         target, _ = resolve_target(args.target, None, com, angles)
-    cam = validation_camera(w, th.alpha0_deg) if off is None else offset_camera(w, th.alpha0_deg, off, com)
+    try:
+        cam = validation_camera(w, th.alpha0_deg) if off is None else offset_camera(w, th.alpha0_deg, off, com)
+    except ValueError as exc:  # its own placement, or the field of view it needs
+        raise UserError(f"--camera-offset {args.camera_offset}: {exc}") from None
     motion = Tumble(_inertia(args, target), R_T_from_M_krylov(*angles), omega, com, vel)
-    depth = None
-    if args.depth or off is not None:
-        from ibs_force.render.sensor import DepthSensor
-
-        depth = DepthSensor()
+    kw = dict(thruster=th, sensor=sensor, depth=depth, lighting=lighting, glints=glints)
     with progress("frames", args.frames) as advance:
         seq = render_sequence(
-            target, motion, cam, args.frames, args.fps, thruster=th, depth=depth, glints=glints, progress=advance
-        )
+            target, motion, cam, args.frames, args.fps, progress=advance, supersample=args.supersample,
+            exposure_s=args.exposure, **kw,
+        )  # fmt: skip
     files = sequence_files(seq, args.out, args.table)
     for p in {Path(f).parent for f in files}:
         p.mkdir(parents=True, exist_ok=True)
     write_all(files)
     if not args.quiet:
         print(
-            f"wrote {args.frames} frames{' and depth images' if depth else ''}, camera.json and "
-            f"{args.table} in {args.out}"
+            f"wrote {args.frames} frames{_smear_note(seq.truth)}{' and depth images' if depth else ''}, "
+            f"camera.json and {args.table} in {args.out}"
         )
     return 0
 
 
+def _smear_note(truth: dict) -> str:
+    """What the summary line says of a smeared run's sub-frames (empty for none)."""
+    if "subframes" not in truth:
+        return ""
+    lo, hi = int(truth["subframes"].min()), int(truth["subframes"].max())
+    n = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    return f" (each the mean of {n} sub-frames over its {truth['exposure_s'][0]:g} s exposure)"
+
+
 def add_parser(sub) -> None:
-    from ibs_force.cli.common import add_beam_options
+    from ibs_force.cli.common import add_beam_options, add_depth_options
+    from ibs_force.cli.image_cmds import add_lighting_options
 
     p = sub.add_parser("render-sequence", help="render a target tumbling free of torque: frames, depth, truth table")
     p.add_argument("--out", required=True, help="folder to write (new or empty): frames/, depth/, camera.json, table")
@@ -121,10 +151,23 @@ def add_parser(sub) -> None:
         help="principal moments of inertia along x_M, y_M, z_M, any unit; without it, the mesh's at uniform density",
     )
     p.add_argument("--size", default="512x512", help="NxN pixels (default 512x512)")
-    p.add_argument("--camera-offset", default=None, metavar="X,Y,Z", help="camera away from the apex (depth follows)")
-    p.add_argument("--depth", action="store_true", help="write a depth image per frame (depth/*.npy)")
+    p.add_argument(
+        "--depth",
+        action="store_true",
+        help="write a depth image per frame (depth/*.npy; always with --camera-offset)",
+    )
+    p.add_argument(
+        "--exposure",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="exposure from each frame's time, up to 1 / fps: the body's motion smears the frame, "
+        "the truth is at mid-exposure (default 0)",
+    )
     p.add_argument("--glint", type=int, action="append", metavar="K", help="put a glint into frame K (repeatable)")
     p.add_argument("--table", default="truth.csv", help="the truth table's name in --out: .csv or .parquet")
     p.add_argument("--quiet", action="store_true", help="print nothing")
+    add_lighting_options(p)
+    add_depth_options(p)
     add_beam_options(p)
     p.set_defaults(func=cmd_render_sequence)

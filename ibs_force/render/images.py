@@ -355,14 +355,22 @@ def expose_layers(layers: np.ndarray, sensor: Sensor) -> np.ndarray:
 
 
 def target_layers(
-    target, pose: Pose, cam: Camera, supersample: int = 4, lighting: Lighting = Lighting(), face_levels=None
+    target,
+    pose: Pose,
+    cam: Camera,
+    supersample: int = 4,
+    lighting: Lighting = Lighting(),
+    face_levels=None,
+    with_depth: bool = False,
 ) -> np.ndarray:
     """What the sensor is exposed to, for a ``render.targets.Target`` at ``pose`` through
     ``cam`` (its lens distortion included): (h, w, 2) float32, the target's radiance and
     its coverage of each pixel (``render_layers``). ``expose_layers(layers, sensor)`` makes
-    the image ``render_target`` gives with that sensor."""
+    the image ``render_target`` gives with that sensor. With ``with_depth`` (h, w, 4): the
+    depth layers added, which ``render.sensor.depth_readout(layers[..., 2], layers[..., 3],
+    depth_sensor)`` makes the depth image of."""
     V_T = _placed(target, pose, cam)
-    return _camera_layers(V_T, target.faces, cam, supersample, lighting, face_levels, False, not target.closed)
+    return _camera_layers(V_T, target.faces, cam, supersample, lighting, face_levels, with_depth, not target.closed)
 
 
 def render_exposures(
