@@ -1,8 +1,10 @@
 """Compiled loops of ``estimator.offset`` (numba), each over the whole outline at once: the
 depth image read along the vertices' normals (``depth_samples``), the profiles along and
-across the rays (``depth_profiles``), their fits across the rim (``depth_profile_fits``,
-``chosen_profile_fits``),
-the radius's smoothing along it (``rim_median``) and a0's refit with it (``rim_refit``)."""
+across the rays (``depth_profiles``) and each one's range of depths (``sample_spans``);
+the rim's radius smoothed along the outline (``rim_medians``, ``rim_median``) and a0
+refitted with it (``rim_refit``); the samples seen from the apex (``apex_outwardness``);
+the vertices' normals (``vertex_normal_sums``). The profiles' fits across the rim are
+``_rim_fit_kernels``'."""
 
 from __future__ import annotations
 
@@ -12,122 +14,8 @@ import numpy as np
 
 from ibs_force.estimator._camera_kernels import _undistort_one
 from ibs_force.estimator._jit import njit
-from ibs_force.estimator._shared_kernels import _median, _select
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _line_fit(x, a, m):
-    """a = p + q x over the first m entries: p, q, residual sigma, sigma of p."""
-    sx = sy = sxx = sxy = 0.0
-    for k in range(m):
-        sx += x[k]
-        sy += a[k]
-        sxx += x[k] * x[k]
-        sxy += x[k] * a[k]
-    det = m * sxx - sx * sx
-    if abs(det) <= 1e-300:
-        det = math.inf
-    q = (m * sxy - sx * sy) / det
-    p = (sy - q * sx) / max(m, 1)
-    ss = 0.0
-    for k in range(m):
-        r = a[k] - p - q * x[k]
-        ss += r * r
-    sig = math.sqrt(ss / max(m - 2, 1))
-    return p, q, sig, sig * math.sqrt(max(sxx / det, 0.0))
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _window_fit(e, a, ok, var_e, i, w, iterations, ee, aa, vv, ss, out):
-    """Row i's fits over its first w samples (``depth_profile_fits``) into out (4,):
-    a0, rho, residual sigma, a0's sigma (left as they are with fewer than 2 valid
-    samples); returns the valid samples' count. ee, aa, vv, ss: scratch (m,)."""
-    c = 0
-    for k in range(min(w, e.shape[1])):
-        if ok[i, k]:
-            ee[c] = e[i, k]
-            aa[c] = a[i, k]
-            vv[c] = var_e[i, k]
-            ss[c] = math.sqrt(max(e[i, k], 0.0))
-            c += 1
-    if c < 2:
-        return c
-    p_r, q_r, sig_r, psig_r = _line_fit(ss, aa, c)
-    p_e, q_e, sig_e, psig_e = _line_fit(ee, aa, c)
-    a0, rho = p_r, max(0.5 * q_r * q_r, 1e-6)
-    M00 = M01 = M11 = 0.0
-    det = math.inf
-    for _ in range(iterations):
-        M00 = M01 = M11 = b0 = b1 = 0.0
-        for k in range(c):
-            root = math.sqrt(max(2 * rho * ee[k] - ee[k] * ee[k], 1e-18))
-            r = aa[k] - (a0 - root + 0.5 * rho * rho / root**3 * vv[k])
-            J1 = -ee[k] / root
-            M00 += 1.0
-            M01 += J1
-            M11 += J1 * J1
-            b0 += r
-            b1 += J1 * r
-        det = M00 * M11 - M01 * M01
-        if abs(det) <= 1e-300:
-            det = math.inf
-        a0 = a0 + (M11 * b0 - M01 * b1) / det
-        rho = max(rho + (M00 * b1 - M01 * b0) / det, 1e-6)
-    sq = 0.0
-    for k in range(c):
-        root = math.sqrt(max(2 * rho * ee[k] - ee[k] * ee[k], 1e-18))
-        r = aa[k] - (a0 - root + 0.5 * rho * rho / root**3 * vv[k])
-        sq += r * r
-    sig_c = math.sqrt(sq / max(c - 2, 1))
-    psig_c = sig_c * math.sqrt(max(M11 / det, 0.0))
-    if q_r < 0 and sig_c < sig_e and c >= 3:
-        out[0], out[1], out[2], out[3] = a0, rho, sig_c, psig_c
-    else:
-        out[0], out[1], out[2], out[3] = p_e, 0.0, sig_e, psig_e
-    return c
-
-
-@njit(cache=True, error_model="numpy")
-def depth_profile_fits(e, a, ok, var_e, windows, iterations):
-    """``estimator.offset._fit_profiles`` for every row of e, a, ok, var_e (n, m) and every
-    window (the first ``windows[j]`` samples): out (n, len(windows), 4) = a0, rho (0: a
-    sharp edge), residual sigma, a0's sigma (NaN where fewer than 2 samples), and the
-    samples used (n, len(windows))."""
-    n, m = e.shape
-    nw = windows.shape[0]
-    out = np.full((n, nw, 4), np.nan)
-    counts = np.zeros((n, nw), np.int64)
-    ee, aa, vv, ss = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
-    for i in range(n):
-        for j in range(nw):
-            counts[i, j] = _window_fit(e, a, ok, var_e, i, windows[j], iterations, ee, aa, vv, ss, out[i, j])
-    return out, counts
-
-
-@njit(cache=True, error_model="numpy")
-def chosen_profile_fits(e, a, ok, var_e, windows, iterations, accept, known, known_counts, jn):
-    """The fits of ``depth_profile_fits`` from the longest window down, each row's
-    stopping at the first accepted (at least 2 samples, residual sigma <= accept[j]
-    (len(windows),), metres); window jn's fits and counts are ``known`` (n, 4) and
-    ``known_counts`` (n,). Returns out (n, len(windows), 4) (NaN: not fitted: shorter
-    than the accepted window and not jn, or fewer than 2 samples), the counts (n,
-    len(windows)) (0 where not fitted) and the accepted window (n,) (-1: none; every window was then fitted)."""
-    n, m = e.shape
-    nw = windows.shape[0]
-    out = np.full((n, nw, 4), np.nan)
-    counts = np.zeros((n, nw), np.int64)
-    chosen = np.full(n, -1, np.int64)
-    ee, aa, vv, ss = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
-    for i in range(n):
-        out[i, jn, :] = known[i]
-        counts[i, jn] = known_counts[i]
-        for j in range(nw):
-            if j != jn:
-                counts[i, j] = _window_fit(e, a, ok, var_e, i, windows[j], iterations, ee, aa, vv, ss, out[i, j])
-            if counts[i, j] >= 2 and out[i, j, 2] <= accept[j]:
-                chosen[i] = j
-                break
-    return out, counts, chosen
+from ibs_force.estimator._rim_fit_kernels import _row_samples
+from ibs_force.estimator._shared_kernels import _median
 
 
 @njit(cache=True, error_model="numpy")
@@ -154,34 +42,51 @@ def rim_median(idx, near, rho):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _pixel_depth(u, v, depth32, depth64, rays, lens):
-    """The depth image's pixel nearest (u, v) px: its ray (x, y, 1) times its depth
-    (0 where no return: outside the image, NaN, <= 0), and whether it has a return. The
+def _depth_at(i, j, depth32, depth64):
+    """The depth image's pixel (column i, row j, whole numbers as floats): its depth
+    (0 where no return: outside the image, NaN, <= 0) and whether it has a return. The
     depth image is depth32 (h, w) float32, or depth64 float64 where depth32 is (0, 0)
-    (one compiled version for both types). The ray: ``_pixel_ray``."""
+    (one compiled version for both types)."""
     h, w = depth32.shape if depth32.shape[0] else depth64.shape
-    i = np.rint(u)
-    j = np.rint(v)
     if i < 0 or i >= w or j < 0 or j >= h:
-        return 0.0, 0.0, 0.0, False
-    ii, jj = int(i), int(j)
-    z = np.float64(depth32[jj, ii]) if depth32.shape[0] else depth64[jj, ii]
+        return 0.0, False
+    z = np.float64(depth32[int(j), int(i)]) if depth32.shape[0] else depth64[int(j), int(i)]
     if not (math.isfinite(z) and z > 0):
-        return 0.0, 0.0, 0.0, False
-    x, y = _pixel_ray(i, j, ii, jj, rays, lens)
-    return x * z, y * z, z, True
+        return 0.0, False
+    return z, True
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _pixel_ray(u, v, ii, jj, rays, lens):
-    """The undistorted normalised coordinates of the pixel (u, v) = (ii, jj): from the
-    intrinsics lens = (1 / fx, 1 / fy, cx, cy, fx, fy, Newton's steps, their tolerance)
-    without distortion (rays (0, 0, 2)); with it, read from rays (h, w, 2), filled by
-    ``fill_rays``. (Every array passed through these inlined helpers is used: an unused one
-    costs the sampling loops several times their time.)"""
+def _ray_at(i, j, rays, lens):
+    """The undistorted normalised coordinates (x, y) of the pixel (column i, row j, whole
+    numbers as floats, within the image): from the intrinsics lens = (1 / fx, 1 / fy,
+    cx, cy, fx, fy, Newton's steps, their tolerance) without distortion (rays (0, 0, 2));
+    with it, read from rays (h, w, 2), filled by ``fill_rays``. (Every array passed
+    through these inlined helpers is used: an unused one costs the sampling loops
+    several times their time.)"""
     if not rays.shape[0]:
-        return (u - lens[2]) * lens[0], (v - lens[3]) * lens[1]
-    return rays[jj, ii, 0], rays[jj, ii, 1]
+        return (i - lens[2]) * lens[0], (j - lens[3]) * lens[1]
+    return rays[int(j), int(i), 0], rays[int(j), int(i), 1]
+
+
+@njit(cache=True, error_model="numpy")
+def _read_row(uv, n_out, p, depth32, depth64, s_px, rays, lens, xs, ys, zs, ok, fi, fj):
+    """Point p's samples: the depth image's pixel nearest uv[p] - s n_out[p] for each s
+    of s_px (m,) (``_depth_at``), its ray (``_ray_at``) times its depth into xs, ys, zs
+    (m,) (0 where no return) and whether it has a return into ok[p] (ok (n, m) bool);
+    fi, fj (m,): the pixels' columns and rows. Step by step over the row, each step a
+    loop of its own: the rounding and the rays then run several samples at a time."""
+    m = s_px.shape[0]
+    for k in range(m):
+        fi[k] = np.rint(uv[p, 0] - s_px[k] * n_out[p, 0])
+        fj[k] = np.rint(uv[p, 1] - s_px[k] * n_out[p, 1])
+    for k in range(m):
+        zs[k], ok[p, k] = _depth_at(fi[k], fj[k], depth32, depth64)
+    for k in range(m):
+        xs[k] = ys[k] = 0.0
+        if ok[p, k]:
+            x, y = _ray_at(fi[k], fj[k], rays, lens)
+            xs[k], ys[k] = x * zs[k], y * zs[k]
 
 
 @njit(cache=True, error_model="numpy")
@@ -211,15 +116,18 @@ def depth_samples(uv, n_out, depth32, depth64, s_px, rays, lens):
     depth64 float64 where depth32 is (0, 0)) read at the pixels nearest uv - s n_out for
     each s of s_px (m,) and each point uv, n_out (n, 2): the pixels' rays (x, y, 1) times
     their depth, X (n, m, 3) camera frame metres (0 where no return), and ok (n, m).
-    rays, lens: the camera (``_pixel_ray``)."""
+    rays, lens: the camera (``_ray_at``)."""
     n, m = uv.shape[0], s_px.shape[0]
     X = np.zeros((n, m, 3))
     ok = np.zeros((n, m), np.bool_)
     for p in range(n):
         for k in range(m):
-            u = uv[p, 0] - s_px[k] * n_out[p, 0]
-            v = uv[p, 1] - s_px[k] * n_out[p, 1]
-            X[p, k, 0], X[p, k, 1], X[p, k, 2], ok[p, k] = _pixel_depth(u, v, depth32, depth64, rays, lens)
+            i = np.rint(uv[p, 0] - s_px[k] * n_out[p, 0])
+            j = np.rint(uv[p, 1] - s_px[k] * n_out[p, 1])
+            z, ok[p, k] = _depth_at(i, j, depth32, depth64)
+            if ok[p, k]:
+                x, y = _ray_at(i, j, rays, lens)
+                X[p, k, 0], X[p, k, 1], X[p, k, 2] = x * z, y * z, z
     return X, ok
 
 
@@ -231,34 +139,54 @@ def depth_profiles(uv, n_out, depth32, depth64, s_px, rays, lens, d_C, n_s, jump
     a return and e > 0, up to the first depth jump (more than ``jump_share`` of the depth
     from the last such sample: another surface beyond an occluding edge); the first
     ``keep`` samples' X (n, keep, 3); and a pixel's footprint across the edge at a, its
-    variance (a / fx)^2 / 12 (n, m), m^2 (fx: the focal length, px, ``_pixel_ray``'s lens)."""
+    variance (a / fx)^2 / 12 (n, m), m^2 (fx: the focal length, px, ``_ray_at``'s lens)."""
     n, m = uv.shape[0], s_px.shape[0]
     var_e = np.empty((n, m))
     a = np.empty((n, m))
     e = np.empty((n, m))
-    seen = np.zeros((n, m), np.bool_)
+    seen = np.empty((n, m), np.bool_)
     use = np.zeros((n, m), np.bool_)
     X = np.zeros((n, keep, 3))
+    xs, ys, zs, fi, fj = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     for p in range(n):
-        last = math.nan
-        going = True
+        _read_row(uv, n_out, p, depth32, depth64, s_px, rays, lens, xs, ys, zs, seen, fi, fj)
+        for k in range(min(keep, m)):
+            X[p, k, 0], X[p, k, 1], X[p, k, 2] = xs[k], ys[k], zs[k]
+        d0, d1, d2, n0, n1, n2 = d_C[p, 0], d_C[p, 1], d_C[p, 2], n_s[p, 0], n_s[p, 1], n_s[p, 2]
         for k in range(m):
-            u = uv[p, 0] - s_px[k] * n_out[p, 0]
-            v = uv[p, 1] - s_px[k] * n_out[p, 1]
-            x, y, z, ok = _pixel_depth(u, v, depth32, depth64, rays, lens)
-            if k < keep:
-                X[p, k, 0], X[p, k, 1], X[p, k, 2] = x, y, z
-            seen[p, k] = ok
-            a[p, k] = x * d_C[p, 0] + y * d_C[p, 1] + z * d_C[p, 2]
-            e[p, k] = -(x * n_s[p, 0] + y * n_s[p, 1] + z * n_s[p, 2])
+            a[p, k] = xs[k] * d0 + ys[k] * d1 + zs[k] * d2
+            e[p, k] = -(xs[k] * n0 + ys[k] * n1 + zs[k] * n2)
             var_e[p, k] = (a[p, k] / lens[4]) ** 2 / 12.0
-            if going and ok and e[p, k] > 0:
+        last = math.nan
+        for k in range(m):  # up to the first jump
+            if seen[p, k] and e[p, k] > 0:
                 if math.isfinite(last) and abs(a[p, k] - last) > jump_share * abs(a[p, k]):
-                    going = False
-                else:
-                    use[p, k] = True
-                    last = a[p, k]
+                    break
+                use[p, k] = True
+                last = a[p, k]
     return a, e, seen, use, X, var_e
+
+
+@njit(cache=True, error_model="numpy")
+def sample_spans(a, ok):
+    """Per row of a, ok (n, m): the first valid sample (its index, 0 where none: as
+    np.argmax), the smallest and the largest valid a (NaN where none)."""
+    n, m = a.shape
+    first = np.zeros(n, np.int64)
+    lo = np.full(n, np.nan)
+    hi = np.full(n, np.nan)
+    for p in range(n):
+        f = 0
+        while f < m and not ok[p, f]:
+            f += 1
+        if f == m:
+            continue
+        low = high = a[p, f]
+        for k in range(f + 1, m):
+            if ok[p, k]:
+                low, high = min(low, a[p, k]), max(high, a[p, k])
+        first[p], lo[p], hi[p] = f, low, high
+    return first, lo, hi
 
 
 @njit(cache=True, error_model="numpy")
@@ -270,23 +198,22 @@ def rim_refit(e, a, ok, var_e, rho, window):
     a0 = np.zeros(n)
     sig = np.zeros(n)
     cnt = np.zeros(n, np.int64)
+    ee, aa, vv = np.empty(m), np.empty(m), np.empty(m)
     for p in range(n):
         if not rho[p] > 0:
             continue
+        c = _row_samples(e, a, ok, var_e, p, window[p], ee, aa, vv)
+        for k in range(c):  # a less the circle's profile (a loop without sums: several samples at a time)
+            root = math.sqrt(max(2 * rho[p] * ee[k] - ee[k] * ee[k], 1e-18))
+            aa[k] = aa[k] - (-root + 0.5 * rho[p] ** 2 / root**3 * vv[k])
         s = 0.0
-        c = 0
-        for k in range(min(window[p], m)):
-            if ok[p, k]:
-                root = math.sqrt(max(2 * rho[p] * e[p, k] - e[p, k] * e[p, k], 1e-18))
-                s += a[p, k] - (-root + 0.5 * rho[p] ** 2 / root**3 * var_e[p, k])
-                c += 1
+        for k in range(c):
+            s += aa[k]
         a0[p] = s / max(c, 1)
         ss = 0.0
-        for k in range(min(window[p], m)):
-            if ok[p, k]:
-                root = math.sqrt(max(2 * rho[p] * e[p, k] - e[p, k] * e[p, k], 1e-18))
-                r = a[p, k] - (-root + 0.5 * rho[p] ** 2 / root**3 * var_e[p, k]) - a0[p]
-                ss += r * r
+        for k in range(c):
+            r = aa[k] - a0[p]
+            ss += r * r
         sig[p] = math.sqrt(ss / max(c - 1, 1))
         cnt[p] = c
     return a0, sig, cnt
@@ -363,6 +290,83 @@ def _grid(uv, cell):
 
 
 @njit(cache=True, error_model="numpy")
+def _kth_near(buf, c, m, guess, work):
+    """The m-th smallest (from 0) of buf[:c] (finite), exactly, from a guess of it: the
+    values between the guess and it are ranked by counting (few where the guess is
+    close; no branches to mispredict). work: scratch (c,)."""
+    below = upto = 0
+    for i in range(c):
+        below += buf[i] < guess
+        upto += buf[i] <= guess
+    if below <= m and m < upto:  # the guess is it
+        return guess
+    cnt = 0
+    if m < below:  # among those below the guess
+        for i in range(c):
+            work[cnt] = buf[i]
+            cnt += buf[i] < guess
+        m_left = m
+    else:  # above it
+        for i in range(c):
+            work[cnt] = buf[i]
+            cnt += buf[i] > guess
+        m_left = m - upto
+    for i in range(cnt):
+        x = work[i]
+        below = upto = 0
+        for j in range(cnt):
+            below += work[j] < x
+            upto += work[j] <= x
+        if below <= m_left and m_left < upto:
+            return x
+    return np.nan
+
+
+@njit(cache=True, error_model="numpy")
+def _median_near(buf, c, guess, work):
+    """np.median of buf[:c] (finite; NaN for none) from a guess of it (``_kth_near``;
+    NaN: none)."""
+    if c == 0:
+        return np.nan
+    m = c // 2
+    upper = _kth_near(buf, c, m, guess if math.isfinite(guess) else buf[0], work)
+    if c % 2 == 1:
+        return upper
+    below = 0  # the (m - 1)-th: upper itself where it repeats below it, else the largest below it
+    lower = -math.inf
+    for i in range(c):
+        if buf[i] < upper:
+            below += 1
+            lower = max(lower, buf[i])
+    return 0.5 * ((upper if below <= m - 1 else lower) + upper)
+
+
+@njit(cache=True, error_model="numpy")
+def _candidates(uv, i, xs, ys, gx, gy, nx, ny, start, b2, cand_d, cand_s):
+    """The vertices closer to vertex i than the bound (b2: its square): their squared
+    distances and places in cell order (xs, ys: the vertices' coordinates in that order)
+    into cand_d, cand_s; returns how many, and whether one lies within rounding of the
+    bound (the k-d tree's own test: closer than it)."""
+    b2_in = b2 * (1.0 - 1e-12)
+    u, v = uv[i, 0], uv[i, 1]
+    cx0, cx1 = max(gx[i] - 1, 0), min(gx[i] + 1, nx - 1)
+    c = 0
+    edge = False
+    for cy in range(max(gy[i] - 1, 0), min(gy[i] + 2, ny)):
+        for s in range(start[cy * nx + cx0], start[cy * nx + cx1 + 1]):  # a row of cells: one run in cell order
+            du = u - xs[s]
+            dv = v - ys[s]
+            d2 = du * du + dv * dv
+            if d2 < b2_in:
+                cand_d[c] = d2
+                cand_s[c] = s
+                c += 1
+            elif d2 < b2:
+                edge = True
+    return c, edge
+
+
+@njit(cache=True, error_model="numpy")
 def rim_medians(uv, rho, k, bound):
     """``rim_median`` over each vertex's k nearest vertices closer than ``bound`` (uv
     (n, 2), the vertex itself among them), for each row of rho (r, n): out (r, n). Where
@@ -376,45 +380,32 @@ def rim_medians(uv, rho, k, bound):
     if n == 0:
         return out, tie
     gx, gy, nx, ny, order, start = _grid(uv, bound)
-    b2 = bound * bound
-    b2_in = b2 * (1.0 - 1e-12)
-    cand_d = np.empty(n)
-    cand_i = np.empty(n, np.int64)
-    work = np.empty(n)
-    buf = np.empty(n)
-    for i in range(n):
-        c = 0
-        for cy in range(max(gy[i] - 1, 0), min(gy[i] + 2, ny)):
-            for cx in range(max(gx[i] - 1, 0), min(gx[i] + 2, nx)):
-                cell = cy * nx + cx
-                for s in range(start[cell], start[cell + 1]):
-                    j = order[s]
-                    du = uv[i, 0] - uv[j, 0]
-                    dv = uv[i, 1] - uv[j, 1]
-                    d2 = du * du + dv * dv
-                    if d2 < b2_in:
-                        cand_d[c] = d2
-                        cand_i[c] = j
-                        c += 1
-                    elif d2 < b2:  # within rounding of the bound (the tree's own test: closer than it)
-                        tie[i] = True
+    xs, ys, rs = np.empty(n), np.empty(n), np.empty((r, n))  # in cell order
+    for s in range(n):
+        xs[s], ys[s] = uv[order[s], 0], uv[order[s], 1]
+        for q in range(r):
+            rs[q, s] = rho[q, order[s]]
+    cand_d, cand_s = np.empty(n), np.empty(n, np.int64)
+    work, buf = np.empty(n), np.empty(n)
+    # in cell order, each vertex's k-th distance and medians guessed from the last vertex's
+    guess_d, guess = bound * bound, np.full(r, np.nan)
+    for i in order:
+        c, tie[i] = _candidates(uv, i, xs, ys, gx, gy, nx, ny, start, bound * bound, cand_d, cand_s)
         kth = math.inf
         if c > k:
-            work[:c] = cand_d[:c]
-            kth = _select(work[:c], k - 1)
-            if work[k:c].min() == kth:
-                tie[i] = True
+            kth = guess_d = _kth_near(cand_d, c, k - 1, guess_d, work)
+            upto = 0
+            for t in range(c):
+                upto += cand_d[t] <= kth
+            tie[i] |= upto > k  # the k-th and the next as far
         if tie[i]:
             continue
-        m = min(c, k)
         for q in range(r):
             cpos = 0
-            for s in range(c):
-                if cand_d[s] <= kth:
-                    v = rho[q, cand_i[s]]
-                    if v > 0:
-                        buf[cpos] = v
-                        cpos += 1
-            if 2 * cpos > m:
-                out[q, i] = _median(buf[:cpos])
+            for t in range(c):
+                if cand_d[t] <= kth and rs[q, cand_s[t]] > 0:
+                    buf[cpos] = rs[q, cand_s[t]]
+                    cpos += 1
+            if 2 * cpos > min(c, k):
+                out[q, i] = guess[q] = _median_near(buf, cpos, guess[q], work)
     return out, tie

@@ -183,13 +183,14 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
     NOISE_WINDOW fits, at least DEPTH_FLOOR_SHARE of the depth): a shorter one where the
     profile bends (a crease, another face); where none is, the shortest with two samples.
     The windows are fitted from the longest down to the one taken (compiled:
-    ``_offset_kernels.depth_profile_fits``, ``chosen_profile_fits``).
+    ``_rim_fit_kernels.depth_profile_fits``, ``chosen_profile_fits``).
 
     Returns fits (n, W, 4): a0, rho (0 for an edge), the residual sigma and a0's 1-sigma
     (NaN with fewer than 2 samples, or a window shorter than the one taken that was not
     fitted; the NOISE_WINDOW one always is); the samples each used (n, W); the window
     taken (n,) (-1: fewer than 2 samples in all); sig_ref, metres."""
-    from ibs_force.estimator._offset_kernels import chosen_profile_fits, depth_profile_fits
+    from ibs_force.estimator._offset_kernels import sample_spans
+    from ibs_force.estimator._rim_fit_kernels import chosen_profile_fits, depth_profile_fits
 
     e, a, var_e = (np.ascontiguousarray(x, float) for x in (e, a, var_e))
     ok = np.ascontiguousarray(ok, np.bool_)
@@ -197,10 +198,10 @@ def _fit_profiles(e: np.ndarray, a: np.ndarray, ok: np.ndarray, var_e: np.ndarra
     fits_n, counts_n = depth_profile_fits(e, a, ok, var_e, np.array([NOISE_WINDOW], np.int64), RIM_ITERATIONS)
     full = counts_n[:, 0] >= NOISE_WINDOW
     sig_fit = float(np.median(fits_n[full, 0, 2])) if np.any(full) else 0.0
-    a_ok = a[ok]
+    a_hi = sample_spans(a, ok)[2]
     # the floor, DEPTH_FLOOR_SHARE of the median depth, matters only where the largest depth's is above sig_fit
-    floor_max = DEPTH_FLOOR_SHARE * float(np.max(a_ok)) if len(a_ok) else 0.0
-    sig_ref = max(sig_fit, DEPTH_FLOOR_SHARE * float(np.median(a_ok)) if floor_max > sig_fit else 0.0)
+    floor_max = DEPTH_FLOOR_SHARE * float(np.nanmax(a_hi)) if np.isfinite(a_hi).any() else 0.0
+    sig_ref = max(sig_fit, DEPTH_FLOOR_SHARE * float(np.median(a[ok])) if floor_max > sig_fit else 0.0)
     accept = np.array([_window_accept(w) * sig_ref for w in DEPTH_WINDOWS])
     fits, counts, chosen = chosen_profile_fits(
         e, a, ok, var_e, np.asarray(DEPTH_WINDOWS, np.int64), RIM_ITERATIONS, accept, fits_n[:, 0], counts_n[:, 0], jn
@@ -244,7 +245,7 @@ def _smooth_along(uv_px: np.ndarray, rhos) -> list:
 def _pixel_rays(cam: Camera) -> np.ndarray:
     """For a distorted camera, its pixels' undistorted normalised coordinates (h, w, 2),
     NaN until the kernels first read a pixel (the inverse lens model once per pixel and
-    camera object, not per frame: ``_offset_kernels._pixel_ray``); (0, 0, 2) without
+    camera object, not per frame: ``_offset_kernels._ray_at``); (0, 0, 2) without
     distortion (the kernels take the rays from the intrinsics)."""
     if not cam.distorted:
         return np.zeros((0, 0, 2))
@@ -322,7 +323,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
     (``validators.check_depth_image``). See the module docstring."""
     d_C, n_s = edge_frames(cam, uv_px, n_out_px)
-    from ibs_force.estimator._offset_kernels import rim_refit
+    from ibs_force.estimator._offset_kernels import rim_refit, sample_spans
 
     # a along the rays, e inwards across them; ok: up to the first depth jump (another
     # surface beyond an occluding edge); seen: every return, beyond jumps too (``_reach_out``)
@@ -344,27 +345,23 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     a0 = np.where(take, a0_rim, a0)
     a0_sig = np.where(take, sig_rim / np.sqrt(np.maximum(cnt, 1)), a0_sig)
     fitted = chosen >= 0
+    # each row's samples: the first (the nearest the edge) and their range of depths
+    first, a_lo, a_hi = sample_spans(a, ok)
+    near = a[np.arange(len(a)), first]
+    anyok = ~np.isnan(a_lo)
     if not np.all(fitted):  # too few samples (thin parts, holes in the depth): the nearest valid one
-        first = np.argmax(ok, axis=1)
-        near = a[np.arange(len(a)), first]
-        anyok = ok.any(axis=1)
         a0 = np.where(fitted, a0, np.where(anyok, near, np.nan))
         rho = np.where(fitted, rho, 0.0)
         # the depth's error: the spread of the samples there are, at least UNFITTED_SHARE of it
-        spread = np.where(ok, np.abs(a - near[:, None]), 0.0).max(axis=1)
+        spread = np.where(anyok, np.maximum(a_hi - near, near - a_lo), 0.0)
         a0_sig = np.where(fitted, a0_sig, np.maximum(spread, UNFITTED_SHARE * np.abs(near)))
     # a fit far outside its own samples' depths (a degenerate profile) is no fit: the nearest sample
-    a_ok = np.where(ok, a, np.inf)
-    a_lo = a_ok.min(axis=1)
-    a_hi = np.where(ok, a, -np.inf).max(axis=1)
-    a_lo, a_hi = np.where(np.isfinite(a_lo), a_lo, np.nan), np.where(np.isfinite(a_hi), a_hi, np.nan)
     span = np.nan_to_num(a_hi - a_lo, nan=0.0) + FIT_SLACK_SHARE * np.nan_to_num(a_hi, nan=0.0)
-    wild = np.isfinite(a_lo) & ~((a0 >= a_lo - span) & (a0 <= a_hi + span))
+    wild = anyok & ~((a0 >= a_lo - span) & (a0 <= a_hi + span))
     if wild.any():
-        nearest = a[np.arange(len(a)), np.argmax(ok, axis=1)]
-        a0[wild] = nearest[wild]
+        a0[wild] = near[wild]
         rho[wild] = 0.0
-        a0_sig[wild] = np.maximum(a_hi - a_lo, UNFITTED_SHARE * np.abs(nearest))[wild]
+        a0_sig[wild] = np.maximum(a_hi - a_lo, UNFITTED_SHARE * np.abs(near))[wild]
         fitted = fitted & ~wild
     if np.any(np.isnan(a0)):  # no depth at all: the nearest vertex's
         good = ~np.isnan(a0)
