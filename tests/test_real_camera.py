@@ -227,6 +227,37 @@ def test_thin_parts_inside_the_cut_are_flagged():
     assert "thin_parts" in est.quality.flags and est.quality.thin_share > 1e-3
 
 
+def test_a_box_s_corners_are_not_thin_parts():
+    """The boom's box alone: the area sums fall back at its corners (the window reaches the
+    other edge there), a run of a few segments each, which is no thin part: no flag, and the
+    stated error, which counts those segments, holds the mesh truth; the boom beside it
+    makes a run as long as its edges (``quality.thin_segments``)."""
+    import trimesh
+
+    from ibs_force.estimator.quality import thin_segments
+    from ibs_force.render.targets import Target, combine
+    from ibs_force.study import Pose
+
+    box = Target(
+        "box",
+        trimesh.creation.box((0.6, 0.6, 0.6)).vertices + [0.7, 0.4, 0],
+        trimesh.creation.box((0.6, 0.6, 0.6)).faces,
+        True,
+    )
+    pose = Pose((0.0, 0.0, 6.0), (10.0, 20.0, 5.0))
+    est = estimate(render_target(box, pose, CAM, sensor=Sensor.real_camera()), CAM, thruster=TH)
+    assert np.any(est.sil.fallback) and not np.any(thin_segments(est.sil))
+    assert "thin_parts" not in est.quality.flags
+    err = float(np.max(np.abs(est.force_N - method1(TH, box, pose).force_N)))
+    assert err <= ERR_HONEST_FACTOR * est.force_err_N
+    boom = trimesh.creation.box((2.0, 0.004, 0.004))
+    both = combine(box, Target("boom", boom.vertices, boom.faces, True), name="boom")
+    with_boom = estimate(render_target(both, pose, CAM, sensor=Sensor.real_camera()), CAM, thruster=TH)
+    thin = thin_segments(with_boom.sil)
+    d = with_boom.sil.Q_px[thin] - with_boom.sil.P_px[thin]
+    assert np.hypot(d[:, 0], d[:, 1]).sum() > 100  # the boom's edges, px
+
+
 def test_non_conical_beam_is_refused():
     img = np.zeros((1024, 1024), np.uint8)
     with pytest.raises(ValueError, match="conical"):

@@ -315,3 +315,39 @@ def boundary_segments(img, mask, bpix, table, saddle, half, j0, bgp, thr, fine, 
     for k in range(n_seen):
         flat[seen[k]] = 0
     return P, Q, fb, X, ends[:m]
+
+
+@njit(cache=True, error_model="numpy")
+def fallback_runs(ends, fallback, L_px, n_x):
+    """The length (px) of the run of fallback segments each segment belongs to: segments
+    with a fallback end (``fallback`` (m,) > 0) joined where they share a crossing (``ends``
+    (m, 2), indices into the n_x crossings), their lengths L_px (m,) summed per run; 0 for
+    the others. (m,) float64. A corner's fallback crossings make a short run, a part
+    thinner than the area sums' window a run as long as its edges."""
+    parent = np.arange(n_x)
+    for k in range(ends.shape[0]):
+        if fallback[k] == 0:
+            continue
+        a, b = ends[k, 0], ends[k, 1]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a != b:
+            parent[a] = b
+    root = np.empty(ends.shape[0], np.int64)
+    total = np.zeros(n_x)
+    for k in range(ends.shape[0]):
+        a = ends[k, 0]
+        while parent[a] != a:
+            a = parent[a]
+        root[k] = a
+        if fallback[k] > 0:
+            total[a] += L_px[k]
+    out = np.zeros(ends.shape[0])
+    for k in range(ends.shape[0]):
+        if fallback[k] > 0:
+            out[k] = total[root[k]]
+    return out

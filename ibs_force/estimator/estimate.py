@@ -16,7 +16,7 @@ from functools import lru_cache
 import numpy as np
 
 from ibs_force.estimator import quality as qual
-from ibs_force.estimator import unseen
+from ibs_force.estimator import unseen, wide_edges
 from ibs_force.estimator._runtime import SerialOpenCV, keep_freed_memory
 from ibs_force.estimator.camera import Camera, f_plane_to_pixels, pixels_to_f_plane
 from ibs_force.estimator.contour import Silhouette, estimate_levels, levels_of_space, on_border, silhouette
@@ -407,7 +407,8 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
     if sil.mask[0].all() and int(sil.mask.min()) == 1:
         qual.no_space(q, float(np.median(gray[::8, ::8])) / q.full_scale, pr.F)
     else:
-        qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut)
+        qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut, pr.xy_P, pr.xy_Q)
+        wide_edges.diagnose(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         if sil.faint is not None:
             unseen.faint_parts(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         if sil.depth_segments is not None:

@@ -35,6 +35,11 @@ NOISE_CORRELATION = 1.5
 FALLBACK_SHIFT_PX = 0.3
 #: the target's level and saturation are read on every TARGET_STEP-th pixel of its mask
 TARGET_STEP = 8
+#: a run of fallback segments (``_contour_kernels.fallback_runs``) is a thin part's, not a
+#: corner's, where it is longer than THIN_RUN_WINDOWS area-sum windows: at a corner the
+#: window reaches the other edge from crossings within about a window of the vertex, on
+#: both edges
+THIN_RUN_WINDOWS = 2.0
 #: thresholds of the warnings
 THIN_SHARE_WARN = 1e-3  # share of |F|
 CONTRAST_WARN = 10.0  # noise deviations
@@ -104,6 +109,12 @@ class Quality:
     thin_share : float
         Share of |F| within the area-sum window of edges placed by the fallback: parts
         thinner than the edge model needs, or corners.
+    thin_run_share : float
+        The same for the thin parts' edges alone (``thin_segments``): the ``thin_parts``
+        flag's measure, a corner's few fallback edges being no thin part.
+    wide_share : float
+        Share of |F| the edges whose transition is wider than the PSF's may move the force
+        by (``estimator.wide_edges``: a narrow face along the outline).
     dilation_N : ndarray, shape (3,)
         Force change, N, frame T, for a 0.01 px dilation of the silhouette.
     force_err_N : float
@@ -139,6 +150,8 @@ class Quality:
     full_scale: float = 255.0
     saturated: float = 0.0
     thin_share: float = 0.0
+    thin_run_share: float = 0.0
+    wide_share: float = 0.0
     dilation_N: np.ndarray = field(default_factory=lambda: np.zeros(3))
     force_err_N: float = 0.0
     depth_err_N: float = 0.0
@@ -169,6 +182,8 @@ class Quality:
                 "full_scale",
                 "saturated",
                 "thin_share",
+                "thin_run_share",
+                "wide_share",
                 "force_err_N",
                 "depth_err_N",
                 "force_err_calib_N",
@@ -256,10 +271,33 @@ def _crossing_noise_factor(half: int) -> float:
     return float(np.sqrt(2 * half + 1 + lvl_var))
 
 
-def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut: bool) -> None:
+def edge_sums_of(sil: Silhouette, xy_P, xy_Q, th: Thruster, cut: bool, which: np.ndarray) -> tuple:
+    """``method3.edge_sensitivity_sums`` over the segments ``which`` (n,) bool, xy_P, xy_Q
+    (n, 2) on the f-plane, metres: (sum g, sum g^2, sum |g|), each (3,), N per px."""
+    d = sil.Q_px[which] - sil.P_px[which]
+    scale = th.f * th.tan_a0
+    k = int(np.count_nonzero(which))
+    return edge_sensitivity_sums(
+        th, xy_P[which] / scale, xy_Q[which] / scale, np.hypot(d[:, 0], d[:, 1]), np.ones(k, bool), cut
+    )
+
+
+def thin_segments(sil: Silhouette) -> np.ndarray:
+    """(n,) bool: the fallback's segments along parts thinner than the area sums' window,
+    their runs longer than THIN_RUN_WINDOWS windows (``_contour_kernels.fallback_runs``);
+    the rest of the fallback's are corners'."""
+    from ibs_force.estimator._contour_kernels import fallback_runs
+
+    d = sil.Q_px - sil.P_px  # (run on every frame, fallback or not: the kernel is compiled ahead, ``precompile``)
+    runs = fallback_runs(sil.ends, sil.fallback, np.hypot(d[:, 0], d[:, 1]), len(sil.vertices_px))
+    return runs > THIN_RUN_WINDOWS * (2 * sil.half + 1)
+
+
+def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut: bool, xy_P, xy_Q) -> None:
     """Fill in the quality of an estimate: contrast, saturation, inversion, thin parts,
     and the error model from the segments' sensitivities to an edge shift, ``sums``
-    (``method3.edge_sensitivity_sums``: sum g, sum g^2, sum |g| of the fallback's)."""
+    (``method3.edge_sensitivity_sums``: sum g, sum g^2, sum |g| of the fallback's; the
+    segments xy_P, xy_Q (n, 2) on the f-plane, metres, for those of the thin parts)."""
     contrast, border_share = _target_levels(gray, sil, q)
     lv = sil.levels
     # sensitivities: the force's change per pixel of outward shift, summed over the segments
@@ -267,6 +305,9 @@ def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut
     q.dilation_N = 0.01 * sum_g
     normF = float(np.linalg.norm(F)) or 1.0
     q.thin_share = float(np.linalg.norm(sum_fb) * sil.half / normF)
+    thin = thin_segments(sil)
+    sum_thin = edge_sums_of(sil, xy_P, xy_Q, th, cut, thin)[2] if thin.any() else np.zeros(3)
+    q.thin_run_share = float(np.linalg.norm(sum_thin) * sil.half / normF)
     # the error model: a systematic shift common to all edges, noise per crossing, the fallback's
     bias = EDGE_BIAS_PX + EDGE_BIAS_PER_SIGMA2 * sil.psf_sigma_px**2
     if lv.noise < lv.quantum and contrast > 0:  # no dither: quantisation biases the area sums
@@ -275,8 +316,8 @@ def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut
     sigma_pos = crossing_noise_px(sil.half, lv.noise, contrast)
     rand_N = sigma_pos * np.sqrt(sum_g2)
     fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * sum_fb
-    if q.thin_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
-        fb_N = np.maximum(fb_N, 0.5 * q.thin_share * np.abs(F))
+    if q.thin_run_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
+        fb_N = np.maximum(fb_N, 0.5 * q.thin_run_share * np.abs(F))
     floor = ERR_FLOOR_REL * force_scale(F, th, cut)
     q.force_err_N = float(max(np.max(np.sqrt(sys_N**2 + rand_N**2) + fb_N), floor))
     _flag_image(q, sil, border_share)
@@ -310,12 +351,12 @@ def _flag_image(q: Quality, sil: Silhouette, border_share: float) -> None:
             f"{100 * q.saturated:.1f} % of the target's pixels are saturated: edges next to them "
             "may be placed too far out",
         )
-    if q.thin_share > THIN_SHARE_WARN:
+    if q.thin_run_share > THIN_SHARE_WARN:
         q.flag(
             "thin_parts",
             f"parts thinner than the edge model needs ({2 * sil.half + 1} px at PSF sigma "
-            f"{sil.psf_sigma_px:.2f} px) carry up to {100 * q.thin_share:.2f} % of the force inside "
-            "the cut: their edges are less accurate",
+            f"{sil.psf_sigma_px:.2f} px) carry up to {100 * q.thin_run_share:.2f} % of the force inside "
+            f"the cut, {100 * q.thin_share:.2f} % with the corners' edges: their edges are less accurate",
             q.thin_share,
         )
     m = sil.mask

@@ -9,26 +9,14 @@ from __future__ import annotations
 import numpy as np
 
 from ibs_force.estimator.contour import Silhouette
-from ibs_force.estimator.method3 import edge_sensitivity_sums
-from ibs_force.estimator.quality import Quality, force_scale
+from ibs_force.estimator.quality import Quality, edge_sums_of, force_scale
 from ibs_force.estimator.thruster import Thruster
-
-
-def _sums(sil: Silhouette, xy_P, xy_Q, th: Thruster, cut: bool, which: np.ndarray) -> tuple:
-    """``method3.edge_sensitivity_sums`` over the segments ``which`` (n,) bool, xy_P, xy_Q
-    (n, 2) on the f-plane, metres: (sum g, sum g^2, sum |g|), each (3,), N per px."""
-    d = sil.Q_px[which] - sil.P_px[which]
-    scale = th.f * th.tan_a0
-    k = int(np.count_nonzero(which))
-    return edge_sensitivity_sums(
-        th, xy_P[which] / scale, xy_Q[which] / scale, np.hypot(d[:, 0], d[:, 1]), np.ones(k, bool), cut
-    )
 
 
 def _shifted_alike(sil, which, shift_px: float, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> float:
     """The segments ``which`` (n,) bool all shifted by ``shift_px``: that error added to
     ``force_err_N``; returns its share of |F|."""
-    err_N = shift_px * np.abs(_sums(sil, xy_P, xy_Q, th, cut, which)[2])
+    err_N = shift_px * np.abs(edge_sums_of(sil, xy_P, xy_Q, th, cut, which)[2])
     q.force_err_N = float(q.force_err_N + np.max(err_N))
     return float(np.max(err_N) / force_scale(F, th, cut))
 
@@ -79,7 +67,7 @@ def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cu
     if not weak.any() or L_px[weak].sum() < terminator.TERMINATOR_MIN_SHARE * L_px.sum():
         return
     width = terminator.mean_width_px(sil)
-    dF = width * _sums(sil, xy_P, xy_Q, th, cut, weak)[0]  # the weak edges moved out by the width
+    dF = width * edge_sums_of(sil, xy_P, xy_Q, th, cut, weak)[0]  # the weak edges moved out by the width
     q.force_interval_N = np.stack([np.minimum(F, F + dF), np.maximum(F, F + dF)])
     q.force_err_N = float(q.force_err_N + 0.5 * np.max(np.abs(dF)))
     share = float(np.max(np.abs(dF)) / force_scale(F, th, cut))

@@ -1,0 +1,104 @@
+"""Compiled loop of ``estimator.wide_edges``: each segment's edge transition measured
+across it (``transition_excess``)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ibs_force.estimator._jit import njit
+
+#: pixels beyond the area sums' window on the target's side that its level is fitted to
+#: (a straight line: shading)
+PLATEAU_PX = 3
+
+
+@njit(cache=True, error_model="numpy")
+def transition_excess(img, mask, P, Q, half, bgp, psf_var, pixel_var, noise):
+    """Per segment P -> Q (n, 2) pixels (target on the left): how much wider the edge's
+    transition is than a step blurred by the PSF, px^2, and that figure's noise variance.
+
+    Along the row or the column nearer the segment's normal, through the pixel nearest
+    its midpoint, the window of 2 half + 1 pixels is read from the target's side out,
+    with PLATEAU_PX pixels beyond it on the target's side (the target's level there, a
+    straight line) and one on space's: each pixel's coverage (its value less space's plane
+    bgp, over the target's level), the coverage's fall from pixel to pixel, and that
+    fall's variance about its mean (signed weights: noise adds no bias), times cos^2 of
+    the angle between the line and the normal, less psf_var and pixel_var (what a step's
+    transition shows). NaN where the line does not run from the mask's target into its
+    space, or the target's level is not above space. noise: the pixels' noise sigma
+    (image units). Returns (excess (n,), variance (n,))."""
+    h, w = img.shape
+    n = P.shape[0]
+    out = np.full(n, np.nan)
+    var = np.full(n, np.nan)
+    m_win = 2 * half + 1
+    c = np.empty(m_win)
+    for k in range(n):
+        tx, ty = Q[k, 0] - P[k, 0], Q[k, 1] - P[k, 1]
+        L = np.hypot(tx, ty)
+        if L <= 0:
+            continue
+        nx, ny = -ty / L, tx / L  # into the target
+        along_u = abs(nx) >= abs(ny)
+        du, dv = (1, 0) if along_u else (0, 1)
+        sgn = -1 if (nx if along_u else ny) > 0 else 1  # outwards: from the target to space
+        cos2 = nx * nx if along_u else ny * ny
+        u0 = int(np.floor(0.5 * (P[k, 0] + Q[k, 0]) + 0.5))
+        v0 = int(np.floor(0.5 * (P[k, 1] + Q[k, 1]) + 0.5))
+        j_lo = -half - PLATEAU_PX
+        j_hi = half + 1
+        ua, va = u0 + sgn * du * j_lo, v0 + sgn * dv * j_lo
+        ub, vb = u0 + sgn * du * j_hi, v0 + sgn * dv * j_hi
+        if min(ua, ub) < 0 or min(va, vb) < 0 or max(ua, ub) >= w or max(va, vb) >= h:
+            continue
+        if mask[va, ua] == 0 or mask[vb, ub] != 0:
+            continue
+        # the target's level: a line through the PLATEAU_PX pixels beyond the window
+        sj = 0.0
+        sjj = 0.0
+        sv = 0.0
+        svj = 0.0
+        for jj in range(PLATEAU_PX):
+            j = j_lo + jj
+            uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
+            val = float(img[vv, uu]) - (bgp[0] + bgp[1] * uu + bgp[2] * vv)
+            sj += j
+            sjj += j * j
+            sv += val
+            svj += val * j
+        b = (PLATEAU_PX * svj - sj * sv) / (PLATEAU_PX * sjj - sj * sj)
+        a = (sv - b * sj) / PLATEAU_PX
+        if a + b * (-half) <= 0:
+            continue
+        lev_min = 1e300
+        for q in range(m_win):
+            j = q - half
+            uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
+            level = a + b * j
+            if level <= 0:
+                level = a + b * (-half)
+            lev_min = min(lev_min, level)
+            c[q] = (float(img[vv, uu]) - (bgp[0] + bgp[1] * uu + bgp[2] * vv)) / level
+        s0 = 0.0
+        s1 = 0.0
+        for q in range(m_win - 1):
+            d = c[q] - c[q + 1]
+            s0 += d
+            s1 += d * (q + 0.5)
+        if s0 < 0.5:
+            continue
+        mu = s1 / s0
+        s2 = 0.0
+        for q in range(m_win - 1):
+            x = q + 0.5 - mu
+            s2 += (c[q] - c[q + 1]) * x * x
+        W2 = s2 / s0
+        vd = 2.0 * (noise / lev_min) ** 2  # a fall's noise variance
+        vw = 0.0
+        for q in range(m_win - 1):
+            x = q + 0.5 - mu
+            t = (x * x - W2) / s0
+            vw += t * t * vd
+        out[k] = W2 * cos2 - psf_var - pixel_var
+        var[k] = vw * cos2 * cos2
+    return out, var

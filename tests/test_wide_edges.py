@@ -1,0 +1,104 @@
+"""Edges wider than a step (``estimator.wide_edges``): a narrow face along the outline,
+at another level than the face beyond it, through a real camera's sensor.
+
+The target is drawn analytically (a rotated rectangle, each pixel's coverage exact) with
+a narrow face 2 px wide along one long side at WIDE_FACE_LEVEL of the main face's
+radiance; the truth is exact method 3 on the rectangle's outline, taken onto the
+f-plane through the camera (no image involved). The area sums take the target's level
+from beyond the window and place that side's edge inside the narrow face: the estimate
+must say so in its stated error, and must not where the edges are plain steps.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from ibs_force.estimator import wide_edges
+from ibs_force.estimator.camera import pixels_to_f_plane
+from ibs_force.estimator.estimate import estimate
+from ibs_force.estimator.method3 import force_exact
+from ibs_force.estimator.thruster import Thruster
+from ibs_force.render.sensor import Sensor, expose
+from ibs_force.study import validation_camera
+from ibs_force.tolerances import ERR_HONEST_FACTOR
+
+TH = Thruster()
+SIZE = 512
+CAM = validation_camera(SIZE, TH.alpha0_deg)
+#: the narrow face: its width (px) and its radiance over the main face's
+WIDE_FACE_PX = 2.0
+WIDE_FACE_LEVEL = 0.45
+MAIN_LEVEL = 0.8
+
+
+def _rectangle(w_px, h_px, angle_deg, centre=(262.3, 241.7)):
+    """The corners (4, 2) of a w x h px rectangle turned by angle, pixels."""
+    a = np.radians(angle_deg)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    half = 0.5 * np.array([[-w_px, -h_px], [w_px, -h_px], [w_px, h_px], [-w_px, h_px]])
+    return half @ R.T + np.asarray(centre)
+
+
+def _fill(poly_px):
+    """Coverage (SIZE, SIZE) float32 of a convex polygon in pixels (pixel (u, v) spans
+    u +- 0.5, v +- 0.5): exact, each pixel near the outline cut by it (shapely)."""
+    from shapely.geometry import Polygon, box
+
+    poly = Polygon(poly_px)
+    inside = cv2.fillConvexPoly(np.zeros((SIZE, SIZE), np.uint8), np.rint(poly_px * 256).astype(np.int32), 1, shift=8)
+    near = cv2.dilate(inside, np.ones((5, 5), np.uint8)) & (1 - cv2.erode(inside, np.ones((5, 5), np.uint8)))
+    cover = inside.astype(np.float32)
+    for vv, uu in zip(*np.nonzero(near)):
+        cover[vv, uu] = poly.intersection(box(uu - 0.5, vv - 0.5, uu + 0.5, vv + 0.5)).area
+    return cover
+
+
+def _scene(narrow: bool, seed: int = 0):
+    """(image, true force (3,) N): the rectangle, with the narrow face along its first side."""
+    corners = _rectangle(170.0, 110.0, 17.0)
+    cover = _fill(corners)
+    radiance = MAIN_LEVEL * cover
+    if narrow:
+        p0, p1 = corners[0], corners[1]
+        inward = corners[3] - corners[0]
+        inward = inward / np.linalg.norm(inward) * WIDE_FACE_PX
+        strip = _fill(np.array([p0, p1, p1 + inward, p0 + inward]))
+        radiance = radiance - (MAIN_LEVEL - WIDE_FACE_LEVEL * MAIN_LEVEL) * strip
+    img = expose(radiance, cover, Sensor.real_camera(seed=seed))
+    F_true = force_exact(TH, [pixels_to_f_plane(CAM, corners, TH.f)])
+    return img, F_true
+
+
+def _ratio(est, F_true) -> float:
+    return float(np.max(np.abs(est.force_N - F_true))) / est.force_err_N
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_narrow_face_along_the_outline_is_in_the_stated_error(seed, monkeypatch):
+    img, F_true = _scene(narrow=True, seed=seed)
+    est = estimate(img, CAM, thruster=TH)
+    assert est.quality.wide_share > 0
+    assert _ratio(est, F_true) <= ERR_HONEST_FACTOR
+    with monkeypatch.context() as m:  # without it, the same answer is confidently wrong
+        m.setattr(wide_edges, "diagnose", lambda *a, **k: None)
+        blind = estimate(img, CAM, thruster=TH)
+    assert np.array_equal(blind.force_N, est.force_N)
+    assert _ratio(blind, F_true) > ERR_HONEST_FACTOR and not blind.quality.flags
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_plain_steps_add_nothing(seed):
+    """The plain rectangle: no edge wider than a step; its corners' fallback edges carry
+    more than THIN_SHARE_WARN of the force but make no thin part (no flag, and their error
+    is the fallback's shift, not half the force they carry)."""
+    from ibs_force.estimator.quality import THIN_SHARE_WARN
+
+    img, F_true = _scene(narrow=False, seed=seed)
+    est = estimate(img, CAM, thruster=TH)
+    q = est.quality
+    assert q.wide_share == 0.0
+    assert q.thin_share > THIN_SHARE_WARN and q.thin_run_share == 0.0 and not q.flags
+    assert est.force_err_N < 0.5 * q.thin_share * np.linalg.norm(F_true)
+    assert _ratio(est, F_true) <= ERR_HONEST_FACTOR
