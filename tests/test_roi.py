@@ -342,6 +342,15 @@ def test_levels_given_are_used_and_checked(apex_scene):
         estimate(frames[0], cam, levels=replace(own.sil.levels, noise=float("nan")))
     with pytest.raises(ValueError, match="must lie above space"):
         estimate(frames[0], cam, levels=replace(own.sil.levels, threshold=own.sil.levels.background - 1))
+    with pytest.raises(ValueError, match="under the image's full scale"):
+        estimate(frames[0], cam, levels=replace(own.sil.levels, threshold=255.0))
+    lv = own.sil.levels  # whole numbers serve as well (taken as floats, as the kernels read them)
+    whole = replace(lv, background=round(lv.background), threshold=round(lv.threshold), centre=(511, 511))
+    as_float = replace(
+        whole, background=float(whole.background), threshold=float(whole.threshold), centre=(511.0, 511.0)
+    )
+    a, b = (estimate(frames[0], cam, thruster=TH, levels=x) for x in (whole, as_float))
+    assert np.array_equal(a.force_N, b.force_N) and isinstance(a.sil.levels.threshold, float)
 
 
 def test_estimate_roi_on_the_command_line(apex_scene, tmp_path, cli):
@@ -377,3 +386,10 @@ def test_estimate_roi_on_the_command_line(apex_scene, tmp_path, cli):
     assert any(not np.array_equal(a.force_N, b.force_N) for a, b in zip(want[1:], plain[1:]))  # the levels differ
     code, out, err = cli("estimate", tmp_path / "frames" / "f0.png", "--camera", tmp_path / "cam.json", "--roi")
     assert code == 2 and out == "" and "--roi" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "frames" / "f1.png").write_bytes(b"not a png")  # a broken frame: the next one whole
+    code, out, err = cli("estimate", tmp_path / "frames", "--camera", tmp_path / "cam.json", "--roi")
+    recs = [json.loads(line) for line in out.splitlines()]
+    assert code == 3 and recs[1]["error"] and recs[2]["error"] is None
+    np.testing.assert_allclose(
+        recs[2]["force_N"], plain[2].force_N, rtol=0, atol=1e-12 * np.linalg.norm(plain[2].force_N)
+    )

@@ -220,7 +220,8 @@ def sensor_from_args(args, **overrides):
 
 
 def add_depth_options(p) -> None:
-    """The depth camera's options (``ibs_force.render.sensor.DepthSensor``): render, validate."""
+    """The depth camera's options (``ibs_force.render.sensor.DepthSensor``): render, validate,
+    render-sequence."""
     g = p.add_argument_group("a camera away from the apex and its depth")
     g.add_argument(
         "--camera-offset",

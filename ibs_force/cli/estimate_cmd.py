@@ -282,8 +282,8 @@ def add_parser(sub) -> None:
         "--roi",
         action="store_true",
         help="a stream on a big sensor: each frame estimated on a region around the last one's target, "
-        "with the last full frame's levels of space (a full frame every 30 frames, or when the target nears "
-        "the region's border)",
+        "with the last full frame's levels of space (the whole frame again periodically, and when the target "
+        "nears the region's border)",
     )
     add_beam_options(p)
     p.set_defaults(func=cmd_estimate)

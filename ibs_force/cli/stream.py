@@ -335,6 +335,8 @@ def run_stream(
                 est = tracker.frame(gray, depth_m, None if depth_m is not None else range_m, kw)
             rec = record(k, src, t, est)
         except ValueError as exc:
+            if tracker is not None:  # a frame refused before the tracker saw it: the next one whole
+                tracker.lost()
             rec = record(k, src, t, error=" ".join(str(exc).split()))
         if rec["error"] is None:
             for r in held:

@@ -13,28 +13,28 @@ PLATEAU_PX = 3
 
 
 @njit(cache=True, error_model="numpy")
-def transition_excess(img, mask, P, Q, half, bgp, psf_var, pixel_var, noise):
-    """Per segment P -> Q (n, 2) pixels (target on the left): how much wider the edge's
+def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, noise):
+    """Per segment P_px -> Q_px (n, 2) pixels (target on the left): how much wider the edge's
     transition is than a step blurred by the PSF, px^2, and that figure's noise variance.
 
     Along the row or the column nearer the segment's normal, through the pixel nearest
     its midpoint, the window of 2 half + 1 pixels is read from the target's side out,
     with PLATEAU_PX pixels beyond it on the target's side (the target's level there, a
     straight line) and one on space's: each pixel's coverage (its value less space's plane
-    bgp, over the target's level), the coverage's fall from pixel to pixel, and that
+    ``plane`` (b0, b_u, b_v), over the target's level), the coverage's fall from pixel to pixel, and that
     fall's variance about its mean (signed weights: noise adds no bias), times cos^2 of
     the angle between the line and the normal, less psf_var and pixel_var (what a step's
     transition shows). NaN where the line does not run from the mask's target into its
     space, or the target's level is not above space. noise: the pixels' noise sigma
     (image units). Returns (excess (n,), variance (n,))."""
     h, w = img.shape
-    n = P.shape[0]
+    n = P_px.shape[0]
     out = np.full(n, np.nan)
     var = np.full(n, np.nan)
     m_win = 2 * half + 1
     c = np.empty(m_win)
     for k in range(n):
-        tx, ty = Q[k, 0] - P[k, 0], Q[k, 1] - P[k, 1]
+        tx, ty = Q_px[k, 0] - P_px[k, 0], Q_px[k, 1] - P_px[k, 1]
         L = np.hypot(tx, ty)
         if L <= 0:
             continue
@@ -43,8 +43,8 @@ def transition_excess(img, mask, P, Q, half, bgp, psf_var, pixel_var, noise):
         du, dv = (1, 0) if along_u else (0, 1)
         sgn = -1 if (nx if along_u else ny) > 0 else 1  # outwards: from the target to space
         cos2 = nx * nx if along_u else ny * ny
-        u0 = int(np.floor(0.5 * (P[k, 0] + Q[k, 0]) + 0.5))
-        v0 = int(np.floor(0.5 * (P[k, 1] + Q[k, 1]) + 0.5))
+        u0 = int(np.floor(0.5 * (P_px[k, 0] + Q_px[k, 0]) + 0.5))
+        v0 = int(np.floor(0.5 * (P_px[k, 1] + Q_px[k, 1]) + 0.5))
         j_lo = -half - PLATEAU_PX
         j_hi = half + 1
         ua, va = u0 + sgn * du * j_lo, v0 + sgn * dv * j_lo
@@ -61,7 +61,7 @@ def transition_excess(img, mask, P, Q, half, bgp, psf_var, pixel_var, noise):
         for jj in range(PLATEAU_PX):
             j = j_lo + jj
             uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
-            val = float(img[vv, uu]) - (bgp[0] + bgp[1] * uu + bgp[2] * vv)
+            val = float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)
             sj += j
             sjj += j * j
             sv += val
@@ -78,7 +78,7 @@ def transition_excess(img, mask, P, Q, half, bgp, psf_var, pixel_var, noise):
             if level <= 0:
                 level = a + b * (-half)
             lev_min = min(lev_min, level)
-            c[q] = (float(img[vv, uu]) - (bgp[0] + bgp[1] * uu + bgp[2] * vv)) / level
+            c[q] = (float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)) / level
         s0 = 0.0
         s1 = 0.0
         for q in range(m_win - 1):

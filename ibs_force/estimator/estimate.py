@@ -241,7 +241,9 @@ def estimate(
         Space's levels (its plane, noise and the mask's threshold, image units, the plane
         about ``levels.centre`` in this image's pixels) to use instead of measuring them
         on the image: an earlier frame's (``Estimate.sil.levels``) in a stream, where
-        space does not change from frame to frame. Not with ``threshold``.
+        space does not change from frame to frame. Not with ``threshold``. (Where what they
+        make the target surrounds the frame, space is measured again at the border's level,
+        as without them: ``bright_space``.)
 
     Returns
     -------
@@ -289,7 +291,7 @@ def estimate(
         com_T = check_com(com)
         cut = check_cut(cut)
         threshold = check_threshold(threshold, full)
-        levels = check_levels(levels, threshold)
+        levels = check_levels(levels, threshold, full)
         depth_m, range_m = check_depth_or_range(depth, range_m, cam, th)
         est = _estimate_force(gray, full, cam, th, com_T, threshold, cut, depth_m, range_m, t0, levels)
     source = "apex" if depth_m is None and range_m is None else ("depth" if range_m is None else "range")

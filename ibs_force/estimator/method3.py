@@ -219,6 +219,17 @@ def edge_sensitivity_sums(
     return th.K * sg, th.K**2 * sg2, th.K * sfb
 
 
+def edge_gains(th: Thruster, xy_P: np.ndarray, xy_Q: np.ndarray, L_px: np.ndarray, cut: bool = True) -> np.ndarray:
+    """(n, 3) N per px, frame T: each segment's force change per pixel of outward shift,
+    segments xy_P -> xy_Q (n, 2) on the f-plane, metres, L_px (n,) their lengths in pixels:
+    the terms ``edge_sensitivity_sums`` sums, segment by segment."""
+    scale = th.f * th.tan_a0
+    P_n, Q_n = xy_P / scale, xy_Q / scale
+    d = Q_n - P_n
+    L_n = np.hypot(d[:, 0], d[:, 1])
+    return boundary_pressure(th, 0.5 * (P_n + Q_n), cut) * (L_n * L_n / np.maximum(L_px, 1e-12))[:, None]
+
+
 def boundary_pressure(th: Thruster, m_n: np.ndarray, cut: bool = True) -> np.ndarray:
     """The force per unit area of the normalised plane, N, frame T, at points m_n (n, 2):
     K (tan a0 m, 1) exp(-C |m|^2 / 2) (the integrand of method 3), zero outside the cut

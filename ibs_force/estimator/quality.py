@@ -110,8 +110,9 @@ class Quality:
         Share of |F| within the area-sum window of edges placed by the fallback: parts
         thinner than the edge model needs, or corners.
     thin_run_share : float
-        The same for the thin parts' edges alone (``thin_segments``): the ``thin_parts``
-        flag's measure, a corner's few fallback edges being no thin part.
+        The same for the thin parts' edges alone (``thin_segments``), a corner's few
+        fallback edges being no thin part: ``thin_parts`` fires on it (and states
+        ``thin_share``), and half of it enters the error.
     wide_share : float
         Share of |F| the edges whose transition is wider than the PSF's may move the force
         by (``estimator.wide_edges``: a narrow face along the outline).

@@ -196,10 +196,12 @@ def check_threshold(threshold, full_scale: float):
     return threshold
 
 
-def check_levels(levels, threshold):
+def check_levels(levels, threshold, full_scale: float):
     """Space's levels given for an image: None (measured on the image), or a
-    ``contour.Levels`` whose figures are finite, with noise >= 0 and a grey step > 0; not
-    together with ``threshold`` (the levels hold the mask's threshold).
+    ``contour.Levels`` whose figures are finite, with noise >= 0, a grey step > 0 and the
+    threshold above space and under ``full_scale``; not together with ``threshold`` (the
+    levels hold the mask's threshold). Returned with every figure a float (the kernels are
+    compiled for those).
 
     TypeError for what is not a ``Levels``; ValueError for figures that cannot be space's,
     or both given."""
@@ -215,9 +217,15 @@ def check_levels(levels, threshold):
     figures = (levels.background, levels.threshold, levels.noise, levels.slope_u, levels.slope_v, *levels.centre)
     if not all(math.isfinite(float(x)) for x in figures) or levels.noise < 0 or not levels.quantum > 0:
         raise ValueError(f"levels must hold finite figures, noise >= 0 and a grey step > 0, got {levels}")
-    if not levels.threshold > levels.background:
-        raise ValueError(f"levels: the threshold ({levels.threshold:g}) must lie above space ({levels.background:g})")
-    return levels
+    if not levels.background < levels.threshold < full_scale:
+        raise ValueError(
+            f"levels: the threshold ({levels.threshold:g}) must lie above space ({levels.background:g}) "
+            f"and under the image's full scale ({full_scale:g})"
+        )
+    from dataclasses import fields, replace
+
+    floats = {f.name: float(getattr(levels, f.name)) for f in fields(levels) if f.name != "centre"}
+    return replace(levels, centre=tuple(float(c) for c in levels.centre), **floats)
 
 
 def check_depth_image(depth_m, cam: Camera, name: str = "depth image") -> np.ndarray:

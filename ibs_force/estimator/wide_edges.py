@@ -1,7 +1,7 @@
 """Edges wider than a step: a narrow face along the outline.
 
-A box's or a panel's narrow side face seen along the outline, darker (or brighter) than
-the face beyond it, makes the edge a two-level one: space, the narrow face's level, then
+A box's or a panel's narrow side face seen along the outline, darker than the face
+beyond it, makes the edge a two-level one: space, the narrow face's level, then
 the target's. The area sums take the target's level from beyond the window and put the
 edge inside the narrow face by its width times its contrast's deficit: by up to a pixel
 and more, on every such edge alike, and no flag of the image's says so. Such an edge's
@@ -22,8 +22,8 @@ import numpy as np
 
 from ibs_force.estimator._contour_kernels import FINE_SHIFT
 from ibs_force.estimator.contour import PIXEL_VAR, Silhouette
-from ibs_force.estimator.method3 import boundary_pressure
-from ibs_force.estimator.quality import Quality
+from ibs_force.estimator.method3 import edge_gains
+from ibs_force.estimator.quality import Quality, force_scale
 from ibs_force.estimator.thruster import Thruster
 
 #: a block's mean excess counts beyond this many of its noise deviations ...
@@ -31,17 +31,6 @@ WIDE_SIGMA = 3.0
 #: ... and beyond this slack, px^2 (the PSF's shape other than Gaussian, the pixels' own
 #: sampling): a transition wider than the blur's by under about half a pixel is a step's
 WIDE_FLOOR_PX2 = 0.25
-
-
-def segment_gains(th: Thruster, xy_P: np.ndarray, xy_Q: np.ndarray, L_px: np.ndarray, cut: bool) -> np.ndarray:
-    """(n, 3) N per px: each segment's force change per pixel of outward shift, segments
-    xy_P -> xy_Q (n, 2) on the f-plane, metres, L_px (n,) their lengths in pixels
-    (``method3.edge_sensitivity_sums``, segment by segment)."""
-    scale = th.f * th.tan_a0
-    P_n, Q_n = xy_P / scale, xy_Q / scale
-    d = Q_n - P_n
-    L_n = np.hypot(d[:, 0], d[:, 1])
-    return boundary_pressure(th, 0.5 * (P_n + Q_n), cut) * (L_n * L_n / np.maximum(L_px, 1e-12))[:, None]
 
 
 def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
@@ -52,11 +41,11 @@ def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
 
     lv = sil.levels
     noise = max(lv.noise, lv.quantum)
-    ex, var = transition_excess(
+    excess_px2, var = transition_excess(
         gray, sil.mask, sil.P_px, sil.Q_px, sil.half, lv.plane, sil.psf_sigma_px**2, PIXEL_VAR, noise
     )
-    use = np.isfinite(ex) & ~own
-    out = np.zeros(len(ex))
+    use = np.isfinite(excess_px2) & ~own
+    out = np.zeros(len(excess_px2))
     if not use.any():
         return out
     mid = 0.5 * (sil.P_px + sil.Q_px)
@@ -66,7 +55,7 @@ def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
     idx = block[use]
     uniq, inv = np.unique(idx, return_inverse=True)
     n_b = np.bincount(inv)
-    mean = np.bincount(inv, ex[use]) / n_b
+    mean = np.bincount(inv, excess_px2[use]) / n_b
     sd_mean = np.sqrt(np.bincount(inv, var[use])) / n_b
     wide = np.where(mean - WIDE_SIGMA * sd_mean > WIDE_FLOOR_PX2, mean, 0.0)
     out[use] = np.sqrt(wide[inv])
@@ -76,17 +65,15 @@ def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
 def diagnose(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
     """The wide edges' part of the error (module docstring), added to ``force_err_N``;
     ``Quality.wide_share``: its share of |F|."""
-    from ibs_force.estimator.quality import force_scale
-
     own = sil.fallback > 0
     for extra in (sil.faint_segments, sil.depth_segments):
         if extra is not None:
             own = own | extra
-    s = shifts_px(gray, sil, own)
-    if not s.any():
+    shift_px = shifts_px(gray, sil, own)
+    if not shift_px.any():
         return
     d = sil.Q_px - sil.P_px
-    g = segment_gains(th, xy_P, xy_Q, np.hypot(d[:, 0], d[:, 1]), cut)
-    err_N = np.abs(g * s[:, None]).sum(axis=0)
+    g_N_px = edge_gains(th, xy_P, xy_Q, np.hypot(d[:, 0], d[:, 1]), cut)
+    err_N = np.abs(g_N_px * shift_px[:, None]).sum(axis=0)
     q.force_err_N = float(q.force_err_N + np.max(err_N))
     q.wide_share = float(np.max(err_N) / force_scale(F, th, cut))
