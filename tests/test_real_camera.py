@@ -256,6 +256,20 @@ def test_a_box_s_corners_are_not_thin_parts():
     thin = thin_segments(with_boom.sil)
     d = with_boom.sil.Q_px[thin] - with_boom.sil.P_px[thin]
     assert np.hypot(d[:, 0], d[:, 1]).sum() > 100  # the boom's edges, px
+    # a camera away from the apex lifts the outline with depth profiles that cross both edges
+    # of a corner: there every fallback segment counts as a thin part's
+    from ibs_force.render.sensor import DepthSensor
+    from ibs_force.study import offset_camera
+
+    small = trimesh.creation.box((0.3, 0.3, 0.3))  # inside the cut cone: its corners carry force
+    centred = Target("box", small.vertices, small.faces, True)
+    cam_off = offset_camera(1024, TH.alpha0_deg, (0.5, 0.0, 0.0), pose.com_T)
+    img, depth_m = render_target(centred, pose, cam_off, sensor=Sensor.real_camera(), depth=DepthSensor(noise_m=0.01))
+    off = estimate(img, cam_off, thruster=TH, depth=depth_m)
+    assert np.any(off.sil.fallback) and np.array_equal(thin_segments(off.sil, lifted=True), off.sil.fallback > 0)
+    assert off.quality.thin_run_share == off.quality.thin_share > 0
+    at_apex = estimate(render_target(centred, pose, CAM, sensor=Sensor.real_camera()), CAM, thruster=TH).quality
+    assert at_apex.thin_run_share == 0 < at_apex.thin_share  # the same corners, seen from the apex
 
 
 def test_non_conical_beam_is_refused():

@@ -409,7 +409,7 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
     if sil.mask[0].all() and int(sil.mask.min()) == 1:
         qual.no_space(q, float(np.median(gray[::8, ::8])) / q.full_scale, pr.F)
     else:
-        qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut, pr.xy_P, pr.xy_Q)
+        qual.diagnose_image(gray, sil, pr.sums, pr.F, q, th, cut, pr.xy_P, pr.xy_Q, pr.outline is not None)
         wide_edges.diagnose(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         if sil.faint is not None:
             unseen.faint_parts(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)

@@ -283,22 +283,25 @@ def edge_sums_of(sil: Silhouette, xy_P, xy_Q, th: Thruster, cut: bool, which: np
     )
 
 
-def thin_segments(sil: Silhouette) -> np.ndarray:
+def thin_segments(sil: Silhouette, lifted: bool = False) -> np.ndarray:
     """(n,) bool: the fallback's segments along parts thinner than the area sums' window,
     their runs longer than THIN_RUN_WINDOWS windows (``_contour_kernels.fallback_runs``);
-    the rest of the fallback's are corners'."""
+    the rest of the fallback's are corners'. ``lifted``: the outline is lifted with depth (a
+    camera away from the apex), where a corner's depth profiles cross both its edges and
+    its fallback edges count as a thin part's: every fallback segment."""
     from ibs_force.estimator._contour_kernels import fallback_runs
 
     d = sil.Q_px - sil.P_px  # (run on every frame, fallback or not: the kernel is compiled ahead, ``precompile``)
     runs = fallback_runs(sil.ends, sil.fallback, np.hypot(d[:, 0], d[:, 1]), len(sil.vertices_px))
-    return runs > THIN_RUN_WINDOWS * (2 * sil.half + 1)
+    return (runs > THIN_RUN_WINDOWS * (2 * sil.half + 1)) | (lifted & (sil.fallback > 0))
 
 
-def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut: bool, xy_P, xy_Q) -> None:
+def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut: bool, xy_P, xy_Q, lifted) -> None:
     """Fill in the quality of an estimate: contrast, saturation, inversion, thin parts,
     and the error model from the segments' sensitivities to an edge shift, ``sums``
     (``method3.edge_sensitivity_sums``: sum g, sum g^2, sum |g| of the fallback's; the
-    segments xy_P, xy_Q (n, 2) on the f-plane, metres, for those of the thin parts)."""
+    segments xy_P, xy_Q (n, 2) on the f-plane, metres, for those of the thin parts; ``lifted``:
+    the outline lifted with depth, ``thin_segments``)."""
     contrast, border_share = _target_levels(gray, sil, q)
     lv = sil.levels
     # sensitivities: the force's change per pixel of outward shift, summed over the segments
@@ -306,7 +309,7 @@ def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut
     q.dilation_N = 0.01 * sum_g
     normF = float(np.linalg.norm(F)) or 1.0
     q.thin_share = float(np.linalg.norm(sum_fb) * sil.half / normF)
-    thin = thin_segments(sil)
+    thin = thin_segments(sil, lifted)
     sum_thin = edge_sums_of(sil, xy_P, xy_Q, th, cut, thin)[2] if thin.any() else np.zeros(3)
     q.thin_run_share = float(np.linalg.norm(sum_thin) * sil.half / normF)
     # the error model: a systematic shift common to all edges, noise per crossing, the fallback's
