@@ -429,12 +429,10 @@ def view_window(target, pose, cam, pad_px: int = 24):
     with pad_px around, its corner and size even (a window of a 2x smaller view is whole
     pixels), as an ``estimator.roi.Crop``, and its camera (``roi.crop_camera``): a big
     frame's target is rendered at the window's size, then placed into the frame."""
-    import cv2
-
     from ibs_force.estimator import roi
+    from ibs_force.estimator.camera import T_to_pixels
 
-    p_cam = (pose.to_T(target.V_M) - cam.t_T_cam) @ cam.R_T_from_cam
-    uv = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)[0].reshape(-1, 2)
+    uv = T_to_pixels(cam, pose.to_T(target.V_M))
     x0, y0 = (np.floor(uv.min(axis=0) - pad_px).astype(int) // 2) * 2
     x1, y1 = -(-np.ceil(uv.max(axis=0) + pad_px).astype(int) // 2) * 2
     win = roi.Crop(int(x0), int(y0), int(x1 - x0), int(y1 - y0))

@@ -14,6 +14,7 @@ def _check_args(args):
     from pathlib import Path
 
     from ibs_force.cli.common import _check_int, _floats, camera_offset_from_args
+    from ibs_force.tracking.sequence import check_exposure, checked_glints
     from ibs_force.tracking.table import TABLE_SUFFIXES
 
     _check_int(args.frames, 1, 100000, "--frames")
@@ -30,14 +31,14 @@ def _check_args(args):
     ext = _floats(args.extents, 3, "--extents")
     if vals[0][2] <= 0 or min(ext) <= 0:
         raise UserError("--com must lie ahead of the apex (z > 0) and --extents be positive")
-    glints = [int(g) for g in args.glint or []]
-    if any(not 0 <= g < args.frames for g in glints):
-        raise UserError(f"--glint frames must lie in 0-{args.frames - 1}")
-    if not (math.isfinite(args.exposure) and 0 <= args.exposure <= 1.0 / args.fps):
-        raise UserError(
-            f"--exposure must lie between 0 and the frame interval 1 / fps = {1.0 / args.fps:g} s, "
-            f"got {args.exposure:g}"
-        )
+    try:
+        glints = checked_glints(args.glint or [], args.frames)
+    except ValueError as exc:
+        raise UserError(f"--glint: {exc}") from None
+    try:
+        check_exposure(args.exposure, args.fps)
+    except ValueError as exc:
+        raise UserError(f"--exposure: {exc}") from None
     return (*vals, ext, camera_offset_from_args(args), glints)
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from ibs_force.estimator._camera_kernels import _undistort_one
 from ibs_force.estimator._jit import njit
-from ibs_force.estimator._rim_fit_kernels import _row_samples
+from ibs_force.estimator._rim_fit_kernels import _circle, _row_samples
 from ibs_force.estimator._shared_kernels import _median
 
 
@@ -95,17 +95,13 @@ def fill_rays(uv, n_out, depth32, depth64, s_px, rays, lens, dist):
     ``depth_samples`` will read with a return (the same arguments) that are not yet in the
     table (NaN): OpenCV's lens model inverted (``_camera_kernels._undistort_one``), once
     per pixel and camera."""
-    h, w = depth32.shape if depth32.shape[0] else depth64.shape
     for p in range(uv.shape[0]):
         for k in range(s_px.shape[0]):
             i = np.rint(uv[p, 0] - s_px[k] * n_out[p, 0])
             j = np.rint(uv[p, 1] - s_px[k] * n_out[p, 1])
-            if i < 0 or i >= w or j < 0 or j >= h:
-                continue
-            ii, jj = int(i), int(j)
-            z = np.float64(depth32[jj, ii]) if depth32.shape[0] else depth64[jj, ii]
-            if math.isfinite(z) and z > 0 and math.isnan(rays[jj, ii, 0]):
-                rays[jj, ii, 0], rays[jj, ii, 1] = _undistort_one(
+            _, hit = _depth_at(i, j, depth32, depth64)
+            if hit and math.isnan(rays[int(j), int(i), 0]):
+                rays[int(j), int(i), 0], rays[int(j), int(i), 1] = _undistort_one(
                     (i - lens[2]) / lens[4], (j - lens[3]) / lens[5], dist, int(lens[6]), lens[7]
                 )
 
@@ -120,6 +116,7 @@ def depth_samples(uv, n_out, depth32, depth64, s_px, rays, lens):
     n, m = uv.shape[0], s_px.shape[0]
     X = np.zeros((n, m, 3))
     ok = np.zeros((n, m), np.bool_)
+    # sample by sample, not by _read_row: a call per row costs a row of a few samples more than its read
     for p in range(n):
         for k in range(m):
             i = np.rint(uv[p, 0] - s_px[k] * n_out[p, 0])
@@ -204,8 +201,7 @@ def rim_refit(e, a, ok, var_e, rho, window):
             continue
         c = _row_samples(e, a, ok, var_e, p, window[p], ee, aa, vv)
         for k in range(c):  # a less the circle's profile (a loop without sums: several samples at a time)
-            root = math.sqrt(max(2 * rho[p] * ee[k] - ee[k] * ee[k], 1e-18))
-            aa[k] = aa[k] - (-root + 0.5 * rho[p] ** 2 / root**3 * vv[k])
+            aa[k] = aa[k] - _circle(0.0, rho[p], ee[k], vv[k])[0]
         s = 0.0
         for k in range(c):
             s += aa[k]

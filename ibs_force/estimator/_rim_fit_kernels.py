@@ -50,13 +50,21 @@ def _fit_samples(e, a, ok, var_e, i, m, ee, aa, vv, ss):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _residuals(ee, aa, vv, c, a0, rho, rr, jj):
+def _circle(a0, rho, e, var_e):
     """The rim's circle a = a0 - sqrt(2 rho e - e^2) with the footprint's term (rho^2 /
-    root^3 var_e / 2) at the first c samples: residuals into rr, d/d rho into jj (c,)
-    (a loop without sums: the compiler runs it several samples at a time)."""
+    root^3 var_e / 2) at one sample (e, var_e): (a, root), root = sqrt(2 rho e - e^2)
+    (at least 1e-9)."""
+    root = math.sqrt(max(2 * rho * e - e * e, 1e-18))
+    return a0 - root + 0.5 * rho * rho / root**3 * var_e, root
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _residuals(ee, aa, vv, c, a0, rho, rr, jj):
+    """The rim's circle (``_circle``) at the first c samples: residuals into rr, d/d rho
+    into jj (c,) (a loop without sums: the compiler runs it several samples at a time)."""
     for k in range(c):
-        root = math.sqrt(max(2 * rho * ee[k] - ee[k] * ee[k], 1e-18))
-        rr[k] = aa[k] - (a0 - root + 0.5 * rho * rho / root**3 * vv[k])
+        a, root = _circle(a0, rho, ee[k], vv[k])
+        rr[k] = aa[k] - a
         jj[k] = -ee[k] / root
 
 

@@ -429,9 +429,31 @@ def normalised_sensitivity(cam: Camera, xy_n: np.ndarray) -> np.ndarray:
 
 def f_plane_to_pixels(cam: Camera, xy_f: np.ndarray, f: float) -> np.ndarray:
     """Project f-plane points (n, 2), metres, into pixels (n, 2) (with distortion)."""
-    import cv2
+    return T_to_pixels(cam, np.c_[np.asarray(xy_f, float), np.full(len(xy_f), f)])
 
-    p_T = np.c_[np.asarray(xy_f, float), np.full(len(xy_f), f)]
-    p_cam = (p_T - cam.t_T_cam) @ cam.R_T_from_cam  # R^T (p - t), row-wise
-    uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
-    return uv.reshape(-1, 2)
+
+def camera_to_pixels(cam: Camera, p_cam: np.ndarray, *, distort: bool = True) -> np.ndarray:
+    """Project points into pixels.
+
+    p_cam : (..., 3) float, metres, camera frame, ahead of the camera (z > 0).
+    distort : bool
+        True: through the lens model (OpenCV's ``cv2.projectPoints``: K and ``cam.dist``);
+        False: the pinhole's part only (K: u = fx x / z + cx, v = fy y / z + cy).
+    Returns uv_px (..., 2) float, (u, v) pixels (OpenCV: integers at pixel centres).
+    """
+    p_cam = np.asarray(p_cam, float)
+    if distort:
+        import cv2
+
+        uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.dist)
+        return uv.reshape(*p_cam.shape[:-1], 2)
+    K = cam.K
+    return p_cam[..., :2] / p_cam[..., 2:3] * np.diag(K)[:2] + K[:2, 2]
+
+
+def T_to_pixels(cam: Camera, p_T: np.ndarray, *, distort: bool = True) -> np.ndarray:
+    """Project points of frame T into pixels: p_T (..., 3) float, metres, frame T, moved
+    into the camera frame (R^T (p_T - t_T_cam)) and projected there
+    (``camera_to_pixels``, same ``distort``). Returns uv_px (..., 2) float, pixels."""
+    p_cam = (np.asarray(p_T, float) - cam.t_T_cam) @ cam.R_T_from_cam  # R^T (p - t), row-wise
+    return camera_to_pixels(cam, p_cam, distort=distort)

@@ -42,14 +42,11 @@ ICP_TOL = 1e-9
 
 
 def _project(camera, p_cam: np.ndarray) -> np.ndarray:
-    """Pixels (n, 2) of points (n, 3), camera frame (z > 0), lens distortion included."""
-    if camera.distorted:
-        import cv2
+    """Pixels (n, 2) of points (n, 3), camera frame (z > 0), lens distortion included
+    (``estimator.camera.camera_to_pixels``; an undistorted lens by the pinhole's formula)."""
+    from ibs_force.estimator.camera import camera_to_pixels
 
-        uv, _ = cv2.projectPoints(p_cam.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.dist)
-        return uv.reshape(-1, 2)
-    K = camera.K
-    return p_cam[:, :2] / p_cam[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
+    return camera_to_pixels(camera, p_cam, distort=camera.distorted)
 
 
 def _pairs(p: np.ndarray, dst, camera):

@@ -200,8 +200,20 @@ def _checked_glints(n_frames: int, fps: float, glints, exposure_s: float) -> set
     """The glint frames as a set, ``frames``' arguments checked (ValueError)."""
     if n_frames < 1 or not (fps > 0 and np.isfinite(fps)):
         raise ValueError("a sequence needs at least 1 frame and a positive, finite fps")
+    check_exposure(exposure_s, fps)
+    return checked_glints(glints, n_frames)
+
+
+def check_exposure(exposure_s: float, fps: float) -> None:
+    """ValueError unless the exposure exposure_s, seconds, lies in [0, 1 / fps] (fps:
+    frames per second, positive and finite)."""
     if not (np.isfinite(exposure_s) and 0 <= exposure_s <= 1.0 / fps):
         raise ValueError(f"the exposure must lie in [0, 1 / fps] = [0, {1.0 / fps:g}] s, got {exposure_s!r}")
+
+
+def checked_glints(glints, n_frames: int) -> set:
+    """The glint frames (iterable of int) as a set; ValueError unless each is one of the
+    n_frames frames, 0 to n_frames - 1."""
     glints = {int(g) for g in glints}
     if any(not 0 <= g < n_frames for g in glints):
         raise ValueError(f"glint frames must lie in 0-{n_frames - 1}")
@@ -275,6 +287,8 @@ def subframe_counts(target, motion: Tumble, camera, t_s: np.ndarray, exposure_s:
     exposure, measured by PATH_STEPS chords, over the count), at most SUBFRAMES_MAX. The
     path is the pinhole one (a lens's distortion changes it by its local scale) and bounds
     the outline's: the outline moves, across itself, as the surface point on it does."""
+    from ibs_force.estimator.camera import T_to_pixels
+
     n = len(t_s)
     t_path = (np.asarray(t_s, float)[:, None] + exposure_s * np.arange(PATH_STEPS + 1) / PATH_STEPS).ravel()
     t_u, inv = np.unique(t_path, return_inverse=True)  # one frame's end may be the next one's start
@@ -283,17 +297,11 @@ def subframe_counts(target, motion: Tumble, camera, t_s: np.ndarray, exposure_s:
     counts = np.empty(n, int)
     for k in range(n):
         p_T = com_T[k][:, None, :] + np.einsum("pij,vj->pvi", R[k], target.V_M)  # (steps + 1, vertices, 3)
-        path_px = np.linalg.norm(np.diff(_pinhole_px(camera, p_T), axis=0), axis=2).sum(axis=0).max()
+        uv_px = T_to_pixels(camera, p_T, distort=False)
+        path_px = np.linalg.norm(np.diff(uv_px, axis=0), axis=2).sum(axis=0).max()
         m = max(1, int(np.ceil(path_px / SUBFRAME_STEP_PX)))
         counts[k] = m + 1 - m % 2
     return np.minimum(counts, SUBFRAMES_MAX)
-
-
-def _pinhole_px(camera, p_T: np.ndarray) -> np.ndarray:
-    """Pixel positions (..., 2) of points p_T (..., 3) m, frame T, through the camera's
-    pinhole part (K, its pose)."""
-    p_cam = (p_T - camera.t_T_cam) @ camera.R_T_from_cam
-    return (p_cam @ np.asarray(camera.K, float).T)[..., :2] / p_cam[..., 2:3]
 
 
 def exposed_image(target, poses: list, camera, sensor, depth=None, *, supersample: int = 4, lighting=None):
