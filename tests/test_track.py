@@ -144,12 +144,13 @@ def test_smoothed_force_within_three_sigma(apex_run, apex_track):
 
 def test_a_glint_is_left_out_and_the_impulse_holds(apex_run, apex_track):
     """A saturated flash on the target's edge in one frame: that frame, and only it, left
-    out with its reason; the impulse moves by less than its sigma."""
+    out with its reason (its edges next to saturated pixels, where its neighbours' are not);
+    the impulse moves by less than its sigma."""
     images = list(apex_run.images)
     images[GLINT] = add_glint(images[GLINT])
     r = track(images, apex_run.camera, FPS)
     assert [x["frame"] for x in r.rejected] == [GLINT]
-    assert "neighbours" in r.rejected[0]["reason"] and "sigma" in r.rejected[0]["reason"]
+    assert "saturated" in r.rejected[0]["reason"] and "neighbours are not" in r.rejected[0]["reason"]
     dJ = np.array(r.summary["impulse_Ns"]) - np.array(apex_track.summary["impulse_Ns"])
     assert np.all(np.abs(dJ) < np.array(apex_track.summary["impulse_err_Ns_xyz"])), dJ
     est = apex_track.estimates[GLINT].force_N

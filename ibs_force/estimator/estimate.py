@@ -416,6 +416,7 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
         if sil.depth_segments is not None:
             unseen.depth_outline(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         unseen.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
+        unseen.clipped_edges(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
 

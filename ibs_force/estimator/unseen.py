@@ -78,3 +78,41 @@ def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cu
         f"({width:.1f} px) would move the force by up to {100 * share:.2f} % of |F| (force_interval_N)",
         share,
     )
+
+
+def clipped_edges(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
+    """Edges next to saturated pixels: the area sums read clipped light there (a glint's
+    bloom over the outline, an over-exposed face), and may place the edge too far out by
+    as much as the saturated patch reaches across the outline. The segments (xy_P, xy_Q
+    (n, 2) on the f-plane, metres) whose midpoints lie within the area sums' reach of a
+    pixel at full scale are shifted alike by the saturated pixels' count within that
+    reach over their outline's length (at least half a pixel); that error is added to
+    ``force_err_N``, with the ``saturated`` flag."""
+    import cv2
+
+    top = q.full_scale - 0.5 * sil.levels.quantum
+    if cv2.minMaxLoc(gray)[1] < top or not len(sil.P_px):
+        return
+    sat = (gray >= top).astype(np.uint8)
+    reach = sil.half + 1
+    near = cv2.dilate(sat, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
+    h, w = gray.shape
+    mid = np.rint(0.5 * (sil.P_px + sil.Q_px)).astype(np.int64)
+    u, v = np.clip(mid[:, 0], 0, w - 1), np.clip(mid[:, 1], 0, h - 1)
+    which = near[v, u] > 0
+    if not which.any():
+        return
+    d = sil.Q_px[which] - sil.P_px[which]
+    length_px = float(np.hypot(d[:, 0], d[:, 1]).sum())
+    band = np.zeros((h, w), np.uint8)
+    lines = np.stack([sil.P_px[which], sil.Q_px[which]], axis=1)
+    cv2.polylines(band, np.rint(lines).astype(np.int32), False, 1, thickness=2 * reach + 1)
+    shift_px = max(float(np.count_nonzero(band & sat)) / max(length_px, 1.0), 0.5)
+    share = _shifted_alike(sil, which, shift_px, xy_P, xy_Q, F, q, th, cut)
+    q.flag(
+        "saturated",
+        f"{length_px:.0f} px of the outline lie next to saturated pixels (a glint, clipped light): their "
+        f"edges may be placed up to {shift_px:.1f} px too far out, which may move the force by "
+        f"{100 * share:.2f} % of |F|",
+        share,
+    )

@@ -26,6 +26,9 @@ from ibs_force.tracking.filter import REJECT_SIGMA, smooth_rejecting
 #: bound (the target at the image border inside the cut cone; the cut cone out of view)
 #: or there is no target
 REJECT_FLAGS = ("border", "cut_out_of_view", "no_target")
+#: flags that leave a frame out where neither neighbour has them: saturated edges for one
+#: frame are a glint (a specular flash), not the target's light
+TRANSIENT_FLAGS = ("saturated",)
 #: the image files a folder of frames is read for, in name order
 FRAME_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
 DEPTH_SUFFIXES = (".npy", ".png")
@@ -134,7 +137,8 @@ def _angular_impulse(sm, c, cov_c, cov_fit, fps: float, t_s):
 
 def _estimates(frames, depths, camera, th):
     """Each frame's ``Estimate`` (None where the estimate refused the frame) and the
-    reason to leave it out (or None): the estimate's refusal, or its flags."""
+    reason to leave it out (or None): the estimate's refusal, its REJECT_FLAGS, or its
+    TRANSIENT_FLAGS where neither neighbour has them."""
     from ibs_force.estimator.estimate import estimate
 
     ests, reasons = [], []
@@ -149,6 +153,14 @@ def _estimates(frames, depths, camera, th):
         ests.append(est)
         bad = [f for f in est.quality.flag_details if f.name in REJECT_FLAGS]
         reasons.append(None if not bad else f"flagged {bad[0].name}: {bad[0].message}")
+    for k, est in enumerate(ests):
+        if est is None or reasons[k] is not None:
+            continue
+        seen = [e.quality.flags for e in (ests[k - 1] if k else None, ests[k + 1] if k + 1 < len(ests) else None) if e]
+        for f in est.quality.flag_details:
+            if f.name in TRANSIENT_FLAGS and seen and not any(f.name in s for s in seen):
+                reasons[k] = f"flagged {f.name} where its neighbours are not (a glint): {f.message}"
+                break
     return ests, reasons
 
 
