@@ -332,7 +332,7 @@ def run_stream(
             if tracker is None:
                 est = estimate(gray, cam, depth=depth_m, range_m=range_m, **kw)
             else:
-                est = tracker.frame(gray, depth_m, None if depth_m is not None else range_m, kw)
+                est = tracker.frame(gray, depth_m, range_m, kw)  # (--depth and --range: one or neither)
             rec = record(k, src, t, est)
         except ValueError as exc:
             if tracker is not None:  # a frame refused before the tracker saw it: the next one whole

@@ -90,23 +90,31 @@ def clipped_edges(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster
     ``force_err_N``, with the ``saturated`` flag."""
     import cv2
 
-    top = q.full_scale - 0.5 * sil.levels.quantum
-    if cv2.minMaxLoc(gray)[1] < top or not len(sil.P_px):
+    if not len(sil.P_px):
         return
-    sat = (gray >= top).astype(np.uint8)
+    top = q.full_scale - 0.5 * sil.levels.quantum
     reach = sil.half + 1
-    near = cv2.dilate(sat, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
+    # only pixels within reach of the outline matter: its box, the reach and a pixel around
     h, w = gray.shape
+    ends_px = np.concatenate([sil.P_px, sil.Q_px])
+    x0, y0 = (max(int(np.floor(c)) - reach - 2, 0) for c in ends_px.min(axis=0))
+    x1, y1 = (int(np.ceil(c)) + reach + 3 for c in ends_px.max(axis=0))
+    box = gray[y0 : min(y1, h), x0 : min(x1, w)]
+    if cv2.minMaxLoc(box)[1] < top:
+        return
+    sat = (box >= top).astype(np.uint8)
+    near = cv2.dilate(sat, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
     mid = np.rint(0.5 * (sil.P_px + sil.Q_px)).astype(np.int64)
-    u, v = np.clip(mid[:, 0], 0, w - 1), np.clip(mid[:, 1], 0, h - 1)
+    u, v = np.clip(mid[:, 0], 0, w - 1) - x0, np.clip(mid[:, 1], 0, h - 1) - y0
     which = near[v, u] > 0
     if not which.any():
         return
     d = sil.Q_px[which] - sil.P_px[which]
     length_px = float(np.hypot(d[:, 0], d[:, 1]).sum())
-    band = np.zeros((h, w), np.uint8)
+    band = np.zeros_like(sat)
     lines = np.stack([sil.P_px[which], sil.Q_px[which]], axis=1)
-    cv2.polylines(band, np.rint(lines).astype(np.int32), False, 1, thickness=2 * reach + 1)
+    lines_box = np.rint(lines).astype(np.int32) - np.array([x0, y0], np.int32)
+    cv2.polylines(band, lines_box, False, 1, thickness=2 * reach + 1)
     shift_px = max(float(np.count_nonzero(band & sat)) / max(length_px, 1.0), 0.5)
     share = _shifted_alike(sil, which, shift_px, xy_P, xy_Q, F, q, th, cut)
     q.flag(

@@ -52,8 +52,7 @@ def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
     b = 1 << FINE_SHIFT
     cols = sil.mask.shape[1] // b + 1
     block = (np.floor(mid[:, 1] / b) * cols + np.floor(mid[:, 0] / b)).astype(np.int64)
-    idx = block[use]
-    uniq, inv = np.unique(idx, return_inverse=True)
+    _, inv = np.unique(block[use], return_inverse=True)
     n_b = np.bincount(inv)
     mean = np.bincount(inv, excess_px2[use]) / n_b
     sd_mean = np.sqrt(np.bincount(inv, var[use])) / n_b
