@@ -502,6 +502,7 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
                 share,
             )
     err = _mismatch_error(outline, err, q, cam, th, cut, normF)
+    err = _junction_error(outline, err, q, cam, th, cut, normF)
     unfitted = 1.0 - float(np.mean(lifted.fitted))
     if unfitted > UNFITTED_WARN:
         q.flag(
@@ -510,6 +511,24 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
             "their depth is the nearest return's",
         )
     return err
+
+
+def _junction_error(outline, err: np.ndarray, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float):
+    """``err`` (3,), N, with the occlusion junctions' part added (``junctions.junction_error``:
+    where one part passes in front of another, the apex sees behind it by the parallax), and
+    the ``hidden_parts`` flag where it matters."""
+    from ibs_force.estimator.junctions import junction_error
+
+    j_N, count = junction_error(outline, cam, th, cut)
+    share = float(np.max(j_N)) / normF
+    if share > LIFT_SHARE_WARN:
+        q.flag(
+            "hidden_parts",
+            f"{count} occlusion junction(s) on the outline (one part in front of another): the apex sees "
+            f"behind the front part by the parallax there, which may move the force by {100 * share:.2f} % of |F|",
+            share,
+        )
+    return err + j_N
 
 
 def _mismatch_error(outline, err: np.ndarray, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float):

@@ -1,0 +1,79 @@
+"""Occlusion junctions seen from a camera away from the apex.
+
+Where one part of the target passes in front of another in the camera's view, the outline
+runs from the front part's edge onto the back part's at a junction, and its depth jumps
+there (``offset.JUMP_SHARE``). From the apex the front part is displaced against the back
+one by the parallax between the two depths: the lifted outline (``offset.Outline``) bridges
+that displacement with a straight gap segment, while the apex sees the back part's edge go
+on behind the front part until it meets the front part's edge, or sees the front part cover
+some of it. The area between is a triangle on the gap; with the two edges meeting it at the
+right angle and half of it, its area is half the gap's square, the error each junction
+adds, taken with its sign unknown. Its force is ``method3.boundary_pressure`` at the gap's
+midpoint times that area.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ibs_force.estimator.method3 import boundary_pressure
+
+#: the area between the gap segment of length g and the apex's outline, in units of g^2
+#: (a right isosceles triangle on the gap as hypotenuse: g^2 / 4; on the gap as a leg: g^2 / 2)
+JUNCTION_AREA_PER_GAP2 = 0.5
+
+
+def jump_segments(outline, cam) -> np.ndarray:
+    """(n,) bool: the outline's segments whose two vertices' distances from the camera
+    (``Camera``, away from the apex) differ by more than ``offset.JUMP_SHARE`` of the
+    nearer: one part's edge ends in front of another's. The closure along the image
+    border is the frame's, not a junction (``contour.on_border``)."""
+    from ibs_force.estimator.contour import on_border
+    from ibs_force.estimator.offset import JUMP_SHARE
+
+    r = np.linalg.norm(outline.lifted.p_T - cam.t_T_cam, axis=1)
+    rP, rQ = r[outline.iP], r[outline.iQ]
+    border = on_border(outline.uv_px, (cam.height, cam.width))
+    return (np.abs(rP - rQ) > JUMP_SHARE * np.minimum(rP, rQ)) & ~border[outline.iP] & ~border[outline.iQ]
+
+
+def junction_gaps(outline, jump: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The junctions: runs of consecutive jump segments (``jump`` (n,) bool) along the
+    outline, each bridged from its first segment's start to its last one's end. Returns
+    their gaps' midpoints (j, 2) and lengths (j,), f-plane metres."""
+    P, Q = outline.xy_P, outline.xy_Q
+    idx = np.nonzero(jump)[0]
+    k_max = int(max(outline.iP.max(), outline.iQ.max())) + 1 if len(P) else 0
+    starting = np.full(k_max, -1)  # the segment starting at each vertex, the one ending there
+    starting[outline.iP] = np.arange(len(P))
+    ending = np.full(k_max, -1)
+    ending[outline.iQ] = np.arange(len(P))
+    prev = ending[outline.iP[idx]]
+    mids, gaps = [], []
+    for k in idx[(prev < 0) | ~jump[np.maximum(prev, 0)]]:  # each run's first segment
+        end = k
+        for _ in range(len(idx)):
+            j = starting[outline.iQ[end]]
+            if j < 0 or not jump[j]:
+                break
+            end = j
+        a, b = P[k], Q[end]
+        mids.append(0.5 * (a + b))
+        gaps.append(float(np.hypot(*(b - a))))
+    return np.asarray(mids).reshape(-1, 2), np.asarray(gaps)
+
+
+def junction_error(outline, cam, th, cut: bool) -> tuple[np.ndarray, int]:
+    """The junctions' part of the force error (3,), N, frame T, of an outline lifted with
+    depth (``offset.Outline``) from ``cam``: the sum over the junctions of the pressure at
+    the gap's midpoint (zero outside the cut circle if ``cut``) times
+    ``JUNCTION_AREA_PER_GAP2`` times the gap's square (module docstring); and the
+    junctions' count."""
+    jump = jump_segments(outline, cam)
+    if not jump.any():
+        return np.zeros(3), 0
+    mid_f, gap_f = junction_gaps(outline, jump)
+    scale = th.f * th.tan_a0
+    area_n = JUNCTION_AREA_PER_GAP2 * (gap_f / scale) ** 2
+    err_N = np.abs(boundary_pressure(th, mid_f / scale, cut)) * area_n[:, None]
+    return err_N.sum(axis=0), len(gap_f)
