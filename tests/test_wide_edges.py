@@ -71,6 +71,29 @@ def _scene(narrow: bool, seed: int = 0):
     return img, F_true
 
 
+#: a limb's facets along the same side, from the outline inwards: (width px, radiance
+#: over the main face's), each darker towards the outline, the main face beyond them at
+#: FACETS_MAIN: the target's level beyond the window is no line that goes on across it
+LIMB_FACETS = ((3.0, 0.25 / 0.65), (4.0, 0.46 / 0.65), (3.0, 0.6 / 0.65))
+FACETS_MAIN = 0.65
+
+
+def _faceted_scene(seed: int):
+    """(image, true force (3,) N): the rectangle with ``LIMB_FACETS`` along its first side."""
+    corners = _rectangle(170.0, 110.0, 17.0)
+    cover = _fill(corners)
+    radiance = FACETS_MAIN * cover
+    p0, p1 = corners[0], corners[1]
+    inward = (corners[3] - corners[0]) / np.linalg.norm(corners[3] - corners[0])
+    at = 0.0
+    for width, level in LIMB_FACETS:
+        a, b = at * inward, (at + width) * inward
+        radiance = radiance - FACETS_MAIN * (1.0 - level) * _fill(np.array([p0 + a, p1 + a, p1 + b, p0 + b]))
+        at += width
+    img = expose(radiance, cover, Sensor.real_camera(seed=seed))
+    return img, force_exact(TH, [pixels_to_f_plane(CAM, corners, TH.f)])
+
+
 def _ratio(est, F_true) -> float:
     return float(np.max(np.abs(est.force_N - F_true))) / est.force_err_N
 
@@ -86,6 +109,22 @@ def test_a_narrow_face_along_the_outline_is_in_the_stated_error(seed, monkeypatc
         blind = estimate(img, CAM, thruster=TH)
     assert np.array_equal(blind.force_N, est.force_N)
     assert _ratio(blind, F_true) > ERR_HONEST_FACTOR  # the error without it does not hold the bloom
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_limb_s_facets_darkening_to_the_outline_are_in_the_stated_error(seed, monkeypatch):
+    """Facets darkening towards the outline (a cylinder's limb under a sun): the line fitted
+    to the target's level beyond the window, carried across it, falls towards space's and
+    hides the transition's width; the level held within its own pixels' range shows it.
+    Without the wide edges' error the answer is confidently wrong; with it, honest."""
+    img, F_true = _faceted_scene(seed)
+    est = estimate(img, CAM, thruster=TH)
+    assert est.quality.wide_share > 0 and not est.quality.flags
+    assert _ratio(est, F_true) <= ERR_HONEST_FACTOR
+    with monkeypatch.context() as m:
+        m.setattr(wide_edges, "diagnose", lambda *a, **k: None)
+        blind = estimate(img, CAM, thruster=TH)
+    assert _ratio(blind, F_true) > ERR_HONEST_FACTOR
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -13,6 +13,46 @@ PLATEAU_PX = 3
 
 
 @njit(cache=True, error_model="numpy")
+def _transition(img, plane, u0, v0, su, sv, half, a, b, lo, hi, noise, c):
+    """The coverage's fall across the window of 2 half + 1 pixels from (u0, v0) outwards
+    (step (su, sv)), the target's level the line a + b j held within [lo, hi] (where the
+    line itself falls to space's, its value at the window's inner end): the fall's
+    variance about its mean, px^2, and that figure's noise variance (NaN, 0 where the
+    coverage falls by under half). ``c``: scratch (2 half + 1,)."""
+    m_win = 2 * half + 1
+    lev_min = 1e300
+    for q in range(m_win):
+        j = q - half
+        uu, vv = u0 + su * j, v0 + sv * j
+        level = min(max(a + b * j, lo), hi)
+        if level <= 0:
+            level = a + b * (-half)
+        lev_min = min(lev_min, level)
+        c[q] = (float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)) / level
+    s0 = 0.0
+    s1 = 0.0
+    for q in range(m_win - 1):
+        d = c[q] - c[q + 1]
+        s0 += d
+        s1 += d * (q + 0.5)
+    if s0 < 0.5:
+        return np.nan, 0.0
+    mu = s1 / s0
+    s2 = 0.0
+    for q in range(m_win - 1):
+        x = q + 0.5 - mu
+        s2 += (c[q] - c[q + 1]) * x * x
+    W2 = s2 / s0
+    vd = 2.0 * (noise / lev_min) ** 2  # a fall's noise variance
+    vw = 0.0
+    for q in range(m_win - 1):
+        x = q + 0.5 - mu
+        t = (x * x - W2) / s0
+        vw += t * t * vd
+    return W2, vw
+
+
+@njit(cache=True, error_model="numpy")
 def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, noise):
     """Per segment P_px -> Q_px (n, 2) pixels (target on the left): how much wider the edge's
     transition is than a step blurred by the PSF, px^2, and that figure's noise variance.
@@ -24,7 +64,10 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
     ``plane`` (b0, b_u, b_v), over the target's level), the coverage's fall from pixel to pixel, and that
     fall's variance about its mean (signed weights: noise adds no bias), times cos^2 of
     the angle between the line and the normal, less psf_var and pixel_var (what a step's
-    transition shows). NaN where the line does not run from the mask's target into its
+    transition shows). The level is taken two ways, the line carried across the window and
+    the line held within its PLATEAU_PX pixels' range (facets darkening towards a limb:
+    carried on, the line falls towards space's and hides the transition's width), and the
+    larger excess kept. NaN where the line does not run from the mask's target into its
     space, or the target's level is not above space. noise: the pixels' noise sigma
     (image units). Returns (excess (n,), variance (n,))."""
     h, w = img.shape
@@ -58,47 +101,31 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
         sjj = 0.0
         sv = 0.0
         svj = 0.0
+        p_lo = 1e300
+        p_hi = -1e300
         for jj in range(PLATEAU_PX):
             j = j_lo + jj
             uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
             val = float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)
+            p_lo = min(p_lo, val)
+            p_hi = max(p_hi, val)
             sj += j
             sjj += j * j
             sv += val
             svj += val * j
         b = (PLATEAU_PX * svj - sj * sv) / (PLATEAU_PX * sjj - sj * sj)
         a = (sv - b * sj) / PLATEAU_PX
-        if a + b * (-half) <= 0:
-            continue
-        lev_min = 1e300
-        for q in range(m_win):
-            j = q - half
-            uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
-            level = a + b * j
-            if level <= 0:
-                level = a + b * (-half)
-            lev_min = min(lev_min, level)
-            c[q] = (float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)) / level
-        s0 = 0.0
-        s1 = 0.0
-        for q in range(m_win - 1):
-            d = c[q] - c[q + 1]
-            s0 += d
-            s1 += d * (q + 0.5)
-        if s0 < 0.5:
-            continue
-        mu = s1 / s0
-        s2 = 0.0
-        for q in range(m_win - 1):
-            x = q + 0.5 - mu
-            s2 += (c[q] - c[q + 1]) * x * x
-        W2 = s2 / s0
-        vd = 2.0 * (noise / lev_min) ** 2  # a fall's noise variance
-        vw = 0.0
-        for q in range(m_win - 1):
-            x = q + 0.5 - mu
-            t = (x * x - W2) / s0
-            vw += t * t * vd
-        out[k] = W2 * cos2 - psf_var - pixel_var
-        var[k] = vw * cos2 * cos2
+        line_ok = a + b * (-half) > 0
+        # the level two ways: the line as fitted, and the line held within the plateau's own
+        # range (a face's shading beyond the window does not go on across it: a limb's facets);
+        # the wider transition of the two is taken
+        for clip in range(2):
+            if (clip == 0 and not line_ok) or (clip == 1 and p_lo <= 0):
+                continue
+            lo, hi = (p_lo, p_hi) if clip == 1 else (-np.inf, np.inf)
+            W2, vw = _transition(img, plane, u0, v0, sgn * du, sgn * dv, half, a, b, lo, hi, noise, c)
+            ex = W2 * cos2 - psf_var - pixel_var
+            if np.isfinite(W2) and (np.isnan(out[k]) or ex > out[k]):
+                out[k] = ex
+                var[k] = vw * cos2 * cos2
     return out, var

@@ -1,19 +1,19 @@
 """Edges wider than a step: a narrow face along the outline.
 
 A box's or a panel's narrow side face seen along the outline, darker than the face
-beyond it, makes the edge a two-level one: space, the narrow face's level, then
-the target's. The area sums take the target's level from beyond the window and put the
-edge inside the narrow face by its width times its contrast's deficit: by up to a pixel
-and more, on every such edge alike, and no flag of the image's says so. Such an edge's
-transition is wider than the PSF's: its fall of coverage, measured across it
-(``_wide_kernels.transition_excess``), has a variance beyond the blur's. Where that
-excess stands out (averaged over the segments of each block of 2**FINE_SHIFT pixels, by
-WIDE_SIGMA of its noise deviations beyond WIDE_FLOOR_PX2 of model slack), its root is
-taken as the edge's possible shift: a narrow face of width w at a share l of the target's
-level widens the transition by l (1 - l) w^2 and moves the edge by (1 - l) w, the two
-equal at l = 1/2, the shift within 3 of the root down to l = 0.1 (darker faces are
-hardly seen). Every such segment shifted by its own, coherently, is added to
-``Quality.force_err_N``.
+beyond it (or a limb's facets darkening towards it), makes the edge a two-level one:
+space, the narrow face's level, then the target's. The area sums take the target's level
+from beyond the window and put the edge inside the narrow face by its width times its
+contrast's deficit: by up to a pixel and more, on every such edge alike, and no flag of
+the image's says so. Such an edge's transition is wider than the PSF's: its fall of
+coverage, measured across it (``_wide_kernels.transition_excess``), has a variance
+beyond the blur's. Where that excess stands out (averaged over the segments of each
+block of 2**FINE_SHIFT pixels, by WIDE_SIGMA of its noise deviations beyond
+WIDE_FLOOR_PX2 of model slack), its root is taken as the edge's possible shift: a narrow
+face of width w at a share l of the target's level widens the transition by l (1 - l)
+w^2 and moves the edge by (1 - l) w, the two equal at l = 1/2, the shift within 3 of the
+root down to l = 0.1 (darker faces are hardly seen). Every such segment shifted by its
+own, coherently, is added to ``Quality.force_err_N``.
 """
 
 from __future__ import annotations
