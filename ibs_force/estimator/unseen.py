@@ -93,12 +93,14 @@ def clipped_edges(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster
     if not len(sil.P_px):
         return
     top = q.full_scale - 0.5 * sil.levels.quantum
+    if cv2.minMaxLoc(gray)[1] < top:  # nothing saturated in view (one vectorised pass)
+        return
     reach = sil.half + 1
     # only pixels within reach of the outline matter: its box, the reach and a pixel around
     h, w = gray.shape
-    ends_px = np.concatenate([sil.P_px, sil.Q_px])
-    x0, y0 = (max(int(np.floor(c)) - reach - 2, 0) for c in ends_px.min(axis=0))
-    x1, y1 = (int(np.ceil(c)) + reach + 3 for c in ends_px.max(axis=0))
+    P, Q = sil.P_px, sil.Q_px
+    x0, y0 = (max(int(np.floor(min(P[:, k].min(), Q[:, k].min()))) - reach - 2, 0) for k in (0, 1))
+    x1, y1 = (int(np.ceil(max(P[:, k].max(), Q[:, k].max()))) + reach + 3 for k in (0, 1))
     box = gray[y0 : min(y1, h), x0 : min(x1, w)]
     if cv2.minMaxLoc(box)[1] < top:
         return
