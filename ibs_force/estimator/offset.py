@@ -96,7 +96,8 @@ class Lifted:
     reach_sig_f: np.ndarray = None  # (n,) that move's 1-sigma (the samples' step there), the same unit plane
     rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
     mismatch_px: np.ndarray = None  # (n,) where the depth's edge is not the image's, how far, px (0: agrees)
-    frames: tuple = None  # (d_C, n_s) of ``edge_frames`` at the vertices, where kept (a range's)
+    depth_span_m: np.ndarray = None  # (n,) how far the surface the depth profile saw goes on behind the vertex, m
+    frames: tuple = None  # (d_C, n_s) of ``edge_frames`` at the vertices
 
 
 #: a vertex's outward normal: the sum of the outward normals of the segments this many
@@ -380,6 +381,8 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
     lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
     lifted.mismatch_px = agreement[3]
+    lifted.depth_span_m = np.nan_to_num(a_hi - a0, nan=0.0).clip(min=0.0)
+    lifted.frames = (d_C, n_s)
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X_reach, seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted

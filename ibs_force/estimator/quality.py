@@ -470,10 +470,11 @@ def diagnose_lift(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool) 
 def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float, sums) -> np.ndarray:
     """A depth image's part of the error (3,), N (``diagnose_lift``), and its flags."""
     from ibs_force.estimator import offset
+    from ibs_force.estimator.hidden import crease_shifts
 
     rand_f, sys_f = offset.depth_shifts(outline, cam, th.f)
     _, rg2 = sums(rand_f)
-    sg, _ = sums(sys_f)
+    sg, _ = sums(sys_f + th.f * crease_shifts(outline, cam))
     err = np.sqrt(NOISE_CORRELATION**2 * rg2 + sg**2)
     lifted = outline.lifted
     if np.any(lifted.reach_f > 0):
@@ -514,10 +515,10 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
 
 
 def _junction_error(outline, err: np.ndarray, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float):
-    """``err`` (3,), N, with the occlusion junctions' part added (``junctions.junction_error``:
+    """``err`` (3,), N, with the occlusion junctions' part added (``hidden.junction_error``:
     where one part passes in front of another, the apex sees behind it by the parallax), and
     the ``hidden_parts`` flag where it matters."""
-    from ibs_force.estimator.junctions import junction_error
+    from ibs_force.estimator.hidden import junction_error
 
     j_N, count = junction_error(outline, cam, th, cut)
     share = float(np.max(j_N)) / normF

@@ -1,4 +1,5 @@
-"""Occlusion junctions from a camera away from the apex (``estimator.junctions``).
+"""What the apex sees that a camera away from it cannot (``estimator.hidden``): occlusion
+junctions and faces behind creases.
 
 References: a made-up outline whose gaps are known by construction; and two random
 honesty scenes (seed 7, scenes 3 and 64: a box and a cylinder, a camera 0.5-1.3 m beside
@@ -18,7 +19,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ibs_force.estimator import junctions
+from ibs_force.estimator import hidden
 from ibs_force.estimator.thruster import Thruster
 from ibs_force.honesty.report import WRONG_FACTOR
 
@@ -49,9 +50,9 @@ def test_a_run_of_jumps_is_one_junction_bridged_end_to_end():
     y = [0.0, 0.0, 0.05, 0.1, 0.2, 0.3]
     p_T = np.c_[x, y, z]
     o = _outline(np.full((6, 2), 50.0), p_T)
-    jump = junctions.jump_segments(o, CAM)
+    jump = hidden.jump_segments(o, CAM)
     assert jump.tolist() == [False, True, True, False, True, False]
-    mid, gap = junctions.junction_gaps(o, jump)
+    mid, gap = hidden.junction_gaps(o, jump)
     xy_f = TH.f * p_T[:, :2] / p_T[:, 2:3]
     want = sorted([np.hypot(*(xy_f[3] - xy_f[1])), np.hypot(*(xy_f[5] - xy_f[4]))])
     np.testing.assert_allclose(sorted(gap), want, rtol=1e-12)
@@ -65,14 +66,14 @@ def test_depth_steps_below_the_jump_share_and_the_border_are_no_junction():
 
     z = 10.0 * (1 + 0.9 * JUMP_SHARE) ** np.array([0, 1, 2, 3, 2, 1])
     p_T = np.c_[[0.0, 0.1, 0.2, 0.3, 0.2, 0.1], [0.0, 0.0, 0.0, 0.1, 0.2, 0.1], z]
-    assert not junctions.jump_segments(_outline(np.full((6, 2), 50.0), p_T), CAM).any()
+    assert not hidden.jump_segments(_outline(np.full((6, 2), 50.0), p_T), CAM).any()
     p_T[3, 2] = 20.0
     o = _outline(np.full((6, 2), 50.0), p_T)
-    assert junctions.jump_segments(o, CAM).tolist() == [False, False, True, True, False, False]
+    assert hidden.jump_segments(o, CAM).tolist() == [False, False, True, True, False, False]
     uv = np.full((6, 2), 50.0)
     uv[2:5, 1] = 0.0  # vertices 2-4 on the top border
-    assert not junctions.jump_segments(_outline(uv, p_T), CAM).any()
-    err, count = junctions.junction_error(_outline(uv, p_T), CAM, TH, cut=True)
+    assert not hidden.jump_segments(_outline(uv, p_T), CAM).any()
+    err, count = hidden.junction_error(_outline(uv, p_T), CAM, TH, cut=True)
     assert count == 0 and not err.any()
 
 
@@ -80,7 +81,7 @@ def test_depth_steps_below_the_jump_share_and_the_border_are_no_junction():
 def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     """Seed 7's scenes 3 and 64: without the junctions' error the truth lies beyond 3x
     the stated error and nothing is flagged (a confident wrong answer); with it the truth
-    lies within 3x, and the flag names the junctions."""
+    lies within 3x, and the flag names the hidden."""
     pytest.importorskip("pyrender")
     from ibs_force.honesty.run import run_scene
     from ibs_force.honesty.scenes import draw_scene
@@ -91,6 +92,45 @@ def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     assert row["ratio"] <= WRONG_FACTOR, row["ratio"]
     assert "hidden_parts" in row["flags"]
     assert any("occlusion junction" in d["message"] for d in row["flag_details"])
-    monkeypatch.setattr(junctions, "JUNCTION_AREA_PER_GAP2", 0.0)
+    monkeypatch.setattr(hidden, "JUNCTION_AREA_PER_GAP2", 0.0)
     before = run_scene(scene, TH)
     assert before["ratio"] > WRONG_FACTOR and not before["flags"], (before["ratio"], before["flags"])
+
+
+def test_a_crease_s_shift_is_half_the_apex_s_angle_round_it_times_the_depth_behind():
+    """Two sharp-edge vertices at 10 m, their outward normals +x and -x (frame T), the
+    camera 0.5 m along -x from the apex: the apex lies off the camera towards +x, so it sees
+    round the +x edge only, by delta = 0.5 m over the distance; the shift there is
+    CREASE_SHARE delta s / z with s the depth span behind the vertex, and 0 at the other edge
+    and at a rim."""
+    cam = SimpleNamespace(t_T_cam=np.array([-0.5, 0.0, 0.0]), R_T_from_cam=np.eye(3), width=100, height=100)
+    p_T = np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]])
+    n_s = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    lifted = SimpleNamespace(
+        p_T=p_T, rho_m=np.zeros(2), fitted=np.ones(2, bool), depth_span_m=np.array([0.3, 0.3]), frames=(None, n_s)
+    )
+    o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
+    shift = hidden.crease_shifts(o, cam)
+    dist = np.linalg.norm(p_T[0] - cam.t_T_cam)
+    assert shift[0] == pytest.approx(hidden.CREASE_SHARE * (0.5 / dist) * 0.3 / 10.0, rel=1e-12)
+    assert shift[1] == 0.0
+    lifted.rho_m = np.array([0.2, 0.0])  # a rim: its slide is the rim's, not a crease's
+    assert not hidden.crease_shifts(o, cam).any()
+
+
+@pytest.mark.parametrize("index", [45, 98])
+def test_faces_behind_creases_are_in_the_stated_error(index, monkeypatch):
+    """Seed 13's scenes 45 (a truss bar) and 98 (three cylinders), a camera 1.1-1.3 m off
+    the apex with depth: their rims are fitted as sharp edges, and the apex sees round them
+    (the true error 3.5-5.6x the stated one without the creases' part, flagged
+    ``hidden_parts`` for other reasons); with it, within 3x."""
+    pytest.importorskip("pyrender")
+    from ibs_force.honesty.run import run_scene
+    from ibs_force.honesty.scenes import draw_scene
+
+    scene = draw_scene(13, index, 512)
+    row = run_scene(scene, TH)
+    assert row["mode"] == "depth" and row["failed"] is None
+    assert row["ratio"] <= WRONG_FACTOR, row["ratio"]
+    monkeypatch.setattr(hidden, "CREASE_SHARE", 0.0)
+    assert run_scene(scene, TH)["ratio"] > WRONG_FACTOR

@@ -1,15 +1,26 @@
-"""Occlusion junctions seen from a camera away from the apex.
+"""What the apex sees that a camera away from it cannot.
 
-Where one part of the target passes in front of another in the camera's view, the outline
-runs from the front part's edge onto the back part's at a junction, and its depth jumps
-there (``offset.JUMP_SHARE``). From the apex the front part is displaced against the back
-one by the parallax between the two depths: the lifted outline (``offset.Outline``) bridges
-that displacement with a straight gap segment, while the apex sees the back part's edge go
-on behind the front part until it meets the front part's edge, or sees the front part cover
-some of it. The area between is a triangle on the gap; with the two edges meeting it at the
-right angle and half of it, its area is half the gap's square, the error each junction
-adds, taken with its sign unknown. Its force is ``method3.boundary_pressure`` at the gap's
-midpoint times that area.
+*Occlusion junctions.* Where one part of the target passes in front of another in the
+camera's view, the outline runs from the front part's edge onto the back part's at a
+junction, and its depth jumps there (``offset.JUMP_SHARE``). From the apex the front part
+is displaced against the back one by the parallax between the two depths: the lifted
+outline (``offset.Outline``) bridges that displacement with a straight gap segment, while
+the apex sees the back part's edge go on behind the front part until it meets the front
+part's edge, or sees the front part cover some of it. The area between is a triangle on
+the gap; with the two edges meeting it at the right angle and half of it, its area is half
+the gap's square, the error each junction adds, taken with its sign unknown. Its force is
+``method3.boundary_pressure`` at the gap's midpoint times that area.
+
+*Faces behind a crease.* At a sharp edge of the camera's outline (a crease, the depth
+profile's fit no rim), the surface beyond it turns away from the camera, by an angle beta
+the depth cannot tell. Where the apex lies off the camera by delta (the angle, its offset
+along the edge's outward normal over the distance) towards that side, it sees round the
+crease: a face back-facing from the camera by beta < delta is front-facing from the apex,
+and a point of it a depth span s behind the crease stands (delta - beta) s out of the
+camera's outline, as the apex sees it. With beta spread evenly over 0 .. delta, the mean
+of that is CREASE_SHARE = 1/2 of delta s, taken as the 1-sigma outward shift, s the depth
+the profile's own samples go on behind the vertex (a cylinder's, a bar's radius; a face
+seen face-on, none), coherent along the outline (``quality.diagnose_lift``).
 """
 
 from __future__ import annotations
@@ -18,6 +29,8 @@ import numpy as np
 
 from ibs_force.estimator.method3 import boundary_pressure
 
+#: the mean share of delta s a face behind a crease stands out (module docstring)
+CREASE_SHARE = 0.5
 #: the area between the gap segment of length g and the apex's outline, in units of g^2
 #: (a right isosceles triangle on the gap as hypotenuse: g^2 / 4; on the gap as a leg: g^2 / 2)
 JUNCTION_AREA_PER_GAP2 = 0.5
@@ -77,3 +90,22 @@ def junction_error(outline, cam, th, cut: bool) -> tuple[np.ndarray, int]:
     area_n = JUNCTION_AREA_PER_GAP2 * (gap_f / scale) ** 2
     err_N = np.abs(boundary_pressure(th, mid_f / scale, cut)) * area_n[:, None]
     return err_N.sum(axis=0), len(gap_f)
+
+
+def crease_shifts(outline, cam) -> np.ndarray:
+    """Per segment (n,), metres on the unit plane z_T = 1: the 1-sigma outward shift of
+    the apex's outline at the sharp edges of an outline lifted with depth
+    (``offset.Outline``; ``Lifted.rho_m`` 0, fitted, off the image border) from a face
+    behind the crease (module docstring): CREASE_SHARE delta s over the vertex's z_T,
+    where the apex lies off ``cam`` towards the edge's outside (delta > 0), else 0."""
+    from ibs_force.estimator.contour import on_border
+
+    L = outline.lifted
+    if L.depth_span_m is None or L.frames is None:
+        return np.zeros(len(outline.iP))
+    n_T = L.frames[1] @ cam.R_T_from_cam.T  # the edge's outward normals, frame T
+    dist = np.linalg.norm(L.p_T - cam.t_T_cam, axis=1)
+    delta = -(n_T @ cam.t_T_cam) / dist  # the apex (T's origin) off the camera along n, over the distance
+    sharp = (L.rho_m == 0) & L.fitted & ~on_border(outline.uv_px, (cam.height, cam.width))
+    v = np.where(sharp & (delta > 0), CREASE_SHARE * delta * L.depth_span_m / L.p_T[:, 2], 0.0)
+    return 0.5 * (v[outline.iP] + v[outline.iQ])
