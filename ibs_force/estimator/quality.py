@@ -448,7 +448,7 @@ def diagnose_lift(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool) 
         from ibs_force.estimator.offset import RANGE_BOUND_SIGMAS, range_segment_shifts, range_variants
 
         variants = range_variants(cam, th.f, outline)
-        dev = [np.abs(force_from_segments(th, a, b, cut=cut) - F) for a, b in variants]
+        dev = [np.abs(force_from_segments(th, a, b, cut=cut, fast=True) - F) for a, b in variants]
         uniform = np.max(dev[:-1], axis=0) if len(dev) > 1 else np.zeros(3)
         # each part of the outline at its own depth: every segment at its worst, sum |g shift|
         _, _, worst = edge_sensitivity_sums(
@@ -479,7 +479,7 @@ def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, n
     lifted = outline.lifted
     if np.any(lifted.reach_f > 0):
         xy_no = outline.xy_rim
-        F_no = force_from_segments(th, xy_no[outline.iP], xy_no[outline.iQ], cut=cut)
+        F_no = force_from_segments(th, xy_no[outline.iP], xy_no[outline.iQ], cut=cut, fast=True)
         share = float(np.linalg.norm(F - F_no)) / normF  # (the move's own error: offset.depth_shifts)
         if share > LIFT_SHARE_WARN:
             q.flag(
