@@ -160,3 +160,27 @@ def test_a_glint_on_the_outline_is_flagged_and_in_the_error(monkeypatch):
         blind = estimate(glint, CAM, thruster=TH)
     assert _ratio(blind, F_true) > ERR_HONEST_FACTOR  # the error without it does not hold the bloom
     assert "saturated" not in estimate(img, CAM, thruster=TH).quality.flags
+
+
+@pytest.mark.parametrize("case", [7, 10])
+def test_a_sunlit_limb_s_shading_is_in_the_stated_error(case, monkeypatch):
+    """The study's sphere under a sun (Lambert, flat per face) through a real camera, against
+    method 1 on the mesh: the shading rises from the limb as the root of the distance, the
+    area sums' line through the plateau misses the fall at the edge and puts the limb's
+    edges a few hundredths of a pixel inside. Without the limb's part of the error the
+    answer is beyond 3x its stated error, unflagged; with it, within 3x."""
+    pytest.importorskip("pyrender")
+    from ibs_force.render.images import Lighting, render_target
+    from ibs_force.render.targets import method1, study_target
+    from ibs_force.study import get_case
+
+    cam = validation_camera(1024, TH.alpha0_deg)
+    target, pose = study_target("sphere"), get_case("sphere", case).pose
+    img = render_target(target, pose, cam, lighting=Lighting("sun"), sensor=Sensor(psf_sigma_px=0.6, noise=0.005))
+    F_true = method1(TH, target, pose).force_N
+    est = estimate(img, cam, thruster=TH)
+    assert not est.quality.flags and _ratio(est, F_true) <= ERR_HONEST_FACTOR
+    with monkeypatch.context() as m:
+        m.setattr(wide_edges, "LIMB_GOES_ON", np.inf)
+        blind = estimate(img, cam, thruster=TH)
+    assert not blind.quality.flags and _ratio(blind, F_true) > ERR_HONEST_FACTOR

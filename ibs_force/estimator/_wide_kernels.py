@@ -69,11 +69,18 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
     carried on, the line falls towards space's and hides the transition's width), and the
     larger excess kept. NaN where the line does not run from the mask's target into its
     space, or the target's level is not above space. noise: the pixels' noise sigma
-    (image units). Returns (excess (n,), variance (n,))."""
+    (image units). Returns (excess (n,), variance (n,), slope (n,), its variance (n,),
+    further (n,)): slope, the fitted level's rise per pixel towards the edge along its
+    normal over the level at the window's inner end (``wide_edges.limb_shift_factor``);
+    further, the same from the PLATEAU_PX pixels further in to the plateau's; NaN where the
+    line is not above space there, or those pixels are not the mask's."""
     h, w = img.shape
     n = P_px.shape[0]
     out = np.full(n, np.nan)
     var = np.full(n, np.nan)
+    slope = np.full(n, np.nan)
+    slope_var = np.full(n, np.nan)
+    further = np.full(n, np.nan)
     m_win = 2 * half + 1
     c = np.empty(m_win)
     for k in range(n):
@@ -116,6 +123,21 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
         b = (PLATEAU_PX * svj - sj * sv) / (PLATEAU_PX * sjj - sj * sj)
         a = (sv - b * sj) / PLATEAU_PX
         line_ok = a + b * (-half) > 0
+        # the level's slope towards the edge over the level at the window's end, along the normal,
+        # and the slope on to PLATEAU_PX pixels further in (a limb's shading goes on rising
+        # there; a second edge's or the blur's tail does not), where those are the target's too
+        uf, vf = u0 + sgn * du * (j_lo - PLATEAU_PX), v0 + sgn * dv * (j_lo - PLATEAU_PX)
+        if line_ok and 0 <= uf < w and 0 <= vf < h and mask[vf, uf] != 0:
+            lev_in = a + b * (-half)
+            sf = 0.0
+            for jj in range(PLATEAU_PX):
+                j = j_lo - PLATEAU_PX + jj
+                uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
+                sf += float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)
+            scale = np.sqrt(cos2) / lev_in
+            slope[k] = b * scale
+            slope_var[k] = noise * noise / ((PLATEAU_PX * sjj - sj * sj) / PLATEAU_PX) * scale * scale
+            further[k] = (sv - sf) / (PLATEAU_PX * PLATEAU_PX) * scale
         # the level two ways: the line as fitted, and the line held within the plateau's own
         # range (a face's shading beyond the window does not go on across it: a limb's facets);
         # the wider transition of the two is taken
@@ -128,4 +150,4 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
             if np.isfinite(W2) and (np.isnan(out[k]) or ex > out[k]):
                 out[k] = ex
                 var[k] = vw * cos2 * cos2
-    return out, var
+    return out, var, slope, slope_var, further
