@@ -80,8 +80,8 @@ def test_depth_steps_below_the_jump_share_and_the_border_are_no_junction():
 @pytest.mark.parametrize("index", [3, 64])
 def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     """Seed 7's scenes 3 and 64: without the junctions' error the truth lies beyond 3x
-    the stated error and nothing is flagged (a confident wrong answer); with it the truth
-    lies within 3x, and the flag names the hidden."""
+    the stated error (before it was stated, with no flag at all: a confident wrong answer);
+    with it the truth lies within 3x, and the flag names the junctions."""
     pytest.importorskip("pyrender")
     from ibs_force.honesty.run import run_scene
     from ibs_force.honesty.scenes import draw_scene
@@ -94,7 +94,8 @@ def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     assert any("occlusion junction" in d["message"] for d in row["flag_details"])
     monkeypatch.setattr(hidden, "JUNCTION_AREA_PER_GAP2", 0.0)
     before = run_scene(scene, TH)
-    assert before["ratio"] > WRONG_FACTOR and not before["flags"], (before["ratio"], before["flags"])
+    assert before["ratio"] > WRONG_FACTOR, before["ratio"]
+    assert not any("occlusion junction" in d["message"] for d in before["flag_details"])
 
 
 def test_a_crease_s_shift_is_half_the_apex_s_angle_round_it_times_the_depth_behind():
@@ -134,3 +135,29 @@ def test_faces_behind_creases_are_in_the_stated_error(index, monkeypatch):
     assert row["ratio"] <= WRONG_FACTOR, row["ratio"]
     monkeypatch.setattr(hidden, "CREASE_SHARE", 0.0)
     assert run_scene(scene, TH)["ratio"] > WRONG_FACTOR
+
+
+def test_a_face_seen_face_on_beside_the_apex_bounds_a_side_behind_it():
+    """The crease test's +x edge with the face inside it seen face-on (a depth span of 1 cm
+    over a width span of 0.8 m: a tilt under delta) states a side behind it as deep as the
+    face is wide: CREASE_SHARE (delta - tilt) 0.8 m / z; tilted beyond delta (a depth span
+    of 0.3 m over the same width), none."""
+    cam = SimpleNamespace(t_T_cam=np.array([-0.5, 0.0, 0.0]), R_T_from_cam=np.eye(3), width=100, height=100)
+    p_T = np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]])
+    n_s = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
+    lifted = SimpleNamespace(
+        p_T=p_T,
+        rho_m=np.zeros(2),
+        fitted=np.ones(2, bool),
+        depth_span_m=np.array([0.01, 0.01]),
+        width_span_m=np.array([0.8, 0.8]),
+        frames=(None, n_s),
+    )
+    o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
+    delta = 0.5 / np.linalg.norm(p_T[0] - cam.t_T_cam)
+    tilt = np.arctan2(0.01, 0.8)
+    shift = hidden.face_on_shifts(o, cam)
+    assert shift[0] == pytest.approx(hidden.CREASE_SHARE * (delta - tilt) * 0.8 / 10.0, rel=1e-12)
+    assert shift[1] == 0.0
+    lifted.depth_span_m = np.array([0.3, 0.3])
+    assert not hidden.face_on_shifts(o, cam).any()

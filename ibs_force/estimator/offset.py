@@ -97,6 +97,7 @@ class Lifted:
     rho_rel_err: np.ndarray = None  # (n,) the rim radius's relative error, at least RIM_REL_ERR (``depth_shifts``)
     mismatch_px: np.ndarray = None  # (n,) where the depth's edge is not the image's, how far, px (0: agrees)
     depth_span_m: np.ndarray = None  # (n,) how far the surface the depth profile saw goes on behind the vertex, m
+    width_span_m: np.ndarray = None  # (n,) and how far inwards across the ray, m
     frames: tuple = None  # (d_C, n_s) of ``edge_frames`` at the vertices
 
 
@@ -382,6 +383,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
     lifted.mismatch_px = agreement[3]
     lifted.depth_span_m = np.nan_to_num(a_hi - a0, nan=0.0).clip(min=0.0)
+    lifted.width_span_m = np.max(np.where(ok, e, 0.0), axis=1)
     lifted.frames = (d_C, n_s)
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X_reach, seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)

@@ -470,11 +470,22 @@ def diagnose_lift(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool) 
 def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float, sums) -> np.ndarray:
     """A depth image's part of the error (3,), N (``diagnose_lift``), and its flags."""
     from ibs_force.estimator import offset
-    from ibs_force.estimator.hidden import crease_shifts
+    from ibs_force.estimator.hidden import crease_shifts, face_on_shifts
 
     rand_f, sys_f = offset.depth_shifts(outline, cam, th.f)
     _, rg2 = sums(rand_f)
     sg, _ = sums(sys_f + th.f * crease_shifts(outline, cam))
+    face_on = face_on_shifts(outline, cam)
+    if np.any(face_on > 0):
+        share = float(np.max(np.abs(sums(th.f * face_on)[0]))) / normF
+        if share > LIFT_SHARE_WARN:
+            q.flag(
+                "hidden_parts",
+                f"a face inside the outline is seen face-on, the apex beside the camera sees round its edge "
+                f"along {100 * float(np.mean(face_on > 0)):.1f} % of the outline: a side behind it (a box's) "
+                f"as deep as the face is wide would move the force by {100 * share:.2f} % of |F|",
+                share,
+            )
     err = np.sqrt(NOISE_CORRELATION**2 * rg2 + sg**2)
     lifted = outline.lifted
     if np.any(lifted.reach_f > 0):
