@@ -1,7 +1,8 @@
 """Compiled loops of ``estimator.contour``'s look at the image before its edges are placed
 (numba): the samples and percentiles space's level is estimated from (``block_samples``),
-space's plane and noise (``fit_plane``, ``refine_space``), and the edges' blur
-(``edge_psf``, ``edge_spreads``)."""
+the lower envelope's plane (``envelope_best``), space's plane and noise (``fit_plane``,
+``refine_space``), the edges' blur (``edge_psf``, ``edge_spreads``), and the block means
+``estimator.faint`` looks for faint parts on (``block_means``, ``blocks_stand_out``)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import math
 import numpy as np
 
 from ibs_force.estimator._jit import njit
-from ibs_force.estimator._shared_kernels import _median, _percentiles
+from ibs_force.estimator._shared_kernels import _median, _pairwise_sum, _percentiles
 
 
 @njit(cache=True, error_model="numpy")
@@ -234,28 +235,44 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
 
 
 @njit(cache=True, error_model="numpy")
-def block_means(gray, mask, b, row_step):
+def block_means(gray, mask, b, row_step, col):
     """Means of gray (h, w) over blocks of b x b pixels, read on every row_step-th row
     (block (i, j): rows b i, b i + row_step, .. < b i + b, columns b j .. b j + b - 1; the
     last blocks of a side not divisible by b left out), (h // b, w // b) float64; and
     whether each block holds a pixel of mask (h, w) uint8 on those rows, same shape uint8
-    (``faint.faint_parts``). Rows are summed column by column first (contiguous)."""
+    (``faint.faint_parts``). Rows are summed column by column first (contiguous), into
+    col (w,): an integer scratch wide enough for the sums of integer data (``faint.block_sums_type``:
+    exact, so the columns are then summed pairwise, in halves, for b a power of two), float64
+    for float data (summed in order)."""
     hb, wb = gray.shape[0] // b, gray.shape[1] // b
     n = wb * b
     out = np.empty((hb, wb))
     hit = np.empty((hb, wb), np.uint8)
-    col = np.empty(n)
     colm = np.empty(n, np.uint8)
     rows = (b + row_step - 1) // row_step
+    halves = not col.dtype == np.dtype(np.float64) and b & (b - 1) == 0  # (numba types dtype ==, not !=)
     for bi in range(hb):
-        col[:] = 0.0
+        col[:n] = 0
         colm[:] = 0
         for i in range(bi * b, bi * b + b, row_step):
             g = gray[i]
-            m = mask[i]
             for j in range(n):
                 col[j] += g[j]
+            m = mask[i]
+            for j in range(n):
                 colm[j] |= m[j]
+        if halves:  # contiguous pairs, in place: n -> n / 2 -> .. -> wb (vectorised)
+            k = n
+            while k > wb:
+                k //= 2
+                for j in range(k):
+                    col[j] = col[2 * j] + col[2 * j + 1]
+                for j in range(k):
+                    colm[j] = colm[2 * j] | colm[2 * j + 1]
+            for bj in range(wb):
+                out[bi, bj] = col[bj] / (rows * b)
+                hit[bi, bj] = 1 if colm[bj] else 0
+            continue
         for bj in range(wb):
             acc = 0.0
             any_m = 0
@@ -265,3 +282,66 @@ def block_means(gray, mask, b, row_step):
             out[bi, bj] = acc / (rows * b)
             hit[bi, bj] = 1 if any_m else 0
     return out, hit
+
+
+@njit(cache=True, error_model="numpy")
+def blocks_stand_out(means, near, b, plane, thr, thr2):
+    """``faint.faint_parts``' first look at its block means (hb, wb) of b x b pixels:
+    whether any block clear of the mask's (near (hb, wb) bool) has a residual from space's
+    plane (3,) beyond thr, or any 2 x 2 of them (the first 2 (hb // 2) rows, 2 (wb // 2)
+    columns) clear of them, beyond thr2 (``faint._core``'s test, in its arithmetic): where
+    none does, there are no faint parts."""
+    hb, wb = means.shape
+    res = np.empty((hb, wb))
+    out = False
+    for i in range(hb):
+        v = b * i + 0.5 * (b - 1)  # the block's centre, px
+        for j in range(wb):
+            u = b * j + 0.5 * (b - 1)
+            res[i, j] = means[i, j] - (plane[0] + plane[1] * u + plane[2] * v)
+            out |= (abs(res[i, j]) > thr) & (not near[i, j])
+    for i in range(hb // 2):
+        for j in range(wb // 2):
+            r2 = 0.25 * (res[2 * i, 2 * j] + res[2 * i + 1, 2 * j] + res[2 * i, 2 * j + 1] + res[2 * i + 1, 2 * j + 1])
+            n2 = near[2 * i, 2 * j] | near[2 * i + 1, 2 * j] | near[2 * i, 2 * j + 1] | near[2 * i + 1, 2 * j + 1]
+            out |= (abs(r2) > thr2) & (not n2)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def envelope_best(C, pts, tol, tilt_max, w, h):
+    """``contour._lower_envelope_plane``'s choice among the planes C (t, 3) (b0, b_u, b_v)
+    under the blocks' levels pts (k, 4) (u, v, 10th and 1st percentile), in numpy's
+    arithmetic (its sums pairwise, ``_pairwise_sum``): of those that change by at most
+    tilt_max over the frame (w x h pixels) and that no block's 1st percentile lies below
+    by more than tol, the first with the most block levels within tol, less their
+    residuals' sum over tol (2 k + 1). Returns (its index, -1 for none; (k,) bool, the
+    blocks whose 1st percentile it holds)."""
+    k = pts.shape[0]
+    res = np.empty(2 * k)
+    held = np.zeros(k, np.bool_)
+    best, top = -1, -np.inf
+    for c in range(C.shape[0]):
+        if not np.abs(C[c, 1]) * w + np.abs(C[c, 2]) * h <= tilt_max:
+            continue
+        low = np.inf
+        count = 0
+        for b in range(k):
+            at = C[c, 0] + C[c, 1] * pts[b, 0] + C[c, 2] * pts[b, 1]
+            low = min(low, pts[b, 3] - at)
+            res[b] = pts[b, 2] - at
+            res[k + b] = pts[b, 3] - at
+        if not low >= -tol:
+            continue
+        for q in range(2 * k):
+            inl = np.abs(res[q]) <= tol
+            count += inl
+            res[q] = np.abs(res[q]) if inl else 0.0
+        score = count - _pairwise_sum(res, 0, 2 * k) / (tol * (2 * k + 1))
+        if score > top or best < 0:
+            best, top = c, score
+    if best >= 0:
+        for b in range(k):
+            at = C[best, 0] + C[best, 1] * pts[b, 0] + C[best, 2] * pts[b, 1]
+            held[b] = np.abs(pts[b, 3] - at) <= tol
+    return best, held

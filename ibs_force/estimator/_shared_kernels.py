@@ -1,6 +1,8 @@
-"""Compiled helpers of several kernel modules (numba): numpy's median and linear
-percentiles of a sample, and the look at the target's pixels that ``estimate`` reports
-(``target_samples``)."""
+"""Compiled helpers of several kernel modules (numba): numpy's median, linear
+percentiles and pairwise sum of a sample, bit for bit (``_median``, ``_percentiles``,
+``_pairwise_sum``), the look at the target's pixels that ``estimate`` reports
+(``target_samples``), and the percentiles of a mask's pixels (``masked_percentiles``,
+``terminator.weak_edges``)."""
 
 from __future__ import annotations
 
@@ -125,3 +127,87 @@ def target_samples(gray, mask, step, saturation, counting):
     for i in range(h):
         lit += (mask[i, 0] > 0) + (mask[i, w - 1] > 0)
     return med, k, sat / max(k, 1), lit / (2 * (w + h))
+
+
+@njit(cache=True, error_model="numpy")
+def masked_percentiles(gray, mask, step, qs, counting):
+    """np.percentile (linear, qs (m,) in % ascending) of every step-th pixel of gray (h, w)
+    in both directions where mask (h, w) is lit, and how many there are: ((m,), k); NaN
+    for none. For integer data (numpy's interpolation then runs in float64, as here);
+    counting: 8-bit data (the order statistics counted, else sorted)."""
+    h, w = gray.shape
+    vals = np.empty(((h + step - 1) // step) * ((w + step - 1) // step), np.float32)
+    k = 0
+    for i in range(0, h, step):
+        for j in range(0, w, step):
+            if mask[i, j]:
+                vals[k] = gray[i, j]
+                k += 1
+    if k == 0:
+        return np.full(qs.shape[0], np.nan), 0
+    return _percentiles(vals[:k], qs, np.empty(256 if counting else 0, np.int64)), k
+
+
+#: numpy's pairwise summation: blocks of up to this many values are summed in 8 partial sums
+_PW_BLOCK = 128
+
+
+@njit(cache=True, error_model="numpy")
+def _pairwise_block(a, lo, n):
+    """np.sum of a[lo:lo + n], n <= _PW_BLOCK, in numpy's order: 8 partial sums, then the rest."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, error_model="numpy")
+def _pairwise_sum(a, lo, n):
+    """np.sum of a[lo:lo + n] (float64) in numpy's own order, bit for bit: its pairwise
+    summation, blocks of up to _PW_BLOCK values (``_pairwise_block``), longer runs split in
+    two at a multiple of 8 below the half and the halves' sums added (the tree walked
+    with a stack: numba's cache does not hold recursive kernels)."""
+    if n <= _PW_BLOCK:
+        return _pairwise_block(a, lo, n)
+    seg = np.empty((130, 3), np.int64)  # (lo, n, halves pushed): depth ~ 2 log2(n)
+    vals = np.empty(130)
+    top = 0
+    nv = 0
+    seg[0, 0], seg[0, 1], seg[0, 2] = lo, n, 0
+    while top >= 0:
+        s_lo, s_n, done = seg[top, 0], seg[top, 1], seg[top, 2]
+        if s_n <= _PW_BLOCK:
+            vals[nv] = _pairwise_block(a, s_lo, s_n)
+            nv += 1
+            top -= 1
+        elif done:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+        else:
+            n2 = s_n // 2
+            n2 -= n2 % 8
+            seg[top, 2] = 1
+            seg[top + 1, 0], seg[top + 1, 1], seg[top + 1, 2] = s_lo + n2, s_n - n2, 0
+            seg[top + 2, 0], seg[top + 2, 1], seg[top + 2, 2] = s_lo, n2, 0
+            top += 2
+    return vals[0]

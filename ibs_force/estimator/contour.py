@@ -16,13 +16,14 @@ them as they come, holes and several blobs included.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from ibs_force.estimator._contour_kernels import ACROSS_BLURRED, FINE_SHIFT, boundary_segments, threshold_plane
-from ibs_force.estimator._levels_kernels import block_samples, fit_plane, refine_space
+from ibs_force.estimator._levels_kernels import block_samples, envelope_best, fit_plane, refine_space
 from ibs_force.estimator.faint import faint_parts
 
 HALF_MIN = 2  # the area sums run over at least 2 HALF_MIN + 1 pixels (sharp images)
@@ -130,20 +131,13 @@ def _lower_envelope_plane(pts: np.ndarray, tol: float, tilt_max: float, size: tu
     k = len(pts)
     w, h = size
 
-    def best(C):
-        tilt = np.abs(C[:, 1]) * w + np.abs(C[:, 2]) * h
-        at = C[:, 0:1] + C[:, 1:2] * pts[None, :, 0] + C[:, 2:3] * pts[None, :, 1]
-        valid = ((pts[None, :, 3] - at).min(axis=1) >= -tol) & (tilt <= tilt_max)
-        if not valid.any():
-            return None, None
-        res = np.concatenate([pts[None, :, 2] - at, pts[None, :, 3] - at], axis=1)
-        inl = np.abs(res) <= tol
-        score = inl.sum(axis=1) - np.where(inl, np.abs(res), 0.0).sum(axis=1) / (tol * (2 * k + 1))
-        i = int(np.argmax(np.where(valid, score, -np.inf)))
-        return C[i], inl[i, k:]  # the blocks whose 1st percentile it holds
+    def best(C):  # compiled: ``_levels_kernels.envelope_best``
+        i, held = envelope_best(C, pts, float(tol), float(tilt_max), float(w), float(h))
+        return (None, None) if i < 0 else (C[i], held)  # the blocks whose 1st percentile it holds
 
     # the constants first: if the blocks they hold show no glow, space is flat
-    consts = np.c_[np.r_[pts[:, 2], pts[:, 3]], np.zeros((2 * k, 2))]
+    consts = np.zeros((2 * k, 3))
+    consts[:k, 0], consts[k:, 0] = pts[:, 2], pts[:, 3]
     plane, held = best(consts)
     if plane is not None and held.sum() >= 3:
         fit = _fit_plane(pts[held, 0], pts[held, 1], pts[held, 3])
@@ -214,9 +208,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     plane, noise = _refine_space(uu, vv, z, plane, noise0, quantum, tilt_max, (w, h))
     # 3. space is the darkest thing in view: where pixels lie far below that plane, space
     #    is a small part of the frame that the samples missed; it is found again among them
-    import cv2
-
-    darkest = float(cv2.minMaxLoc(gray if gray.dtype != np.float64 else gray.astype(np.float32))[0])
+    darkest = float((gray if gray.dtype != np.float64 else gray.astype(np.float32)).min())
     level_c = plane[0] + plane[1] * centre[0] + plane[2] * centre[1]
     if darkest < level_c - max(THRESHOLD_NOISE * noise, tol) - 0.5 * (abs(plane[1]) * w + abs(plane[2]) * h):
         st = max(1, step // 4)
@@ -356,7 +348,7 @@ def half_window(psf_sigma_px: float) -> int:
     plus half a pixel of its own and half a pixel of the edge's offset."""
     if psf_sigma_px <= SHARP_SIGMA_PX:
         return HALF_MIN
-    return int(np.clip(np.ceil(HALF_PER_SIGMA * psf_sigma_px + ACROSS_BLURRED), HALF_MIN + 1, HALF_MAX))
+    return max(math.ceil(min(HALF_PER_SIGMA * psf_sigma_px + ACROSS_BLURRED, HALF_MAX)), HALF_MIN + 1)
 
 
 _SCRATCH: dict = {}
@@ -425,7 +417,8 @@ def silhouette(
         raise ValueError(f"fine must be {fine_blocks_shape(w, h)} uint8 for a {w} x {h} image")
     if faint and found is None:
         solid = _without_specks(mask, contours)
-        box_px = (*bpix.min(axis=0), *bpix.max(axis=0))  # (u0, v0, u1, v1)
+        u_px, v_px = bpix[:, 0], bpix[:, 1]  # (column by column: an axis-0 reduction of (k, 2) is slow)
+        box_px = (u_px.min(), v_px.min(), u_px.max(), v_px.max())  # (u0, v0, u1, v1)
         found = faint_parts(gray, levels, solid, half + FAINT_BAND_PX, box_px)
         if found is not None:  # the faint parts join the mask
             mask, contours = _joined(mask, found.pixels)

@@ -15,10 +15,11 @@ stands out, nothing is done (one pass over the image, compiled).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from ibs_force.estimator._levels_kernels import block_means
+from ibs_force.estimator._levels_kernels import block_means, blocks_stand_out
 
 #: side of the blocks (px) the faint parts are found on: their means' noise is the pixels'
 #: over FAINT_BLOCK_PX
@@ -150,17 +151,24 @@ def _noise_holes(pixels: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return (small & touched)[labels].astype(np.uint8)
 
 
+def _core_levels(sigma_b: float) -> tuple[float, float]:
+    """``_core``'s levels for block means of noise sigma_b: FAINT_SIGMA of it, and of the
+    2 x 2 means' (half of it)."""
+    return FAINT_SIGMA * sigma_b, FAINT_SIGMA * 0.5 * sigma_b
+
+
 def _core(res: np.ndarray, near: np.ndarray, sigma_b: float) -> tuple[np.ndarray, np.ndarray]:
     """The blocks whose mean residual res (hb, wb) stands FAINT_SIGMA sigma_b from space,
     on FAINT_BLOCK_PX blocks or on twice that (their 2 x 2 means, half the noise), clear
     of the mask's near blocks (hb, wb) bool: (hb, wb) uint8, and the residual at the
     scale each was found on (hb, wb) (its sign: brighter or darker than space)."""
-    core = (np.abs(res) > FAINT_SIGMA * sigma_b) & ~near
+    thr, thr2 = _core_levels(sigma_b)
+    core = (np.abs(res) > thr) & ~near
     h2, w2 = 2 * (res.shape[0] // 2), 2 * (res.shape[1] // 2)
     r, n = res[:h2, :w2], near[:h2, :w2]
     r2 = 0.25 * (r[0::2, 0::2] + r[1::2, 0::2] + r[0::2, 1::2] + r[1::2, 1::2])
     n2 = n[0::2, 0::2] | n[1::2, 0::2] | n[0::2, 1::2] | n[1::2, 1::2]
-    big2 = (np.abs(r2) > FAINT_SIGMA * 0.5 * sigma_b) & ~n2
+    big2 = (np.abs(r2) > thr2) & ~n2
     found = res
     if big2.any():
         up = lambda a: a.repeat(2, axis=0).repeat(2, axis=1)  # noqa: E731
@@ -222,6 +230,19 @@ def _faint_near(gray, levels, mask, band_px: int, box_px) -> Faint | None:
     return dataclasses.replace(found, pixels=pixels)
 
 
+@lru_cache(maxsize=16)
+def block_sums_type(dtype, count: int):
+    """The type ``_levels_kernels.block_means`` sums ``count`` pixels of ``dtype`` in: for
+    unsigned integer data the narrowest of uint16 and int32 that holds the sum exactly,
+    else float64."""
+    if np.issubdtype(dtype, np.unsignedinteger):
+        top = int(np.iinfo(dtype).max) * count
+        for t in (np.uint16, np.int32):
+            if top <= np.iinfo(t).max:
+                return t
+    return np.float64
+
+
 def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Faint | None:
     """``faint_parts`` over the whole of gray."""
     import cv2
@@ -230,16 +251,19 @@ def _faint_parts(gray: np.ndarray, levels, mask: np.ndarray, band_px: int) -> Fa
     h, w = gray.shape
     if h < 4 * b or w < 4 * b:
         return None
-    means, hit = block_means(gray, mask, b, FAINT_ROW_STEP)
+    count = -(-b // FAINT_ROW_STEP) * b  # pixels a block mean reads
+    means, hit = block_means(gray, mask, b, FAINT_ROW_STEP, np.empty(w, block_sums_type(gray.dtype, count)))
     reach = max(1, -(-(band_px - 1) // b))  # blocks clear of these hold no pixel within band_px of the mask
     near = cv2.dilate(hit, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)) > 0
-    hb, wb = means.shape
-    U = np.broadcast_to(b * np.arange(wb) + 0.5 * (b - 1), (hb, wb))  # the blocks' centres, px
-    V = np.broadcast_to((b * np.arange(hb) + 0.5 * (b - 1))[:, None], (hb, wb))
     plane = np.asarray(levels.plane, np.float64)
     per_block = np.sqrt(b * b / FAINT_ROW_STEP)  # pixels' noise over the block means'
     white = max(levels.noise, levels.quantum) / per_block  # the block means' noise, white
     sigma_b = white
+    if not blocks_stand_out(means, near, b, plane, *_core_levels(sigma_b)):
+        return None  # no block stands out (compiled: ``_core``'s test on the first plane)
+    hb, wb = means.shape
+    U = np.broadcast_to(b * np.arange(wb) + 0.5 * (b - 1), (hb, wb))  # the blocks' centres, px
+    V = np.broadcast_to((b * np.arange(hb) + 0.5 * (b - 1))[:, None], (hb, wb))
     for k in range(FAINT_REFITS + 1):
         res = means - (plane[0] + plane[1] * U + plane[2] * V)
         core, found = _core(res, near, sigma_b)

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ibs_force.estimator._shared_kernels import masked_percentiles
+
 #: an edge is weak where its target side stands less than this share of the target's
 #: bright level (TERMINATOR_BRIGHT percentile of its pixels) above space
 TERMINATOR_SHARE = 0.2
@@ -25,6 +27,7 @@ TERMINATOR_BRIGHT = 90.0
 #: TERMINATOR_DIM-th percentile stands above the weak level, no edge is looked at
 SAMPLES = 4096
 TERMINATOR_DIM = 1.0
+_LEVELS_Q = np.array([TERMINATOR_DIM, TERMINATOR_BRIGHT])
 #: weak edges matter where they hold at least this share of the outline's length
 TERMINATOR_MIN_SHARE = 0.02
 
@@ -67,10 +70,15 @@ def weak_edges(gray: np.ndarray, sil) -> tuple[np.ndarray, float]:
     lv = sil.levels
     none = np.zeros(len(sil.P_px), bool)
     step = max(1, int(np.sqrt(gray.size / SAMPLES)))
-    sample = gray[::step, ::step][sil.mask[::step, ::step] > 0]
-    if sample.size == 0:
+    if np.issubdtype(gray.dtype, np.integer):  # compiled (float data: numpy's own float32 arithmetic)
+        levels, n = masked_percentiles(gray, sil.mask, step, _LEVELS_Q, gray.dtype == np.uint8)
+    else:
+        sample = gray[::step, ::step][sil.mask[::step, ::step] > 0]
+        n = sample.size
+        levels = np.percentile(sample, _LEVELS_Q) if n else None
+    if n == 0:
         return none, 0.0
-    dim, bright = np.percentile(sample, [TERMINATOR_DIM, TERMINATOR_BRIGHT]) - lv.background
+    dim, bright = levels - lv.background
     if dim >= TERMINATOR_SHARE * bright:  # evenly lit: no edge can be weak
         return none, float(bright)
     level = target_side_levels(gray, sil, sil.half + 1.0)
