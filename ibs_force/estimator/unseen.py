@@ -102,7 +102,7 @@ def clipped_edges(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster
     x0, y0 = (max(int(np.floor(min(P[:, k].min(), Q[:, k].min()))) - reach - 2, 0) for k in (0, 1))
     x1, y1 = (int(np.ceil(max(P[:, k].max(), Q[:, k].max()))) + reach + 3 for k in (0, 1))
     box = gray[y0 : min(y1, h), x0 : min(x1, w)]
-    if cv2.minMaxLoc(box)[1] < top:
+    if box.max() < top:
         return
     sat = (box >= top).astype(np.uint8)
     near = cv2.dilate(sat, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))

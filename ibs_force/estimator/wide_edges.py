@@ -70,22 +70,25 @@ def limb_shift_factor(half: int) -> float:
     return float(short / m)
 
 
-def _blocks(sil: Silhouette) -> np.ndarray:
-    """(n,) int: each segment's block of 2**FINE_SHIFT pixels (its midpoint's)."""
+def _blocks(sil: Silhouette) -> tuple[np.ndarray, int]:
+    """Each segment's block of 2**FINE_SHIFT pixels (its midpoint's), numbered 0 .. k - 1:
+    (n,) int and k."""
     mid = 0.5 * (sil.P_px + sil.Q_px)
     b = 1 << FINE_SHIFT
     cols = sil.mask.shape[1] // b + 1
-    return (np.floor(mid[:, 1] / b) * cols + np.floor(mid[:, 0] / b)).astype(np.int64)
+    cell = (np.floor(mid[:, 1] / b) * cols + np.floor(mid[:, 0] / b)).astype(np.int64)
+    _, block = np.unique(cell, return_inverse=True)
+    return block.reshape(-1), int(block.max()) + 1 if len(block) else 0
 
 
-def _block_means(block: np.ndarray, use: np.ndarray, values: np.ndarray, variances: np.ndarray):
+def _block_means(block: np.ndarray, k: int, use: np.ndarray, values: np.ndarray, variances: np.ndarray):
     """Per segment of ``use`` (n,) bool: the mean of ``values`` over its block (``block``
-    (n,), ``_blocks``) and that mean's standard deviation from ``variances``."""
-    _, inv = np.unique(block[use], return_inverse=True)
-    n_b = np.bincount(inv)
-    mean = np.bincount(inv, values[use]) / n_b
-    sd_mean = np.sqrt(np.bincount(inv, variances[use])) / n_b
-    return mean[inv], sd_mean[inv]
+    (n,) of k, ``_blocks``) and that mean's standard deviation from ``variances``."""
+    at = block[use]
+    n_b = np.maximum(np.bincount(at, minlength=k), 1)
+    mean = np.bincount(at, values[use], minlength=k) / n_b
+    sd_mean = np.sqrt(np.bincount(at, variances[use], minlength=k)) / n_b
+    return mean[at], sd_mean[at]
 
 
 def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
@@ -101,17 +104,17 @@ def shifts_px(gray: np.ndarray, sil: Silhouette, own: np.ndarray) -> np.ndarray:
         gray, sil.mask, sil.P_px, sil.Q_px, sil.half, lv.plane, sil.psf_sigma_px**2, PIXEL_VAR, noise
     )
     out = np.zeros(len(excess_px2))
-    block = _blocks(sil)
+    block, k = _blocks(sil)
     use = np.isfinite(excess_px2) & ~own
     if use.any():
-        mean, sd_mean = _block_means(block, use, excess_px2, var)
+        mean, sd_mean = _block_means(block, k, use, excess_px2, var)
         out[use] = np.sqrt(np.where(mean - WIDE_SIGMA * sd_mean > WIDE_FLOOR_PX2, mean, 0.0))
     # a limb's shading, on blocks without the fallback's edges (a corner, a thin part: the
     # plateau there is another edge's blur)
-    use = np.isfinite(slope) & ~own & ~np.isin(block, block[sil.fallback > 0])
+    use = np.isfinite(slope) & ~own & (np.bincount(block[sil.fallback > 0], minlength=k) == 0)[block]
     if use.any():
-        mean, sd_mean = _block_means(block, use, slope, slope_var)
-        on, _ = _block_means(block, use, further, slope_var)
+        mean, sd_mean = _block_means(block, k, use, slope, slope_var)
+        on, _ = _block_means(block, k, use, further, slope_var)
         limb = (np.abs(mean) > WIDE_SIGMA * sd_mean) & (on * np.sign(mean) >= LIMB_GOES_ON * np.abs(mean))
         out[use] += limb_shift_factor(sil.half) * np.where(limb, np.abs(mean), 0.0)
     return out
