@@ -108,15 +108,20 @@ def test_a_crease_s_shift_is_half_the_apex_s_angle_round_it_times_the_depth_behi
     p_T = np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]])
     n_s = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
     lifted = SimpleNamespace(
-        p_T=p_T, rho_m=np.zeros(2), fitted=np.ones(2, bool), depth_span_m=np.array([0.3, 0.3]), frames=(None, n_s)
+        p_T=p_T,
+        rho_m=np.zeros(2),
+        fitted=np.ones(2, bool),
+        depth_span_m=np.array([0.3, 0.3]),
+        width_span_m=np.array([0.5, 0.5]),
+        frames=(None, n_s),
     )
     o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
-    shift = hidden.crease_shifts(o, cam)
+    shift, _ = hidden.crease_shifts(o, cam)
     dist = np.linalg.norm(p_T[0] - cam.t_T_cam)
     assert shift[0] == pytest.approx(hidden.CREASE_SHARE * (0.5 / dist) * 0.3 / 10.0, rel=1e-12)
     assert shift[1] == 0.0
     lifted.rho_m = np.array([0.2, 0.0])  # a rim: its slide is the rim's, not a crease's
-    assert not hidden.crease_shifts(o, cam).any()
+    assert not hidden.crease_shifts(o, cam)[0].any()
 
 
 @pytest.mark.parametrize("index", [45, 98])
@@ -156,8 +161,8 @@ def test_a_face_seen_face_on_beside_the_apex_bounds_a_side_behind_it():
     o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
     delta = 0.5 / np.linalg.norm(p_T[0] - cam.t_T_cam)
     tilt = np.arctan2(0.01, 0.8)
-    shift = hidden.face_on_shifts(o, cam)
+    _, shift = hidden.crease_shifts(o, cam)
     assert shift[0] == pytest.approx(hidden.CREASE_SHARE * (delta - tilt) * 0.8 / 10.0, rel=1e-12)
     assert shift[1] == 0.0
     lifted.depth_span_m = np.array([0.3, 0.3])
-    assert not hidden.face_on_shifts(o, cam).any()
+    assert not hidden.crease_shifts(o, cam)[1].any()

@@ -92,46 +92,32 @@ def junction_error(outline, cam, th, cut: bool) -> tuple[np.ndarray, int]:
     return err_N.sum(axis=0), len(gap_f)
 
 
-def crease_shifts(outline, cam) -> np.ndarray:
-    """Per segment (n,), metres on the unit plane z_T = 1: the 1-sigma outward shift of
-    the apex's outline at the sharp edges of an outline lifted with depth
-    (``offset.Outline``; ``Lifted.rho_m`` 0, fitted, off the image border) from a face
-    behind the crease (module docstring): CREASE_SHARE delta s over the vertex's z_T,
-    where the apex lies off ``cam`` towards the edge's outside (delta > 0), else 0."""
-    L = outline.lifted
-    if L.depth_span_m is None or L.frames is None:
-        return np.zeros(len(outline.iP))
-    delta, round_it = _round_the_crease(outline, cam)
-    v = np.where(round_it, CREASE_SHARE * delta * L.depth_span_m / L.p_T[:, 2], 0.0)
-    return 0.5 * (v[outline.iP] + v[outline.iQ])
+def crease_shifts(outline, cam) -> tuple[np.ndarray, np.ndarray]:
+    """Per segment (n,) each, metres on the unit plane z_T = 1, at the sharp edges of an
+    outline lifted with depth (``offset.Outline``; ``Lifted.rho_m`` 0, fitted, off the
+    image border) where the apex lies off ``cam`` towards the edge's outside (delta > 0;
+    elsewhere 0):
 
-
-def _round_the_crease(outline, cam):
-    """Per vertex: the angle delta by which the apex sees round the outline's edge (its
-    offset from the camera along the edge's outward normal over the distance; > 0 where it
-    sees round it) and whether the edge is a sharp one the depth fitted, off the border."""
+    - the 1-sigma outward shift of the apex's outline from a face behind the crease
+      (module docstring): CREASE_SHARE delta s over the vertex's z_T;
+    - where the face inside the edge is seen within delta of face-on (its tilt, the depth
+      span over the width span the profile saw), a side behind it at right angles (a
+      box's) is front-facing from the apex and stands out by up to (delta - tilt) times
+      its depth, which no depth sample holds: CREASE_SHARE of that with the depth taken as
+      the face's own width span. A bound for the ``hidden_parts`` flag, not part of the
+      1-sigma (a panel's side is its thickness, a box's its depth)."""
     from ibs_force.estimator.contour import on_border
 
     L = outline.lifted
+    none = np.zeros(len(outline.iP))
+    if L.depth_span_m is None or L.frames is None:
+        return none, none
     n_T = L.frames[1] @ cam.R_T_from_cam.T  # the edge's outward normals, frame T
     dist = np.linalg.norm(L.p_T - cam.t_T_cam, axis=1)
     delta = -(n_T @ cam.t_T_cam) / dist  # the apex (T's origin) off the camera along n, over the distance
-    sharp = (L.rho_m == 0) & L.fitted & ~on_border(outline.uv_px, (cam.height, cam.width))
-    return delta, sharp & (delta > 0)
-
-
-def face_on_shifts(outline, cam) -> np.ndarray:
-    """Per segment (n,), metres on the unit plane z_T = 1: where the face inside a sharp
-    edge is seen within delta of face-on (its tilt, the depth span over the width span the
-    profile saw, under the angle by which the apex sees round the edge), a face behind the
-    edge at right angles to it (a box's side) is front-facing from the apex, and stands out
-    by up to (delta - tilt) times its depth, which no depth sample holds: taken as the
-    visible face's own width span, CREASE_SHARE of it. A bound for the ``hidden_parts``
-    flag, not part of the 1-sigma (a panel's side is its thickness, a box's its depth)."""
-    L = outline.lifted
-    if L.width_span_m is None or L.frames is None:
-        return np.zeros(len(outline.iP))
-    delta, round_it = _round_the_crease(outline, cam)
+    round_it = (L.rho_m == 0) & L.fitted & (delta > 0) & ~on_border(outline.uv_px, (cam.height, cam.width))
+    per_z = np.where(round_it, CREASE_SHARE / L.p_T[:, 2], 0.0)
+    v = per_z * delta * L.depth_span_m
     tilt = np.arctan2(L.depth_span_m, np.maximum(L.width_span_m, 1e-12))
-    v = np.where(round_it & (tilt < delta), CREASE_SHARE * (delta - tilt) * L.width_span_m / L.p_T[:, 2], 0.0)
-    return 0.5 * (v[outline.iP] + v[outline.iQ])
+    u = np.where(tilt < delta, per_z * (delta - tilt) * L.width_span_m, 0.0)
+    return 0.5 * (v[outline.iP] + v[outline.iQ]), 0.5 * (u[outline.iP] + u[outline.iQ])

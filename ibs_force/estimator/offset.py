@@ -383,7 +383,8 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     lifted.rho_rel_err = np.maximum(rho_rel_err, RIM_REL_ERR)
     lifted.mismatch_px = agreement[3]
     lifted.depth_span_m = np.nan_to_num(a_hi - a0, nan=0.0).clip(min=0.0)
-    lifted.width_span_m = np.max(np.where(ok, e, 0.0), axis=1)
+    last = ok.shape[1] - 1 - np.argmax(ok[:, ::-1], axis=1)  # each row's farthest sample used (e grows along it)
+    lifted.width_span_m = np.where(anyok, e[np.arange(len(e)), last], 0.0)
     lifted.frames = (d_C, n_s)
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X_reach, seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)

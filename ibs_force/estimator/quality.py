@@ -470,12 +470,12 @@ def diagnose_lift(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool) 
 def _depth_error(outline, F, q: Quality, cam: Camera, th: Thruster, cut: bool, normF: float, sums) -> np.ndarray:
     """A depth image's part of the error (3,), N (``diagnose_lift``), and its flags."""
     from ibs_force.estimator import offset
-    from ibs_force.estimator.hidden import crease_shifts, face_on_shifts
+    from ibs_force.estimator.hidden import crease_shifts
 
     rand_f, sys_f = offset.depth_shifts(outline, cam, th.f)
     _, rg2 = sums(rand_f)
-    sg, _ = sums(sys_f + th.f * crease_shifts(outline, cam))
-    face_on = face_on_shifts(outline, cam)
+    crease, face_on = crease_shifts(outline, cam)
+    sg, _ = sums(sys_f + th.f * crease)
     if np.any(face_on > 0):
         share = float(np.max(np.abs(sums(th.f * face_on)[0]))) / normF
         if share > LIFT_SHARE_WARN:
