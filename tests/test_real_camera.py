@@ -335,3 +335,26 @@ def test_a_colour_render_without_its_depth_is_pyrenders_own_colour():
     assert col.shape == col_fast.shape == (192, 256, 4) and np.array_equal(col, col_fast)
     assert 0 < np.count_nonzero(col[..., 3]) < col[..., 3].size  # the sphere, and space around it
     assert "_read_main_framebuffer" not in vars(images._renderer(256, 192)._renderer)
+
+
+@pytest.mark.parametrize("n_dead", [1, 4, 12])
+def test_dead_pixels_in_space_change_nothing(n_dead):
+    """A real sensor's dead pixels (0 in an 8-bit frame) in space, away from the target,
+    space at 6 % of full scale (stray light): before, one such pixel made the whole frame
+    space (``no_target``, no force) and a dozen made it all target (the cut's whole force);
+    the space found below the envelope must now be a region. The force and the flags are
+    the clean frame's, bit for bit: the levels ignore the dead pixels, and they lie beyond
+    the area sums' reach of the outline."""
+    import cv2
+
+    sensor = Sensor(psf_sigma_px=0.6, noise=0.005, black_level=0.06, seed=5)
+    img = study_image(SENSITIVE[0], sensor)
+    clean = estimate(img, CAM, thruster=TH)
+    near = cv2.dilate(clean.sil.mask.astype(np.uint8), np.ones((33, 33), np.uint8))
+    space = np.argwhere(near == 0)
+    dead = space[np.random.default_rng(n_dead).choice(len(space), n_dead, replace=False)]
+    bad = img.copy()
+    bad[dead[:, 0], dead[:, 1]] = 0
+    est = estimate(bad, CAM, thruster=TH)
+    assert np.array_equal(est.force_N, clean.force_N), (est.force_N, clean.force_N, est.quality.flags)
+    assert est.quality.flags == clean.quality.flags

@@ -37,6 +37,9 @@ THRESHOLD_RANGE = 0.04  # ... and at least this fraction of the way to the brigh
 SPACE_BLOCKS = 4  # space's level is fitted as a plane to blocks of a 4 x 4 grid
 GLOW_MAX = 0.5  # a glow changes space's level by at most this share of the data's range
 SAMPLES = 64  # the statistics use about this many samples per image side
+#: space found again below the envelope's plane (a small part of the frame the samples
+#: missed) must hold at least this many of the finer samples: a few dead pixels do not
+DARK_MIN_SAMPLES = 16
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
 EDGE_DIR_MIN = 30  # edges a direction's median needs (and an eighth of all)
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
@@ -213,18 +216,19 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     if darkest < level_c - max(THRESHOLD_NOISE * noise, tol) - 0.5 * (abs(plane[1]) * w + abs(plane[2]) * h):
         st = max(1, step // 4)
         sub2 = gray[::st, ::st].astype(np.float32)
-        v2, u2 = np.mgrid[0:h:st, 0:w:st].astype(np.float32)
         dark = sub2 < 0.5 * (darkest + level_c)
-        plane, noise = _refine_space(
-            u2[dark],
-            v2[dark],
-            sub2[dark],
-            np.array([float(np.median(sub2[dark])), 0.0, 0.0]),
-            noise0,
-            quantum,
-            tilt_max,
-            (w, h),
-        )
+        if np.count_nonzero(dark) >= DARK_MIN_SAMPLES:  # a region of space, not a few dead pixels
+            v2, u2 = np.mgrid[0:h:st, 0:w:st].astype(np.float32)
+            plane, noise = _refine_space(
+                u2[dark],
+                v2[dark],
+                sub2[dark],
+                np.array([float(np.median(sub2[dark])), 0.0, 0.0]),
+                noise0,
+                quantum,
+                tilt_max,
+                (w, h),
+            )
     return _levels_of_plane(plane, noise, top, quantum, centre)
 
 
