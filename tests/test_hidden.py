@@ -98,24 +98,31 @@ def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     assert not any("occlusion junction" in d["message"] for d in before["flag_details"])
 
 
+def _two_sharp_edges(depth_span_m: float, width_span_m: float):
+    """Two fitted sharp-edge vertices at 10 m, outward normals +x and -x (frame T), each its
+    own segment, with the depth and width spans given; the camera 0.5 m along -x from the
+    apex. Returns (outline, camera, lifted)."""
+    cam = SimpleNamespace(t_T_cam=np.array([-0.5, 0.0, 0.0]), R_T_from_cam=np.eye(3), width=100, height=100)
+    lifted = SimpleNamespace(
+        p_T=np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]]),
+        rho_m=np.zeros(2),
+        fitted=np.ones(2, bool),
+        depth_span_m=np.full(2, depth_span_m),
+        width_span_m=np.full(2, width_span_m),
+        frames=(None, np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])),
+    )
+    o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
+    return o, cam, lifted
+
+
 def test_a_crease_s_shift_is_half_the_apex_s_angle_round_it_times_the_depth_behind():
     """Two sharp-edge vertices at 10 m, their outward normals +x and -x (frame T), the
     camera 0.5 m along -x from the apex: the apex lies off the camera towards +x, so it sees
     round the +x edge only, by delta = 0.5 m over the distance; the shift there is
     CREASE_SHARE delta s / z with s the depth span behind the vertex, and 0 at the other edge
     and at a rim."""
-    cam = SimpleNamespace(t_T_cam=np.array([-0.5, 0.0, 0.0]), R_T_from_cam=np.eye(3), width=100, height=100)
-    p_T = np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]])
-    n_s = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
-    lifted = SimpleNamespace(
-        p_T=p_T,
-        rho_m=np.zeros(2),
-        fitted=np.ones(2, bool),
-        depth_span_m=np.array([0.3, 0.3]),
-        width_span_m=np.array([0.5, 0.5]),
-        frames=(None, n_s),
-    )
-    o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
+    o, cam, lifted = _two_sharp_edges(depth_span_m=0.3, width_span_m=0.5)
+    p_T = lifted.p_T
     shift, _ = hidden.crease_shifts(o, cam)
     dist = np.linalg.norm(p_T[0] - cam.t_T_cam)
     assert shift[0] == pytest.approx(hidden.CREASE_SHARE * (0.5 / dist) * 0.3 / 10.0, rel=1e-12)
@@ -147,18 +154,8 @@ def test_a_face_seen_face_on_beside_the_apex_bounds_a_side_behind_it():
     over a width span of 0.8 m: a tilt under delta) states a side behind it as deep as the
     face is wide: CREASE_SHARE (delta - tilt) 0.8 m / z; tilted beyond delta (a depth span
     of 0.3 m over the same width), none."""
-    cam = SimpleNamespace(t_T_cam=np.array([-0.5, 0.0, 0.0]), R_T_from_cam=np.eye(3), width=100, height=100)
-    p_T = np.array([[1.0, 0.0, 10.0], [-1.0, 0.0, 10.0]])
-    n_s = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])
-    lifted = SimpleNamespace(
-        p_T=p_T,
-        rho_m=np.zeros(2),
-        fitted=np.ones(2, bool),
-        depth_span_m=np.array([0.01, 0.01]),
-        width_span_m=np.array([0.8, 0.8]),
-        frames=(None, n_s),
-    )
-    o = SimpleNamespace(lifted=lifted, iP=np.array([0, 1]), iQ=np.array([0, 1]), uv_px=np.full((2, 2), 50.0))
+    o, cam, lifted = _two_sharp_edges(depth_span_m=0.01, width_span_m=0.8)
+    p_T = lifted.p_T
     delta = 0.5 / np.linalg.norm(p_T[0] - cam.t_T_cam)
     tilt = np.arctan2(0.01, 0.8)
     _, shift = hidden.crease_shifts(o, cam)
