@@ -36,17 +36,24 @@ CREASE_SHARE = 0.5
 JUNCTION_AREA_PER_GAP2 = 0.5
 
 
+def _seen_from(outline, cam) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of a lifted outline: its distance from the camera (``Camera``), m, and
+    whether it lies on the image border (the frame's closure, no edge: ``contour.on_border``)."""
+    from ibs_force.estimator.contour import on_border
+
+    dist = np.linalg.norm(outline.lifted.p_T - cam.t_T_cam, axis=1)
+    return dist, on_border(outline.uv_px, (cam.height, cam.width))
+
+
 def jump_segments(outline, cam) -> np.ndarray:
     """(n,) bool: the outline's segments whose two vertices' distances from the camera
     (``Camera``, away from the apex) differ by more than ``offset.JUMP_SHARE`` of the
     nearer: one part's edge ends in front of another's. The closure along the image
-    border is the frame's, not a junction (``contour.on_border``)."""
-    from ibs_force.estimator.contour import on_border
+    border is the frame's, not a junction."""
     from ibs_force.estimator.offset import JUMP_SHARE
 
-    r = np.linalg.norm(outline.lifted.p_T - cam.t_T_cam, axis=1)
+    r, border = _seen_from(outline, cam)
     rP, rQ = r[outline.iP], r[outline.iQ]
-    border = on_border(outline.uv_px, (cam.height, cam.width))
     return (np.abs(rP - rQ) > JUMP_SHARE * np.minimum(rP, rQ)) & ~border[outline.iP] & ~border[outline.iQ]
 
 
@@ -106,16 +113,14 @@ def crease_shifts(outline, cam) -> tuple[np.ndarray, np.ndarray]:
       its depth, which no depth sample holds: CREASE_SHARE of that with the depth taken as
       the face's own width span. A bound for the ``hidden_parts`` flag, not part of the
       1-sigma (a panel's side is its thickness, a box's its depth)."""
-    from ibs_force.estimator.contour import on_border
-
     L = outline.lifted
     none = np.zeros(len(outline.iP))
     if L.depth_span_m is None or L.frames is None:
         return none, none
     n_T = L.frames[1] @ cam.R_T_from_cam.T  # the edge's outward normals, frame T
-    dist = np.linalg.norm(L.p_T - cam.t_T_cam, axis=1)
+    dist, border = _seen_from(outline, cam)
     delta = -(n_T @ cam.t_T_cam) / dist  # the apex (T's origin) off the camera along n, over the distance
-    round_it = (L.rho_m == 0) & L.fitted & (delta > 0) & ~on_border(outline.uv_px, (cam.height, cam.width))
+    round_it = (L.rho_m == 0) & L.fitted & (delta > 0) & ~border
     per_z = np.where(round_it, CREASE_SHARE / L.p_T[:, 2], 0.0)
     v = per_z * delta * L.depth_span_m
     tilt = np.arctan2(L.depth_span_m, np.maximum(L.width_span_m, 1e-12))
