@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ibs_force.estimator._contour_kernels import _bg
 from ibs_force.estimator._jit import njit
 from ibs_force.estimator._shared_kernels import _median, _pairwise_sum, _percentiles
 
@@ -298,7 +299,7 @@ def blocks_stand_out(means, near, b, plane, thr, thr2):
         v = b * i + 0.5 * (b - 1)  # the block's centre, px
         for j in range(wb):
             u = b * j + 0.5 * (b - 1)
-            res[i, j] = means[i, j] - (plane[0] + plane[1] * u + plane[2] * v)
+            res[i, j] = means[i, j] - _bg(plane, v, u)
             out |= (abs(res[i, j]) > thr) & (not near[i, j])
     for i in range(hb // 2):
         for j in range(wb // 2):

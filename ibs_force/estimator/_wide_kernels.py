@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ibs_force.estimator._contour_kernels import _bg
 from ibs_force.estimator._jit import njit
 
 #: pixels beyond the area sums' window on the target's side that its level is fitted to
@@ -28,7 +29,7 @@ def _transition(img, plane, u0, v0, su, sv, half, a, b, lo, hi, noise, c):
         if level <= 0:
             level = a + b * (-half)
         lev_min = min(lev_min, level)
-        c[q] = (float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)) / level
+        c[q] = (float(img[vv, uu]) - _bg(plane, vv, uu)) / level
     s0 = 0.0
     s1 = 0.0
     for q in range(m_win - 1):
@@ -113,7 +114,7 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
         for jj in range(PLATEAU_PX):
             j = j_lo + jj
             uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
-            val = float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)
+            val = float(img[vv, uu]) - _bg(plane, vv, uu)
             p_lo = min(p_lo, val)
             p_hi = max(p_hi, val)
             sj += j
@@ -133,7 +134,7 @@ def transition_excess(img, mask, P_px, Q_px, half, plane, psf_var, pixel_var, no
             for jj in range(PLATEAU_PX):
                 j = j_lo - PLATEAU_PX + jj
                 uu, vv = u0 + sgn * du * j, v0 + sgn * dv * j
-                sf += float(img[vv, uu]) - (plane[0] + plane[1] * uu + plane[2] * vv)
+                sf += float(img[vv, uu]) - _bg(plane, vv, uu)
             scale = np.sqrt(cos2) / lev_in
             slope[k] = b * scale
             slope_var[k] = noise * noise / ((PLATEAU_PX * sjj - sj * sj) / PLATEAU_PX) * scale * scale

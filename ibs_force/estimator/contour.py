@@ -211,7 +211,7 @@ def estimate_levels(gray: np.ndarray, threshold: float | None = None) -> Levels:
     plane, noise = _refine_space(uu, vv, z, plane, noise0, quantum, tilt_max, (w, h))
     # 3. space is the darkest thing in view: where pixels lie far below that plane, space
     #    is a small part of the frame that the samples missed; it is found again among them
-    darkest = float((gray if gray.dtype != np.float64 else gray.astype(np.float32)).min())
+    darkest = float(gray.min() if gray.dtype != np.float64 else np.float32(gray.min()))  # (float64: as float32)
     level_c = plane[0] + plane[1] * centre[0] + plane[2] * centre[1]
     if darkest < level_c - max(THRESHOLD_NOISE * noise, tol) - 0.5 * (abs(plane[1]) * w + abs(plane[2]) * h):
         st = max(1, step // 4)

@@ -106,15 +106,15 @@ def clipped_edges(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster
         return
     sat = (box >= top).astype(np.uint8)
     near = cv2.dilate(sat, np.ones((2 * reach + 1, 2 * reach + 1), np.uint8))
-    mid = np.rint(0.5 * (sil.P_px + sil.Q_px)).astype(np.int64)
+    mid = np.rint(0.5 * (P + Q)).astype(np.int64)
     u, v = np.clip(mid[:, 0], 0, w - 1) - x0, np.clip(mid[:, 1], 0, h - 1) - y0
     which = near[v, u] > 0
     if not which.any():
         return
-    d = sil.Q_px[which] - sil.P_px[which]
+    d = Q[which] - P[which]
     length_px = float(np.hypot(d[:, 0], d[:, 1]).sum())
     band = np.zeros_like(sat)
-    lines = np.stack([sil.P_px[which], sil.Q_px[which]], axis=1)
+    lines = np.stack([P[which], Q[which]], axis=1)
     lines_box = np.rint(lines).astype(np.int32) - np.array([x0, y0], np.int32)
     cv2.polylines(band, lines_box, False, 1, thickness=2 * reach + 1)
     shift_px = max(float(np.count_nonzero(band & sat)) / max(length_px, 1.0), 0.5)
