@@ -55,5 +55,10 @@ FORCE_REL_OFFSET_DEPTH_NOISE = 1e-3
 #: outline reached all the same.
 FORCE_REL_OFFSET_WIDE = 3e-3
 
+#: A plate seen nearly edge-on by a camera 0.5 m beside the apex, its sliver a few pixels
+#: wide (the worked tracking example's solar array at 45 m, 1024 px, a noise-free depth
+#: image): the issue's goal for a camera away from the apex.
+FORCE_REL_OFFSET_THIN = 1e-3
+
 #: At the apex, a depth image or a range changes nothing: the same force to this share.
 FORCE_REL_APEX_SAME = 1e-9

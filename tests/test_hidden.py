@@ -77,11 +77,13 @@ def test_depth_steps_below_the_jump_share_and_the_border_are_no_junction():
     assert count == 0 and not err.any()
 
 
-@pytest.mark.parametrize("index", [3, 64])
-def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
-    """Seed 7's scenes 3 and 64: without the junctions' error the truth lies beyond 3x
-    the stated error (before it was stated, with no flag at all: a confident wrong answer);
-    with it the truth lies within 3x, and the flag names the junctions."""
+@pytest.mark.parametrize("index, needed", [(3, True), (64, False)])
+def test_junctions_state_what_the_apex_sees_behind_a_part(index, needed, monkeypatch):
+    """Seed 7's scenes 3 and 64: with the junctions' error the truth lies within 3x the
+    stated error, and the flag names the junctions. Without it, scene 3's truth lies beyond
+    3x (before it was stated, with no flag at all: a confident wrong answer). Scene 64 was
+    such a one too until its thin parts' depth was read from their edge
+    (``offset.THIN_SAMPLES``): it now lies within 3x without the term as well."""
     pytest.importorskip("pyrender")
     from ibs_force.honesty.run import run_scene
     from ibs_force.honesty.scenes import draw_scene
@@ -94,7 +96,7 @@ def test_junctions_state_what_the_apex_sees_behind_a_part(index, monkeypatch):
     assert any("occlusion junction" in d["message"] for d in row["flag_details"])
     monkeypatch.setattr(hidden, "JUNCTION_AREA_PER_GAP2", 0.0)
     before = run_scene(scene, TH)
-    assert before["ratio"] > WRONG_FACTOR, before["ratio"]
+    assert (before["ratio"] > WRONG_FACTOR) == needed, before["ratio"]
     assert not any("occlusion junction" in d["message"] for d in before["flag_details"])
 
 

@@ -30,6 +30,7 @@ from ibs_force.tolerances import (
     FORCE_REL_APEX_SAME,
     FORCE_REL_OFFSET_DEPTH,
     FORCE_REL_OFFSET_DEPTH_NOISE,
+    FORCE_REL_OFFSET_THIN,
     FORCE_REL_OFFSET_WIDE,
 )
 
@@ -156,6 +157,35 @@ def test_offset_camera_with_a_depth_image():
     11: the beam cuts the sphere's rim, which slides by 8 % of the force between the
     camera's view and the apex's."""
     _check_case("sphere", 11, BESIDE, FORCE_REL_OFFSET_DEPTH)
+
+
+#: the worked tracking example's moment (s) at which its solar array is seen nearly edge-on
+EDGE_ON_S = 30.0
+
+
+def test_a_plate_seen_nearly_edge_on_takes_its_depth_from_its_edge(monkeypatch):
+    """The worked tracking example (the Envisat-like body at 45 m, a real camera 0.5 m
+    beside the apex, 1024 px, sun) at EDGE_ON_S, its solar array a sliver a few pixels wide
+    whose depth runs over the array's width across it; a noise-free depth image, truth by
+    method 1 on the mesh. Read from DEPTH_S0_PX in, the sliver's outline takes the depth of
+    its middle; read from its edge (``offset.THIN_SAMPLES``) it is within
+    FORCE_REL_OFFSET_THIN, and the stated error holds either."""
+    pytest.importorskip("pyrender")
+    from ibs_force.render.targets import method1
+    from ibs_force.tracking.scenes import envisat_scene
+    from ibs_force.tracking.sequence import exposed_image, exposures
+
+    sc = envisat_scene(1024)
+    pose = exposures(sc.body.target, sc.motion, sc.camera, np.array([EDGE_ON_S]), 0.0).poses(0)[0]
+    F_ref = method1(sc.thruster, sc.body.target, pose).force_N
+    img, depth_m = exposed_image(sc.body.target, [pose], sc.camera, sc.sensor, DepthSensor(), lighting=sc.lighting)
+    errs = []
+    for thin in (offset.THIN_SAMPLES, 0):
+        monkeypatch.setattr(offset, "THIN_SAMPLES", thin)
+        est = estimate(img, sc.camera, thruster=sc.thruster, depth=depth_m)
+        assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+        errs.append(rel_error(est.force_N, F_ref, sc.thruster))
+    assert errs[0] <= FORCE_REL_OFFSET_THIN < errs[1], errs
 
 
 #: the study's cases whose force moves by at least DILATION_MIN for a 0.01 px dilation seen

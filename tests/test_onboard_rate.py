@@ -79,8 +79,8 @@ def ref_depth_profiles(X, ok, d_C, n_s, jump_share):
     return a, e, ok & (np.cumsum(jump, axis=1) == 0)
 
 
-def ref_profiles(cam, uv_px, n_out_px, depth_m, d_C, n_s):
-    X, seen = ref_depth_samples(cam, uv_px, n_out_px, depth_m, offset.DEPTH_S0_PX + np.arange(offset.DEPTH_SAMPLES))
+def ref_profiles(cam, uv_px, n_out_px, depth_m, d_C, n_s, s0_px=offset.DEPTH_S0_PX):
+    X, seen = ref_depth_samples(cam, uv_px, n_out_px, depth_m, s0_px + np.arange(offset.DEPTH_SAMPLES))
     a, e, ok = ref_depth_profiles(X, seen, d_C, n_s, offset.JUMP_SHARE)
     return a, e, seen, ok, X[:, : offset.REACH_SAMPLES], (a / cam.K[0, 0]) ** 2 / 12.0
 

@@ -94,6 +94,25 @@ def _faceted_scene(seed: int):
     return img, force_exact(TH, [pixels_to_f_plane(CAM, corners, TH.f)])
 
 
+#: a dark face along the outline wider than WIDE_FACE_PX: (width px, radiance over the
+#: main face's) (the worked tracking example's bus under a sun: 5 px at about a third)
+DARK_FACE = (5.0, 0.25)
+
+
+def _dark_face_scene(seed: int, width_px: float = DARK_FACE[0], level: float = DARK_FACE[1]):
+    """(image, true force (3,) N): the rectangle with a face of ``level`` along its first
+    side, ``width_px`` wide (none for width 0)."""
+    corners = _rectangle(170.0, 110.0, 17.0)
+    cover = _fill(corners)
+    radiance = MAIN_LEVEL * cover
+    if width_px > 0:
+        p0, p1 = corners[0], corners[1]
+        inward = (corners[3] - corners[0]) / np.linalg.norm(corners[3] - corners[0]) * width_px
+        radiance = radiance - MAIN_LEVEL * (1.0 - level) * _fill(np.array([p0, p1, p1 + inward, p0 + inward]))
+    img = expose(radiance, cover, Sensor.real_camera(seed=seed))
+    return img, force_exact(TH, [pixels_to_f_plane(CAM, corners, TH.f)])
+
+
 def _ratio(est, F_true) -> float:
     return float(np.max(np.abs(est.force_N - F_true))) / est.force_err_N
 
@@ -184,3 +203,25 @@ def test_a_sunlit_limb_s_shading_is_in_the_stated_error(case, monkeypatch):
         m.setattr(wide_edges, "LIMB_GOES_ON", np.inf)
         blind = estimate(img, cam, thruster=TH)
     assert not blind.quality.flags and _ratio(blind, F_true) > ERR_HONEST_FACTOR
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_dark_face_along_the_outline_is_no_blur(seed, monkeypatch):
+    """The edges' blur is measured on the outline's own step, not on the step from a dark
+    face along it to the brighter face beyond (``contour.EDGE_PEAK_SHARE``): the window
+    is the plain rectangle's, and the force's error shrinks against the blur measured on
+    the larger step (the area sums' window then as wide as HALF_MAX, its plateau on the
+    bright face); the stated error holds the truth."""
+    from ibs_force.estimator import contour
+
+    plain = estimate(_dark_face_scene(seed, 0.0)[0], CAM, thruster=TH)
+    img, F_true = _dark_face_scene(seed)
+    est = estimate(img, CAM, thruster=TH)
+    assert est.sil.half == plain.sil.half
+    assert abs(est.sil.psf_sigma_px - plain.sil.psf_sigma_px) <= 0.1
+    assert _ratio(est, F_true) <= ERR_HONEST_FACTOR
+    monkeypatch.setattr(contour, "EDGE_PEAK_SHARE", np.inf)  # the largest step's blur
+    wide = estimate(img, CAM, thruster=TH)
+    assert wide.sil.half == contour.HALF_MAX
+    err, err_wide = (float(np.max(np.abs(e.force_N - F_true))) for e in (est, wide))
+    assert err < 0.6 * err_wide, (err, err_wide)

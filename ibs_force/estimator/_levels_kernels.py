@@ -129,8 +129,12 @@ def refine_space(u, v, z, plane, noise, quantum, tilt_max, w, h, mad_quanta):
     return plane, noise
 
 
+#: pixels each way of ``edge_psf``'s first look at an edge's profile
+FIRST_LOOK = 6
+
+
 @njit(cache=True, error_model="numpy")
-def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
+def edge_psf(img, bpix, n, window_max, pixel_var, dir_min, peak_share, peak_min):
     """``contour.edge_psf_sigma``, compiled: over up to n boundary pixels bpix (k, 2) (x, y)
     evenly spaced, at least window_max + 1 pixels from the image's border: (median sigma,
     the largest of the medians over four direction ranges holding at least dir_min and
@@ -162,11 +166,12 @@ def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
         g2 = gx[q] * gx[q] + gy[q] * gy[q]
         along_u[q] = abs(gx[q]) >= abs(gy[q])
         cos2[q] = (gx[q] * gx[q] if along_u[q] else gy[q] * gy[q]) / (g2 if g2 > 0 else 1.0)
-    sig2, good = edge_spreads(img, r, c, along_u, cos2, 6, pixel_var)  # a first look, then a window to fit
+    # a first look, then a window to fit
+    sig2, good = edge_spreads(img, r, c, along_u, cos2, FIRST_LOOK, pixel_var, peak_share, peak_min)
     if good.any():
         W = int(min(max(math.ceil(4 * math.sqrt(max(_median(sig2[good]), 0.0))) + 2, 3), window_max))
-        if W != 6:
-            sig2, good = edge_spreads(img, r, c, along_u, cos2, W, pixel_var)
+        if W != FIRST_LOOK:
+            sig2, good = edge_spreads(img, r, c, along_u, cos2, W, pixel_var, peak_share, peak_min)
     if not good.any():
         return 0.0, 0.0
     sg = np.sqrt(np.maximum(sig2[good], 0.0))
@@ -187,11 +192,31 @@ def edge_psf(img, bpix, n, window_max, pixel_var, dir_min):
 
 
 @njit(cache=True, error_model="numpy")
-def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
+def _outer_peak(d, jmax, side, lim):
+    """The index of the derivative d's (2 W,) peak nearest space (side: +1 where space lies
+    towards index 0) among its local maxima at least lim, jmax (the largest) if none is
+    nearer: the outline's own step. A face darker than the target's brightest lying along
+    the outline makes a second step inside it, often the larger one; the space side of
+    that one would hold the dark face's whole width."""
+    m = d.shape[0]
+    if side > 0:
+        for q in range(jmax):
+            if d[q] >= lim and d[q] >= d[q + 1] and (q == 0 or d[q] >= d[q - 1]):
+                return q
+    else:
+        for q in range(m - 1, jmax, -1):
+            if d[q] >= lim and d[q] >= d[q - 1] and (q == m - 1 or d[q] >= d[q + 1]):
+                return q
+    return jmax
+
+
+@njit(cache=True, error_model="numpy")
+def edge_spreads(img, r, c, along_u, cos2, W, pixel_var, peak_share, peak_min):
     """Per boundary pixel (r[k], c[k]): the variance across the edge (``contour.edge_psf_sigma``)
     from the profile of 2 W + 1 pixels along the row (along_u) or the column: the spread of
-    its derivative on the space side of the derivative's peak, times cos2, less pixel_var.
-    Returns (sig2 (n,), good (n,) bool)."""
+    its derivative on the space side of the outline's own step (``_outer_peak``: the peak
+    nearest space of at least peak_share of the largest and peak_min), times cos2, less
+    pixel_var. Returns (sig2 (n,), good (n,) bool)."""
     n = r.shape[0]
     h, w = img.shape
     sig2 = np.zeros(n)
@@ -217,11 +242,12 @@ def edge_spreads(img, r, c, along_u, cos2, W, pixel_var):
             d[q] *= sgn
             if d[q] > d[jmax]:
                 jmax = q
+        side = 1.0 if prof[2 * W] >= prof[0] else -1.0  # towards space from the peak: the darker side
+        jmax = _outer_peak(d, jmax, side, max(peak_share * d[jmax], peak_min))
         j = min(max(jmax, 1), 2 * W - 2)
         y0, y1, y2 = d[j - 1], d[j], d[j + 1]
         den = y0 - 2 * y1 + y2
         mu = (j - W + 0.5) + (0.5 * (y0 - y2) / den if den < 0 else 0.0)
-        side = 1.0 if prof[2 * W] >= prof[0] else -1.0  # towards space from the peak: the darker side
         mass = 0.0
         mom = 0.0
         for q in range(2 * W):

@@ -42,6 +42,13 @@ SAMPLES = 64  # the statistics use about this many samples per image side
 DARK_MIN_SAMPLES = 16
 EDGE_WINDOW_MAX = 10  # px, the PSF's profiles reach at most this far from the edge
 EDGE_DIR_MIN = 30  # edges a direction's median needs (and an eighth of all)
+#: the outline's own step across an edge profile: the derivative's peak nearest space of
+#: at least this share of its largest (a dark face along the outline, at a sixth of the
+#: brighter face's contrast or more, steps up to it by at least this share of the step
+#: from it to the brighter face) ...
+EDGE_PEAK_SHARE = 0.2
+#: ... and this many of the derivative's noise deviations (sqrt 2 times the image's)
+EDGE_PEAK_NOISE = 5.0
 MAD_QUANTA = 5  # below this many grey steps the MAD is quantised (2.97 for a deviation of 2.56): the RMS serves
 #: px^2: the variance a sharp (unblurred) edge's derivative shows on the pixel grid, taken
 #: off the measured spread so that a sharp edge reads as PSF sigma 0
@@ -327,20 +334,24 @@ def on_border(uv_px: np.ndarray, shape: tuple) -> np.ndarray:
     return (uv_px[:, 0] <= 0) | (uv_px[:, 1] <= 0) | (uv_px[:, 0] >= w - 1) | (uv_px[:, 1] >= h - 1)
 
 
-def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256) -> tuple[float, float]:
+def edge_psf_sigma(gray: np.ndarray, bpix: np.ndarray, n: int = 256, noise: float = 0.0) -> tuple[float, float]:
     """The blur of the image's own edges, pixels, over up to ``n`` boundary pixels
     ``bpix`` (k, 2) (x, y): (median over all edges, the largest of the medians over four
     ranges of the edges' direction: a motion smear blurs some directions only).
 
     At each, the profile across the edge along the row or the column nearer the edge's
     normal (the local gradient) is differenced; the spread (second moment about its peak,
-    signed weights: noise adds no bias) of that derivative on the space side of the peak
-    (a symmetric PSF's half is enough, and the target's shading lies on the other side),
-    times cos^2 of the angle between the line and the normal, is the edge's variance
-    across it, less the pixel's own (``PIXEL_VAR``)."""
+    signed weights: noise adds no bias) of that derivative on the space side of the
+    outline's own step (the peak nearest space standing out by ``EDGE_PEAK_SHARE`` and
+    ``EDGE_PEAK_NOISE`` over ``noise``, the image's noise deviation, grey levels; a dark
+    face along the outline makes a second step further in) (a symmetric PSF's half is
+    enough, and the target's shading lies on the other side), times cos^2 of the angle
+    between the line and the normal, is the edge's variance across it, less the pixel's
+    own (``PIXEL_VAR``)."""
     from ibs_force.estimator._levels_kernels import edge_psf
 
-    med, hi = edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN)
+    peak_min = EDGE_PEAK_NOISE * math.sqrt(2.0) * noise
+    med, hi = edge_psf(gray, bpix, n, EDGE_WINDOW_MAX, PIXEL_VAR, EDGE_DIR_MIN, EDGE_PEAK_SHARE, peak_min)
     return float(med), float(hi)
 
 
@@ -413,7 +424,10 @@ def silhouette(
     if not contours:
         return Silhouette(np.zeros((0, 2)), np.zeros((0, 2)), mask, 0, levels, np.zeros(0, np.uint8))
     bpix = _boundary_pixels(contours)
-    sigma_med, sigma_hi = edge_psf_sigma(gray, bpix) if psf_sigma_px is None else (psf_sigma_px, psf_sigma_px)
+    if psf_sigma_px is None:
+        sigma_med, sigma_hi = edge_psf_sigma(gray, bpix, noise=levels.noise)
+    else:
+        sigma_med = sigma_hi = psf_sigma_px
     half = half_window(sigma_hi)
     if fine is None:
         fine = _all_fine(fine_blocks_shape(w, h))

@@ -37,6 +37,14 @@ from ibs_force.estimator.frames import project_from_apex
 #: gains from (the rim's radius is what the depth's noise spoils, and a longer profile
 #: averages more of the noise out of it)
 DEPTH_S0_PX = 2.0
+#: a profile with fewer than THIN_SAMPLES samples from DEPTH_S0_PX to its far side or the
+#: first jump (a thin part: a plate seen nearly edge-on, a boom) is read from NEAR_S0_PX in
+#: instead: its depth at the outline lies mostly in the pixels the fits elsewhere leave
+#: out, and without them it is extrapolated from its middle (against space, a pixel at the
+#: edge holds the target's depth alone, its covered part's mean; a rim's curvature biases
+#: that mean, so elsewhere they stay out)
+THIN_SAMPLES = 8
+NEAR_S0_PX = 0.5
 DEPTH_SAMPLES = 96
 #: the fits' windows, samples from the edge: the longest whose residual is within
 #: WINDOW_ACCEPT times the depth's noise (the median residual of the NOISE_WINDOW fits,
@@ -302,10 +310,12 @@ def _depth_samples(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m
     return depth_samples(*_kernel_args(cam, uv_px, n_out_px, depth_m, s_px))
 
 
-def _depth_profiles(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, d_C, n_s):
+def _depth_profiles(
+    cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, d_C, n_s, s0_px: float = DEPTH_S0_PX
+):
     """The depth profiles across the outline uv_px (n, 2) (outward normals n_out_px (n, 2),
     rays d_C and surface normals n_s (n, 3), ``edge_frames``): at DEPTH_SAMPLES pixels from
-    DEPTH_S0_PX inside, the distance along the ray a and inwards across it e (n, m),
+    s0_px inside, the distance along the ray a and inwards across it e (n, m),
     metres; where the depth has a return, seen (n, m); the samples the fits use, ok (n, m):
     up to the first depth jump (another surface beyond an occluding edge); the first
     REACH_SAMPLES samples in the camera frame (n, REACH_SAMPLES, 3), metres; and var_e
@@ -313,7 +323,7 @@ def _depth_profiles(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     ``_offset_kernels.depth_profiles``)."""
     from ibs_force.estimator._offset_kernels import depth_profiles
 
-    s_px = DEPTH_S0_PX + np.arange(DEPTH_SAMPLES, dtype=np.float64)
+    s_px = s0_px + np.arange(DEPTH_SAMPLES, dtype=np.float64)
     args = _kernel_args(cam, uv_px, n_out_px, depth_m, s_px)
     return depth_profiles(
         *args, np.ascontiguousarray(d_C, float), np.ascontiguousarray(n_s, float), JUMP_SHARE, REACH_SAMPLES
@@ -330,6 +340,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     # a along the rays, e inwards across them; ok: up to the first depth jump (another
     # surface beyond an occluding edge); seen: every return, beyond jumps too (``_reach_out``)
     a, e, seen, ok, X_reach, var_e = _depth_profiles(cam, uv_px, n_out_px, depth_m, d_C, n_s)
+    _thin_from_the_edge(cam, uv_px, n_out_px, depth_m, d_C, n_s, (a, e, ok, var_e))
     fits, counts, chosen, sig_ref = _fit_profiles(e, a, ok, var_e)
     jn = DEPTH_WINDOWS.index(NOISE_WINDOW)
     a0, rho, sig, a0_sig = fits[np.arange(len(a)), np.maximum(chosen, 0)].T
@@ -389,6 +400,24 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     lifted.band = _edge_band(cam, uv_px, n_out_px, depth_m, p_cam[:, 2], sig_ref * d_C[:, 2])
     _reach_out(lifted, cam, X_reach, seen[:, :REACH_SAMPLES], n_s, sig_ref, uv_px, n_out_px, depth_m)
     return lifted
+
+
+def _thin_from_the_edge(cam: Camera, uv_px, n_out_px, depth_m, d_C, n_s, profiles: tuple) -> None:
+    """The profiles (a, e, ok, var_e) (n, m) each (``_depth_profiles``) of the vertices with
+    fewer than THIN_SAMPLES samples to fit (a thin part), read again from NEAR_S0_PX in and
+    put in their rows, in place, where that holds more samples. (They stay below
+    NOISE_WINDOW samples, so the depth's noise, ``_fit_profiles``' sig_ref, is the same.)"""
+    a, e, ok, var_e = profiles
+    n_ok = ok.sum(axis=1)
+    thin = np.nonzero((n_ok > 0) & (n_ok < THIN_SAMPLES))[0]
+    if not len(thin):
+        return
+    a_t, e_t, _, ok_t, _, var_t = _depth_profiles(
+        cam, uv_px[thin], n_out_px[thin], depth_m, d_C[thin], n_s[thin], s0_px=NEAR_S0_PX
+    )
+    more = ok_t.sum(axis=1) > n_ok[thin]
+    for full, part in zip(profiles, (a_t, e_t, ok_t, var_t)):
+        full[thin[more]] = part[more]
 
 
 def _edge_band(
