@@ -144,3 +144,30 @@ def test_a_depth_image_sees_the_dark_side_the_image_loses(monkeypatch):
     err = rel_error(est.force_N, ref, TH)
     assert err < 0.01  # the dark half carries about a third of the force
     assert err_without is None or err < 0.2 * err_without
+
+
+def test_a_depth_image_that_ends_at_a_terminator_says_the_body_ends_there():
+    """The worked tracking example's frame 300 as rendered (its sensor's and depth's seeds
+    stepped by the frame): under the sun the bus's shading falls to space's level along
+    part of its outline, and with one range the answer is flagged ``dark_side``. A depth
+    image that agrees with the image there (its returns end where the outline does, no
+    mismatch) sees the dark side: the body ends there, no ``dark_side``, and the answer
+    holds the truth within WITHIN of its stated error."""
+    from dataclasses import replace
+
+    from ibs_force.render.sensor import DepthSensor
+    from ibs_force.tracking.scenes import envisat_scene
+    from ibs_force.tracking.sequence import exposed_image, exposures
+
+    k = 300
+    sc = envisat_scene(1024)
+    pose = exposures(sc.body.target, sc.motion, sc.camera, np.array([k / sc.fps]), 0.0).poses(0)[0]
+    ref = method1(sc.thruster, sc.body.target, pose).force_N
+    depth = replace(DepthSensor(noise_m=0.01), seed=DepthSensor().seed + k)
+    sensor = replace(sc.sensor, seed=sc.sensor.seed + k)
+    img, depth_m = exposed_image(sc.body.target, [pose], sc.camera, sensor, depth, lighting=sc.lighting)
+    ranged = estimate(img, sc.camera, thruster=sc.thruster, range_m=float(np.nanmedian(depth_m)))
+    assert "dark_side" in ranged.quality.flags
+    est = estimate(img, sc.camera, thruster=sc.thruster, depth=depth_m)
+    assert "dark_side" not in est.quality.flags and est.quality.force_interval_N is None
+    assert abs_error(est.force_N, ref) <= WITHIN * est.force_err_N

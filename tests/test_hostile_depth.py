@@ -50,7 +50,7 @@ def _unchecked(monkeypatch):
     """The estimator without the depth's checks: no unit bound, every vertex agreeing."""
     monkeypatch.setattr(validators, "WORKING_DEPTH_MAX_M", np.inf)
 
-    def agree(cam, uv_px, n_out_px, depth_m, z_m, seen, s0_px, jump_share):
+    def agree(cam, uv_px, n_out_px, depth_m, z_m, seen, s0_px, jump_share, mask=None):
         none = np.zeros(len(uv_px), bool)
         return none, none, none, np.zeros(len(uv_px))
 
@@ -149,6 +149,35 @@ def test_depth_shifted_by_2_px_is_covered_by_the_stated_error(monkeypatch):
     assert dev <= ERR_HONEST_FACTOR * est.force_err_N
     _unchecked(monkeypatch)
     assert dev > ERR_HONEST_FACTOR * estimate(img, cam, thruster=TH, depth=z).force_err_N
+
+
+@pytest.mark.parametrize("t_s", [30.0, 110.6])
+def test_registered_depth_of_thin_parts_gaps_and_corners_is_no_mismatch(t_s, monkeypatch):
+    """The worked tracking example (a real camera 0.5 m beside the apex, 1024 px, a
+    noise-free registered depth image) at two moments: a solar array seen nearly edge-on
+    (a sliver too thin for the depth sensor's half-covered pixels), narrow gaps between
+    the parts, corners whose normal runs along an edge. Held against the image's own mask
+    and the nearest return (``depth_agreement.THIN_IN_PX``, ``nearest_return_px``), none
+    is a mismatch; held against the outline alone, they were, with an error of up to a
+    seventh of |F| (the depth's edge read along the normal only, out to 96 px)."""
+    pytest.importorskip("pyrender")
+    from ibs_force.render.targets import method1
+    from ibs_force.tracking.scenes import envisat_scene
+    from ibs_force.tracking.sequence import exposed_image, exposures
+
+    sc = envisat_scene(1024)
+    pose = exposures(sc.body.target, sc.motion, sc.camera, np.array([t_s]), 0.0).poses(0)[0]
+    F_ref = method1(sc.thruster, sc.body.target, pose).force_N
+    img, depth_m = exposed_image(sc.body.target, [pose], sc.camera, sc.sensor, DepthSensor(), lighting=sc.lighting)
+    est = estimate(img, sc.camera, thruster=sc.thruster, depth=depth_m)
+    assert "depth_mismatch" not in est.quality.flags, est.warnings
+    assert np.max(np.abs(est.force_N - F_ref)) <= ERR_HONEST_FACTOR * est.force_err_N
+    outline_only = depth_agreement.outline_agreement
+    monkeypatch.setattr(depth_agreement, "nearest_return_px", lambda depth_m, uv_px: np.full(len(uv_px), np.inf))
+    monkeypatch.setattr(depth_agreement, "outline_agreement", lambda *a: outline_only(*a[:8]))
+    blind = estimate(img, sc.camera, thruster=sc.thruster, depth=depth_m)
+    assert "depth_mismatch" in blind.quality.flags
+    assert blind.force_err_N > est.force_err_N
 
 
 @pytest.fixture

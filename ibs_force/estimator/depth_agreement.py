@@ -38,6 +38,11 @@ AGREE_INSIDE_PX = (1.0, 1.5, 2.0)
 #: pixel's centre lies at least 1.29 px outside a straight edge, no part of it covered;
 #: a depth image shifted by 2-3 px or more has the target's returns there
 AGREE_OUTSIDE_PX = 2.0
+#: px inside the outline where the image's own mask is read (``outline_agreement`` with
+#: ``mask``): where it holds no target there, the image itself says the part is thinner
+#: than the inside samples reach and a half pixel more, and a sensor needing a share of a
+#: pixel covered may return nothing across it (a plate's sliver seen edge-on)
+THIN_IN_PX = 3.0
 #: px along the normal over which the depth's edge is looked for beyond a mismatch (the
 #: mismatch's size for its error, ``mismatch_px``): as far as the depth is read inside
 #: (``offset.REACH_SPAN_PX``)
@@ -62,6 +67,7 @@ def outline_agreement(
     seen: np.ndarray,
     s0_px: float,
     jump_share: float,
+    mask: np.ndarray | None = None,
 ):
     """The depth image against the outline (module docstring).
 
@@ -82,6 +88,11 @@ def outline_agreement(
     jump_share : float
         A return outside farther than the vertex by more than this share of its depth is
         another surface (``offset.JUMP_SHARE``).
+    mask : ndarray, shape (h, w) uint8, optional
+        The image's own silhouette mask (1: target). Given, the depth is held against what
+        the image says at the same pixels: no return inside is no mismatch where the mask
+        holds no target THIN_IN_PX inside (a part too thin for the depth sensor), nor a
+        return outside where the mask holds target there too (another part beyond a gap).
 
     Returns
     -------
@@ -106,7 +117,13 @@ def outline_agreement(
     far = z_m * (1.0 + jump_share)
     X, ok = _depth_samples(cam, uv_px, n_out_px, depth_m, np.array([-AGREE_OUTSIDE_PX]))
     target_out = edge & ok[:, 0] & (X[:, 0, 2] <= far) & ~no_return_in
+    if mask is not None:
+        no_return_in &= _in_mask(mask, uv_px, n_out_px, THIN_IN_PX)
+        target_out &= ~_in_mask(mask, uv_px, n_out_px, -AGREE_OUTSIDE_PX)
     mismatch_px = np.where(no_return_in, first_in_px, 0.0)
+    if np.any(no_return_in):  # the depth's edge may lie off the normal (a corner's tip): the nearest return
+        rows = np.flatnonzero(no_return_in)
+        mismatch_px[rows] = np.minimum(mismatch_px[rows], nearest_return_px(depth_m, uv_px[rows]))
     if np.any(target_out):
         rows = np.flatnonzero(target_out)
         s_out = AGREE_OUTSIDE_PX + np.arange(MISMATCH_SPAN_PX, dtype=np.float64)
@@ -115,6 +132,40 @@ def outline_agreement(
         ends = ~on_target
         mismatch_px[rows] = np.where(ends.any(axis=1), s_out[np.argmax(ends, axis=1)], float(MISMATCH_SPAN_PX))
     return edge, no_return_in, target_out, mismatch_px
+
+
+#: px: the nearest return to a point is looked for within this many pixels first, then
+#: within MISMATCH_SPAN_PX
+NEAR_RETURN_PX = 8
+
+
+def nearest_return_px(depth_m: np.ndarray, uv_px: np.ndarray) -> np.ndarray:
+    """(k,) px: the distance from each point uv_px (k, 2) to the nearest pixel centre of
+    depth_m (h, w) with a return (> 0), MISMATCH_SPAN_PX where none lies within it."""
+    h, w = depth_m.shape
+    out = np.full(len(uv_px), float(MISMATCH_SPAN_PX))
+    for i, (u, v) in enumerate(uv_px):
+        for span in (NEAR_RETURN_PX, MISMATCH_SPAN_PX):
+            c0, c1 = max(int(u) - span, 0), min(int(u) + span + 2, w)
+            r0, r1 = max(int(v) - span, 0), min(int(v) + span + 2, h)
+            rr, cc = np.nonzero(depth_m[r0:r1, c0:c1] > 0)  # (NaN compares False)
+            if len(rr):
+                d = float(np.sqrt(np.min((cc + c0 - u) ** 2 + (rr + r0 - v) ** 2)))
+                if d <= span:  # within the window's inscribed circle: no nearer one outside it
+                    out[i] = min(d, out[i])
+                    break
+    return out
+
+
+def _in_mask(mask: np.ndarray, uv_px: np.ndarray, n_out_px: np.ndarray, s_px: float) -> np.ndarray:
+    """(k,) bool: the mask (h, w) at the pixel nearest each point uv_px - s_px n_out_px
+    (k, 2) (s_px inside; negative: outside), False beyond the image."""
+    h, w = mask.shape
+    ij = np.rint(uv_px - s_px * n_out_px).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    out = np.zeros(len(uv_px), bool)
+    out[inside] = mask[ij[inside, 1], ij[inside, 0]] > 0
+    return out
 
 
 def check_agreement(edge: np.ndarray, no_return_in: np.ndarray, target_out: np.ndarray, depth_m: np.ndarray) -> None:

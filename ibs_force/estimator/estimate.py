@@ -387,7 +387,7 @@ def _outline_force(cam: Camera, th: Thruster, sil: Silhouette, cut: bool, depth_
         F, sums, border, V_f, t_proj = _apex_outline(cam, th, sil, cut)
         xy_P, xy_Q = V_f[sil.ends[:, 0]], V_f[sil.ends[:, 1]]  # the segments, for their errors
         return _Projected(F, sums, border, xy_P, xy_Q, None, t_proj, time.perf_counter())
-    xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m)
+    xy_P, xy_Q, outline = _segments_to_f_plane(cam, sil.P_px, sil.Q_px, th, depth_m, range_m, sil.mask)
     t_proj = time.perf_counter()
     F = force_from_segments(th, xy_P, xy_Q, cut=cut, fast=True)
     t_int = time.perf_counter()
@@ -415,7 +415,7 @@ def _diagnose_edges(gray, sil: Silhouette, pr: _Projected, q: Quality, th: Thrus
             unseen.faint_parts(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
         if sil.depth_segments is not None:
             unseen.depth_outline(sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
-        unseen.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
+        unseen.dark_side(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut, pr.outline)
         unseen.clipped_edges(gray, sil, pr.xy_P, pr.xy_Q, pr.F, q, th, cut)
     if pr.border:
         qual.border_inside_cut(q)
@@ -466,16 +466,19 @@ def _apex_outline(cam: Camera, th: Thruster, sil: Silhouette, cut: bool):
     return force_from_moments(th, mom), (th.K * sg, th.K**2 * sg2, th.K * sfb), border, V_n * (th.f * th.tan_a0), t_proj
 
 
-def _segments_to_f_plane(cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m):
+def _segments_to_f_plane(
+    cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, th: Thruster, depth_m, range_m, mask: np.ndarray | None = None
+):
     """Segments P_px -> Q_px (n, 2) pixels onto the f-plane as the apex sees them: through
-    the camera at the apex, or lifted with the depth image or the range (``offset``).
-    Returns (xy_P, xy_Q) (n, 2) metres and the ``offset.Outline`` (None at the apex)."""
+    the camera at the apex, or lifted with the depth image or the range (``offset``; mask:
+    the silhouette's, for the depth's agreement with it). Returns (xy_P, xy_Q) (n, 2)
+    metres and the ``offset.Outline`` (None at the apex)."""
     if depth_m is None and range_m is None:
         xy = pixels_to_f_plane(cam, np.concatenate([P_px, Q_px]), th.f)
         return xy[: len(P_px)], xy[len(P_px) :], None
     from ibs_force.estimator.offset import outline_to_f_plane
 
-    outline = outline_to_f_plane(cam, P_px, Q_px, th.f, depth_m, range_m)
+    outline = outline_to_f_plane(cam, P_px, Q_px, th.f, depth_m, range_m, mask)
     return outline.xy_P, outline.xy_Q, outline
 
 

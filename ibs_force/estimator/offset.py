@@ -330,10 +330,14 @@ def _depth_profiles(
     )
 
 
-def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray) -> Lifted:
+def lift_with_depth(
+    cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None = None
+) -> Lifted:
     """Contour points uv_px (n, 2), outward image normals n_out_px (n, 2) (unit), lifted
     to 3-D with the depth image ``depth_m`` (h, w) metres of z-depth, NaN where no return
-    (``validators.check_depth_image``). See the module docstring."""
+    (``validators.check_depth_image``). ``mask``: the image's silhouette mask (h, w), for
+    the depth's agreement with it (``depth_agreement.outline_agreement``). See the module
+    docstring."""
     d_C, n_s = edge_frames(cam, uv_px, n_out_px)
     from ibs_force.estimator._offset_kernels import rim_refit, sample_spans
 
@@ -387,7 +391,7 @@ def lift_with_depth(cam: Camera, uv_px: np.ndarray, n_out_px: np.ndarray, depth_
     p_cam = a0[:, None] * d_C
     # the depth's returns against the image's outline: refused where most disagree
     agreement = depth_agreement.outline_agreement(
-        cam, uv_px, n_out_px, depth_m, p_cam[:, 2], seen, DEPTH_S0_PX, JUMP_SHARE
+        cam, uv_px, n_out_px, depth_m, p_cam[:, 2], seen, DEPTH_S0_PX, JUMP_SHARE, mask
     )
     depth_agreement.check_agreement(*agreement[:3], depth_m)
     lifted = _to_apex(cam, p_cam, d_C, n_s, rho, np.nan_to_num(a0_sig, nan=0.0), fitted)
@@ -602,18 +606,24 @@ class Outline:
 
 
 def outline_to_f_plane(
-    cam: Camera, P_px: np.ndarray, Q_px: np.ndarray, f: float, depth_m=None, range_m: float | None = None
+    cam: Camera,
+    P_px: np.ndarray,
+    Q_px: np.ndarray,
+    f: float,
+    depth_m=None,
+    range_m: float | None = None,
+    mask: np.ndarray | None = None,
 ) -> Outline:
     """The silhouette's segments P_px -> Q_px (n, 2) (``Silhouette``) lifted to 3-D with a
     depth image (``validators.check_depth_image``) or one range (metres along the optical axis),
-    projected from the apex onto the plane z_T = f."""
+    projected from the apex onto the plane z_T = f; ``mask``: the silhouette's (``lift_with_depth``)."""
     if cam.R_T_from_cam[2, 2] <= 0:
         raise ValueError(
             "the camera looks back towards the shepherd (its optical axis has z_T <= 0): it must look along the beam"
         )
     uv, iP, iQ, n_out = contour_vertices(P_px, Q_px)
     if depth_m is not None:
-        lifted = lift_with_depth(cam, uv, n_out, depth_m)
+        lifted = lift_with_depth(cam, uv, n_out, depth_m, mask)
         mode = "depth"
     else:
         lifted = lift_with_range(cam, uv, n_out, float(range_m))

@@ -54,14 +54,20 @@ def depth_outline(sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut:
     )
 
 
-def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool) -> None:
+def dark_side(gray, sil: Silhouette, xy_P, xy_Q, F, q: Quality, th: Thruster, cut: bool, outline=None) -> None:
     """Weak edges (``estimator.terminator``): where the outline may not be the body's
     edge, the force interval a hidden part beyond them could span
     (``Quality.force_interval_N``), half its width added to ``force_err_N``, and the flag.
-    xy_P, xy_Q (n, 2): the segments on the f-plane, metres."""
+    xy_P, xy_Q (n, 2): the segments on the f-plane, metres. ``outline``: the
+    ``offset.Outline`` lifted with a depth image, whose returns see the dark side: a weak
+    edge both of whose vertices agree with the depth (``depth_agreement``: its returns end
+    there too, no mismatch) is the body's edge."""
     from ibs_force.estimator import terminator
 
     weak, _ = terminator.weak_edges(gray, sil)
+    if weak.any() and outline is not None and outline.lifted.mismatch_px is not None:
+        agrees = outline.lifted.mismatch_px == 0
+        weak = weak & ~(agrees[outline.iP] & agrees[outline.iQ])
     d = sil.Q_px - sil.P_px
     L_px = np.hypot(d[:, 0], d[:, 1])
     if not weak.any() or L_px[weak].sum() < terminator.TERMINATOR_MIN_SHARE * L_px.sum():
