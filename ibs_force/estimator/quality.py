@@ -112,7 +112,7 @@ class Quality:
     thin_run_share : float
         The same for the thin parts' edges alone (``thin_segments``), a corner's few
         fallback edges being no thin part: ``thin_parts`` fires on it (and states
-        ``thin_share``), and half of it enters the error.
+        ``thin_share``); the error holds the fallback's shift on all of them alike.
     wide_share : float
         Share of |F| the edges whose transition is wider than the PSF's may move the force
         by (``estimator.wide_edges``: a narrow face along the outline).
@@ -320,8 +320,6 @@ def diagnose_image(gray, sil: Silhouette, sums, F, q: Quality, th: Thruster, cut
     sigma_pos = crossing_noise_px(sil.half, lv.noise, contrast)
     rand_N = sigma_pos * np.sqrt(sum_g2)
     fb_N = max(FALLBACK_SHIFT_PX, sil.psf_sigma_px) * sum_fb
-    if q.thin_run_share > THIN_SHARE_WARN:  # thin parts: half the force they may carry is in doubt
-        fb_N = np.maximum(fb_N, 0.5 * q.thin_run_share * np.abs(F))
     floor = ERR_FLOOR_REL * force_scale(F, th, cut)
     q.force_err_N = float(max(np.max(np.sqrt(sys_N**2 + rand_N**2) + fb_N), floor))
     _flag_image(q, sil, border_share)
